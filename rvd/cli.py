@@ -1,0 +1,86 @@
+"""The ``rvd`` command.
+
+Subcommands come from two places:
+
+* rvd's own (label, label-quality, train, evaluate), listed in ``_BUILTIN_MODULES``;
+* the harness (scenarios, traffic, simulate, run), registered through the
+  ``rvd.commands`` entry-point group in pyproject.toml, so that this package never
+  imports ``sim`` or ``sensors`` (DESIGN.md, Boundaries).
+
+Each command module exposes ``register(subparsers)`` which adds one parser and sets
+``func`` to a callable taking the parsed namespace and returning an exit code.
+A :class:`rvd.errors.UserError` is printed as one line, with no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from importlib.metadata import entry_points
+
+from rvd import __version__
+from rvd.errors import UserError
+
+_BUILTIN_MODULES: tuple[str, ...] = (
+    "rvd.commands.label",
+    "rvd.commands.label_quality",
+    "rvd.commands.train",
+    "rvd.commands.evaluate",
+)
+
+
+def _register_all(subparsers: argparse._SubParsersAction) -> list[str]:
+    """Register every available command; return the ones that could not be loaded."""
+    missing: list[str] = []
+    for name in _BUILTIN_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # the command is not written yet
+                continue
+            raise
+        module.register(subparsers)
+    for ep in sorted(entry_points(group="rvd.commands"), key=lambda e: e.name):
+        try:
+            register = ep.load()
+        except ModuleNotFoundError as exc:
+            if exc.name != ep.module:  # a dependency of the harness is missing
+                missing.append(f"{ep.name} ({exc.name} is not installed)")
+            continue
+        register(subparsers)
+    return missing
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rvd",
+        description="Distant vehicle detection using radar and vision, with its simulation harness.",
+    )
+    parser.add_argument("--version", action="version", version=f"rvd {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser.set_defaults(_missing=_register_all(subparsers))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        for line in args._missing:
+            print(f"unavailable: {line}", file=sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"rvd {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"rvd {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""Scenarios: TOML files in scenarios/, loaded strictly into typed, frozen objects.
+
+A scenario names the traffic backend and its parameters, the duration, the seed, the
+ego's behaviour, the rig and the sensors' settings. Each table maps to a frozen
+dataclass defined beside the code it configures (``sim.config`` for traffic, ego and
+world; ``sensors.rig`` for the rig; the sensor modules for theirs). Unknown keys, wrong
+types, out-of-range values and missing required fields are a
+:class:`rvd.errors.ConfigError`: one line ``FILE: KEY: REASON``. The format is in
+docs/scenarios.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rvd import typed_config
+from rvd.errors import ConfigError, UserError
+from sensors.rig import RigConfig
+from sim.config import EgoConfig, TrafficConfig, WorldConfig
+
+_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One scenario as loaded. ``source`` is the file it came from (not a TOML key)."""
+
+    name: str
+    description: str
+    seed: int
+    duration_s: float
+    traffic: TrafficConfig
+    ego: EgoConfig = field(default_factory=EgoConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    rig: RigConfig = field(default_factory=RigConfig)
+    source: str = field(default="", compare=False, metadata={"toml": False})
+
+    def __post_init__(self) -> None:
+        if not _NAME.match(self.name):
+            raise ValueError(f"name: must be lower-case letters, digits, '-' or '_', got {self.name!r}")
+        if not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed: must be in [0, 2**63), got {self.seed}")
+        if not 0.1 <= self.duration_s <= 36_000.0:
+            raise ValueError(f"duration_s: must be in [0.1, 36000], got {self.duration_s}")
+
+    def with_overrides(self, *, seconds: float | None = None, seed: int | None = None) -> Scenario:
+        """The scenario with the command line's ``--seconds`` / ``--seed`` applied (validated)."""
+        changes: dict[str, object] = {}
+        if seconds is not None:
+            changes["duration_s"] = float(seconds)
+        if seed is not None:
+            changes["seed"] = int(seed)
+        try:
+            return dataclasses.replace(self, **changes)
+        except ValueError as exc:
+            key, _, reason = str(exc).partition(": ")
+            flag = {"duration_s": "--seconds", "seed": "--seed"}.get(key, key)
+            raise UserError(f"{flag}: {reason}") from None
+
+    def resolve_path(self, relative: str) -> Path:
+        """A path written in the scenario, relative to the scenario file's folder."""
+        return (Path(self.source).parent / relative).resolve()
+
+    def to_dict(self) -> dict[str, object]:
+        """The scenario as run, as plain data (for a drive's meta)."""
+        data = typed_config.to_dict(self)
+        data.pop("source", None)
+        return data
+
+
+def scenarios_dir() -> Path:
+    """The folder of shipped scenarios (``RVD_SCENARIOS_DIR`` overrides it)."""
+    override = os.environ.get("RVD_SCENARIOS_DIR")
+    return Path(override) if override else Path(__file__).resolve().parents[1] / "scenarios"
+
+
+def shipped_scenarios() -> list[Path]:
+    """Every shipped scenario file, sorted by name."""
+    return sorted(scenarios_dir().glob("*.toml"))
+
+
+def load_scenario(path_or_name: str | Path) -> Scenario:
+    """Load a scenario from a file, or a shipped one by name (``ci-tiny``)."""
+    path = Path(path_or_name)
+    if not path.exists() and path.suffix != ".toml" and _NAME.match(str(path_or_name)):
+        candidate = scenarios_dir() / f"{path_or_name}.toml"
+        if candidate.exists():
+            path = candidate
+        else:
+            known = ", ".join(p.stem for p in shipped_scenarios())
+            raise ConfigError(str(path_or_name), "-",
+                              f"no such file, nor a shipped scenario (shipped: {known})")
+    data = typed_config.load_toml(path)
+    if "source" in data:
+        raise ConfigError(str(path), "source", "unknown key (it is set by the loader)")
+    scenario = typed_config.from_dict(Scenario, data, file=str(path))
+    scenario = dataclasses.replace(scenario, source=str(path))
+    if scenario.traffic.sumo is not None and scenario.traffic.sumo.net_file is not None:
+        net = scenario.resolve_path(scenario.traffic.sumo.net_file)
+        if not net.is_file():
+            raise ConfigError(str(path), "traffic.sumo.net_file", f"file not found: {net}")
+    return scenario
