@@ -19,6 +19,12 @@ from pathlib import Path
 
 from rvd import typed_config
 from rvd.errors import ConfigError, UserError
+from sensors.clocks import ClockSettings
+from sensors.detector_emulation import DetectorSettings
+from sensors.egomotion import EgoMotionSettings
+from sensors.radar_config import RadarSettings
+from sensors.recorder import RecordingSettings
+from sensors.render.config import CameraSettings
 from sensors.rig import RigConfig
 from sim.config import EgoConfig, TrafficConfig, WorldConfig
 
@@ -37,6 +43,12 @@ class Scenario:
     ego: EgoConfig = field(default_factory=EgoConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
     rig: RigConfig = field(default_factory=RigConfig)
+    cameras: CameraSettings = field(default_factory=CameraSettings)
+    radar: RadarSettings = field(default_factory=RadarSettings)
+    egomotion: EgoMotionSettings = field(default_factory=EgoMotionSettings)
+    clocks: ClockSettings = field(default_factory=ClockSettings)
+    detector: DetectorSettings = field(default_factory=DetectorSettings)
+    recording: RecordingSettings = field(default_factory=RecordingSettings)
     source: str = field(default="", compare=False, metadata={"toml": False})
 
     def __post_init__(self) -> None:
@@ -103,4 +115,7 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
         net = scenario.resolve_path(scenario.traffic.sumo.net_file)
         if not net.is_file():
             raise ConfigError(str(path), "traffic.sumo.net_file", f"file not found: {net}")
+        # Made absolute here, once: sim cannot know where the scenario file was.
+        sumo = dataclasses.replace(scenario.traffic.sumo, net_file=str(net))
+        scenario = dataclasses.replace(scenario, traffic=dataclasses.replace(scenario.traffic, sumo=sumo))
     return scenario

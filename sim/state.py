@@ -79,6 +79,8 @@ class StaticWorld:
     object_size_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     #: Axis-aligned bounds (x_min, y_min, x_max, y_max) of everything, metres.
     bounds_m: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    #: Sidewalks (pedestrian-only surface beside the road), (M, 3) polygons like road_polygons.
+    sidewalk_polygons: list[np.ndarray] = field(default_factory=list)
 
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:

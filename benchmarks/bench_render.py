@@ -1,0 +1,104 @@
+"""Benchmark the camera renderer (issue 4): frames per second per camera, the cost of a full
+camera frame against one bare pyrender colour render of the same scene, and frame sets per
+second.
+
+A full camera frame is what ``CameraRenderer.render`` does: colour render, instance (SEG)
+render, sky/haze/blur/noise, truth extraction with the solo renders for occluded actors.
+The bare baseline is one ``OffscreenRenderer.render(scene)`` (colour + depth, as pyrender
+returns it) of exactly the same scene, camera and node poses. A frame set is one instant
+seen by every camera of the rig (A and B, plus the right camera with ``--stereo``), each
+at its own timestamp (a fixed 7 ms offset here), with truth.
+
+    python benchmarks/bench_render.py                       # ci-tiny traffic at 1280x960
+    python benchmarks/bench_render.py --scenario highway-env --frames 20 --save /tmp/render
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="ci-tiny", help="shipped scenario name or TOML path")
+    parser.add_argument("--scale", type=float, default=1.0, help="rig scale (1.0 = 1280x960)")
+    parser.add_argument("--frames", type=int, default=8, help="frame sets to time")
+    parser.add_argument("--seconds", type=float, default=6.0, help="seconds of traffic to simulate")
+    parser.add_argument("--stereo", action="store_true", help="also render the right camera")
+    parser.add_argument("--save", type=Path, default=None, help="write the last frame set's PNGs and quick-looks here")
+    args = parser.parse_args()
+
+    from sensors.render.renderer import CameraRenderer, write_png, write_quicklook
+    from sensors.rig import build_rig
+    from sensors.scenario import load_scenario
+    from sim import run_traffic
+
+    scenario = load_scenario(args.scenario)
+    t0 = time.perf_counter()
+    run = run_traffic(scenario.traffic, scenario.ego, scenario.world, args.seconds, scenario.seed)
+    traffic_s = time.perf_counter() - t0
+    rig = build_rig(dataclasses.replace(scenario.rig, scale=args.scale, stereo=args.stereo or scenario.rig.stereo))
+    t0 = time.perf_counter()
+    renderer = CameraRenderer(rig, run.static_world, scenario.cameras, seed=scenario.seed, actor_ids=run.actor_ids,
+                              actor_classes=run.classes, actor_sizes_m=run.size_m)
+    build_s = time.perf_counter() - t0
+    names = [c.name for c in rig.cameras]
+    size = rig.camera_a.image_size
+    print(f"scenario {scenario.name}  {run.backend}  {len(run.actor_ids)} actors  {size.width_px}x{size.height_px}  "
+          f"cameras {', '.join(names)}")
+    print(f"traffic {traffic_s:.2f} s   scene build {build_s:.2f} s")
+
+    start_ns = int(1.0e9)
+    step_ns = max((run.duration_ns - start_ns) // max(args.frames, 1), 1)
+    times_ns = [start_ns + i * step_ns for i in range(args.frames)]
+    offsets_ns = {name: 7_000_000 * k for k, name in enumerate(names)}
+    # Warm up: first renders compile shaders and upload meshes.
+    for name in names:
+        renderer.render(name, run.state_at(times_ns[0]))
+
+    per_camera = {name: [] for name in names}
+    bare = {name: [] for name in names}
+    boxes = dict.fromkeys(names, 0)
+    set_times = []
+    frames = {}
+    for t in times_ns:
+        t_set = time.perf_counter()
+        for name in names:
+            state = run.state_at(min(t + offsets_ns[name], run.duration_ns))
+            t1 = time.perf_counter()
+            frames[name] = renderer.render(name, state)
+            per_camera[name].append(time.perf_counter() - t1)
+            boxes[name] += len(frames[name].truth)
+        set_times.append(time.perf_counter() - t_set)
+        # The baseline: one bare colour render of the scene exactly as the last frame left it, per camera.
+        for name in names:
+            state = run.state_at(min(t + offsets_ns[name], run.duration_ns))
+            renderer.render(name, state)  # poses the nodes and the camera for this camera
+            t1 = time.perf_counter()
+            renderer._renderer.render(renderer._scene)
+            bare[name].append(time.perf_counter() - t1)
+
+    print(f"{'camera':<14}{'full fps':>10}{'full ms':>10}{'bare ms':>10}{'ratio':>8}{'boxes/frame':>13}")
+    for name in names:
+        full_ms, bare_ms = 1e3 * np.median(per_camera[name]), 1e3 * np.median(bare[name])
+        print(f"{name:<14}{1e3 / full_ms:10.2f}{full_ms:10.1f}{bare_ms:10.1f}{full_ms / bare_ms:8.2f}"
+              f"{boxes[name] / len(times_ns):13.1f}")
+    print(f"frame sets ({'+'.join(names)} with truth): {1.0 / np.median(set_times):.2f} per second "
+          f"(median of {len(set_times)})")
+    if args.save is not None:
+        args.save.mkdir(parents=True, exist_ok=True)
+        for name, frame in frames.items():
+            write_png(args.save / f"{name}.png", frame.rgb)
+            write_quicklook(args.save / f"{name}_truth.png", frame)
+        print(f"wrote {args.save}")
+    renderer.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

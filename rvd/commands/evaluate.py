@@ -1,0 +1,157 @@
+"""``rvd evaluate``: VOC2012 AP by object size (paper V-B).
+
+Two forms:
+
+* ``rvd evaluate --labels GT.json --detections RESULTS.json [--json OUT.json] [--plot PR.png]``
+  scores any detector's COCO results against COCO truth;
+* ``rvd evaluate RUN DATASET [--split test] [--against auto|truth] [--json OUT.json]`` runs a
+  trained model over a split, writes its results and PR curves in the run folder
+  (``RUN/eval/<split>/detections.json``, ``RUN/eval/<split>-<against>/``) and scores them
+  against the split's automatic labels or its truth.
+
+Both print the table and write ``{"<category>": {"all", "small", "medium", "large"}}``.
+``--compare RUN_OR_CURVES ...`` draws the PR curves of several runs in one plot (``--plot``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from rvd.errors import DataError, UserError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "evaluate", help="average precision by object size (VOC2012, IoU 0.5)",
+        description="Score detections by object size (small < 0.25%%, medium < 2.5%%, large of the image area). "
+                    "Either --labels GT.json --detections RESULTS.json (COCO files), or RUN DATASET to run a "
+                    "trained model over a split, or --compare to plot several evaluated runs together.")
+    p.add_argument("run", nargs="?", metavar="RUN", help="training run folder")
+    p.add_argument("dataset", nargs="?", metavar="DATASET", help="dataset folder")
+    p.add_argument("--split", default="test", choices=("train", "val", "test"), help="split (default test)")
+    p.add_argument("--against", default="auto", choices=("auto", "truth"),
+                   help="score against the automatic labels (auto) or the truth (default auto)")
+    p.add_argument("--labels", metavar="GT.json", help="COCO truth file")
+    p.add_argument("--detections", metavar="RESULTS.json", help="COCO results file")
+    p.add_argument("--json", metavar="OUT.json", help="write the AP table as JSON")
+    p.add_argument("--plot", metavar="PR.png", help="write the PR curves (per size category) as PNG")
+    p.add_argument("--compare", nargs="+", metavar="CURVES",
+                   help="curves.json files (or run folders, with --split/--against) to plot together (--plot)")
+    p.add_argument("--batch-size", type=int, default=16, help="frames per forward pass (default 16)")
+    p.add_argument("--num-workers", type=int, default=0, help="loader processes (default 0)")
+    p.set_defaults(func=run)
+
+
+def _write_outputs(table: dict, curves: dict, args: argparse.Namespace, out_dir: Path | None) -> None:
+    from rvd.evaluation import format_table
+    from rvd.evaluation.coco import write_json_atomic
+    from rvd.evaluation.plots import plot_pr_curves
+
+    print(format_table(table))
+    if args.json:
+        write_json_atomic(args.json, table, indent=2)
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out_dir / "ap.json", table, indent=2)
+        write_json_atomic(out_dir / "curves.json",
+                          {n: {s: c.to_json() for s, c in v.items()} for n, v in curves.items()})
+        for name, by_size in curves.items():
+            plot_pr_curves(by_size, out_dir / f"pr_{name}.png", title=f"{name} ({out_dir.name})")
+    if args.plot:
+        for name, by_size in curves.items():
+            path = Path(args.plot)
+            if len(curves) > 1:
+                path = path.with_name(f"{path.stem}_{name}{path.suffix}")
+            plot_pr_curves(by_size, path, title=name)
+
+
+def _files(args: argparse.Namespace) -> int:
+    from rvd.evaluation.ap import ap_table, evaluate_arrays
+    from rvd.evaluation.coco import load_results, load_truth
+
+    if not args.labels or not args.detections:
+        raise UserError("--labels and --detections: both are needed (or give RUN DATASET)")
+    truth = load_truth(args.labels)
+    dets = load_results(args.detections)
+    try:
+        by_id = evaluate_arrays(truth, dets)
+    except ValueError as exc:
+        raise DataError(f"{args.detections}: {exc}") from None
+    curves = {truth.categories.get(c, str(c)): v for c, v in by_id.items()}
+    _write_outputs(ap_table(curves), curves, args, None)
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from rvd.dataset import open_dataset
+    from rvd.evaluation.ap import ap_table, evaluate_arrays
+    from rvd.evaluation.coco import load_truth, results_to_json, write_json_atomic
+    from rvd.evaluation.predict import predict_source
+    from rvd.training import FrameSource, load_trained_model, resolve_device
+
+    if not args.dataset:
+        raise UserError("DATASET: missing (rvd evaluate RUN DATASET)")
+    device = resolve_device("auto")
+    model, info = load_trained_model(args.run, device=device)
+    ds = open_dataset(args.dataset)
+    split = ds.split(args.split)
+    source = FrameSource.from_split(split, info.category_ids)
+    dets = predict_source(model, source, info.normalisation, info.category_ids, batch_size=args.batch_size,
+                          num_workers=args.num_workers, device=device, progress=True)
+    eval_dir = Path(args.run) / "eval"
+    (eval_dir / args.split).mkdir(parents=True, exist_ok=True)
+    write_json_atomic(eval_dir / args.split / "detections.json",
+                      results_to_json(dets.image_ids, dets.category_ids, dets.boxes_xyxy_px, dets.scores))
+    truth_path = split.labels_path if args.against == "auto" else ds.truth_path(args.split)
+    truth = load_truth(truth_path)
+    try:
+        by_id = evaluate_arrays(truth, dets, category_ids=info.category_ids)
+    except ValueError as exc:
+        raise DataError(f"{truth_path}: {exc}") from None
+    curves = {truth.categories.get(c, str(c)): v for c, v in by_id.items()}
+    _write_outputs(ap_table(curves), curves, args, eval_dir / f"{args.split}-{args.against}")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from rvd.evaluation.ap import PRCurve
+    from rvd.evaluation.plots import plot_compare_runs
+
+    if not args.plot:
+        raise UserError("--plot: needed with --compare (the PNG to write)")
+    runs: dict[str, dict[str, dict[str, PRCurve]]] = {}
+    for item in args.compare:
+        p = Path(item)
+        label = p.stem
+        if p.is_dir():
+            label = p.name
+            p = p / "eval" / f"{args.split}-{args.against}" / "curves.json"
+        try:
+            data = json.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise DataError(f"{p}: missing (run `rvd evaluate RUN DATASET` first)") from None
+        except json.JSONDecodeError as exc:
+            raise DataError(f"{p}: not valid JSON: {exc}") from None
+        for name, by_size in data.items():
+            runs.setdefault(name, {})[label] = {s: PRCurve.from_json(c) for s, c in by_size.items()}
+    for name, by_run in runs.items():
+        path = Path(args.plot)
+        if len(runs) > 1:
+            path = path.with_name(f"{path.stem}_{name}{path.suffix}")
+        plot_compare_runs(by_run, path, title=name)
+        print(f"wrote {path}")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.compare:
+        return _compare(args)
+    if args.labels or args.detections:
+        if args.run:
+            raise UserError("RUN: give either RUN DATASET or --labels/--detections, not both")
+        return _files(args)
+    if not args.run:
+        raise UserError("RUN: missing: give RUN DATASET, or --labels GT.json --detections RESULTS.json")
+    return _run(args)

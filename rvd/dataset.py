@@ -1,0 +1,550 @@
+"""The labelled dataset on disk: schema, writer and reader, in one module (docs/dataset-format.md).
+
+``rvd label`` writes a dataset; training reads it. Layout::
+
+    DATASET/
+      manifest.json            written LAST: format "rvd-dataset", version 1, image size, classes,
+                               split sizes, label statistics, settings, drives, seed, file list
+                               (size and sha256 of every other file)
+      train/ val/ test/
+        rgb.npy                uint8 (N, H, W, 3)
+        radar.npy              uint8 (N, H, W, 2): channel 0 range, 1 range rate (127 = 0 m/s, ego-compensated)
+        frames.json            [{"image_id", "drive", "frame_index", "t_ns"}, ...] in time order
+        labels.json            COCO: images, annotations (bbox [x, y, w, h] px, area, score, source "A"|"B"),
+                               categories
+      truth/train.json val.json test.json
+                               COCO truth for the same frames (cropped and scaled the same way); never read
+                               by training, only by evaluation
+      detections/{split}_wide.json, {split}_combined.json
+                               COCO result lists (image_id, category_id, bbox, score) of the wide camera's
+                               detections alone and of the combined detections before the score threshold,
+                               for label quality (paper Table I); never read by training
+
+Image ids are unique across the whole dataset (1, 2, ... in the order frames are written),
+so the three splits' COCO files can be merged. Arrays are ``.npy`` so that training opens
+them with ``np.load(mmap_mode="r")`` and reads one frame without reading the rest.
+
+Every file is written under a temporary name in the same folder and renamed
+(``os.replace``); ``manifest.json`` is written last, so a dataset without it is
+incomplete and :func:`open_dataset` refuses it, naming the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rvd import __version__
+from rvd.boxes import as_boxes, xywh_to_xyxy, xyxy_to_xywh
+from rvd.errors import DataError, UserError
+
+FORMAT = "rvd-dataset"
+VERSION = 1
+SPLITS: tuple[str, ...] = ("train", "val", "test")
+#: The two label classes (paper III-A): 1 = vehicle (car, van, truck, bus, motorcycle),
+#: 2 = pedestrian or cyclist.
+CLASSES: tuple[dict[str, Any], ...] = ({"id": 1, "name": "vehicle"}, {"id": 2, "name": "pedestrian_cyclist"})
+CLASS_IDS: tuple[int, ...] = tuple(c["id"] for c in CLASSES)
+RADAR_CHANNELS: tuple[str, ...] = ("range", "range_rate")
+#: Pixel value of a range rate of 0 m/s in the range-rate channel (paper III-C).
+RANGE_RATE_ZERO_VALUE = 127
+DETECTION_KINDS: tuple[str, ...] = ("wide", "combined")
+
+MANIFEST = "manifest.json"
+_OWN_ENTRIES = frozenset({MANIFEST, *SPLITS, "truth", "detections", "label_quality"})
+_CHUNK = 1 << 22
+
+
+def _categories() -> list[dict[str, Any]]:
+    return [dict(c) for c in CLASSES]
+
+
+# --------------------------------------------------------------------------- atomic writing
+
+
+def _tmp(path: Path) -> Path:
+    return path.with_name(path.name + ".tmp")
+
+
+def write_json_atomic(path: str | Path, obj: Any, *, indent: int | None = None) -> Path:
+    """Write ``obj`` as JSON at ``path`` via a temporary name in the same folder and ``os.replace``."""
+    path = Path(path)
+    tmp = _tmp(path)
+    with tmp.open("w", encoding="utf-8") as fh:
+        json.dump(obj, fh, indent=indent, separators=None if indent else (",", ":"))
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        while chunk := fh.read(_CHUNK):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- per-frame boxes
+
+
+@dataclass(frozen=True)
+class FrameBoxes:
+    """The boxes of one frame: labels (with scores) or truth.
+
+    ``boxes_xyxy_px`` (n, 4) float in the dataset image's pixels; ``category_ids`` (n,)
+    int in :data:`CLASS_IDS`; ``scores`` (n,) float in [0, 1] or None (truth);
+    ``attributes`` maps a field name to n values stored on each COCO annotation as they are
+    (e.g. ``"source": ["A", "B"]`` for labels, ``"actor_id"`` and ``"visibility"`` for truth).
+    """
+
+    boxes_xyxy_px: NDArray[np.float64]
+    category_ids: NDArray[np.int64]
+    scores: NDArray[np.float64] | None = None
+    attributes: Mapping[str, Sequence[Any]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        boxes = as_boxes(self.boxes_xyxy_px)
+        object.__setattr__(self, "boxes_xyxy_px", boxes)
+        n = boxes.shape[0]
+        cats = np.asarray(self.category_ids, dtype=np.int64).reshape(-1)
+        object.__setattr__(self, "category_ids", cats)
+        if cats.shape[0] != n:
+            raise ValueError(f"category_ids: {cats.shape[0]} values for {n} boxes")
+        if n and not np.isin(cats, CLASS_IDS).all():
+            raise ValueError(f"category_ids: must be in {CLASS_IDS}, got {sorted(set(cats.tolist()))}")
+        if n and ((boxes[:, 2] <= boxes[:, 0]) | (boxes[:, 3] <= boxes[:, 1]) | ~np.isfinite(boxes).all(1)).any():
+            raise ValueError("boxes_xyxy_px: degenerate or non-finite box")
+        if self.scores is not None:
+            scores = np.asarray(self.scores, dtype=np.float64).reshape(-1)
+            object.__setattr__(self, "scores", scores)
+            if scores.shape[0] != n:
+                raise ValueError(f"scores: {scores.shape[0]} values for {n} boxes")
+        for key, values in self.attributes.items():
+            if len(values) != n:
+                raise ValueError(f"attributes: {key!r} has {len(values)} values for {n} boxes")
+
+    def __len__(self) -> int:
+        return int(self.boxes_xyxy_px.shape[0])
+
+    @staticmethod
+    def empty() -> FrameBoxes:
+        return FrameBoxes(np.zeros((0, 4)), np.zeros(0, np.int64))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def coco_annotations(boxes: FrameBoxes, image_id: int, first_id: int) -> list[dict[str, Any]]:
+    """COCO annotation dicts for one frame; ids ``first_id, first_id + 1, ...``."""
+    xywh = xyxy_to_xywh(boxes.boxes_xyxy_px)
+    out = []
+    for k in range(len(boxes)):
+        ann: dict[str, Any] = {
+            "id": first_id + k, "image_id": int(image_id), "category_id": int(boxes.category_ids[k]),
+            "bbox": [float(v) for v in xywh[k]], "area": float(xywh[k, 2] * xywh[k, 3]), "iscrowd": 0,
+        }
+        if boxes.scores is not None:
+            ann["score"] = float(boxes.scores[k])
+        for key, values in boxes.attributes.items():
+            ann[key] = _plain(values[k])
+        out.append(ann)
+    return out
+
+
+def coco_results(boxes: FrameBoxes, image_id: int) -> list[dict[str, Any]]:
+    """COCO result dicts (image_id, category_id, bbox, score) for one frame's scored boxes."""
+    if boxes.scores is None:
+        raise ValueError("scores: detections need scores")
+    xywh = xyxy_to_xywh(boxes.boxes_xyxy_px)
+    return [{"image_id": int(image_id), "category_id": int(boxes.category_ids[k]),
+             "bbox": [float(v) for v in xywh[k]], "score": float(boxes.scores[k]),
+             **{key: _plain(values[k]) for key, values in boxes.attributes.items()}}
+            for k in range(len(boxes))]
+
+
+# --------------------------------------------------------------------------- writer
+
+
+class SplitWriter:
+    """Writes one split frame by frame into ``<name>.tmp`` files; :meth:`close` renames them.
+
+    Use as a context manager (``with writer.split("train", n) as s: s.add(...)``); leaving
+    the block with an exception removes the temporary files and writes nothing.
+    """
+
+    def __init__(self, owner: DatasetWriter, name: str, n_frames: int) -> None:
+        self._owner = owner
+        self.name = name
+        self.n_frames = n_frames
+        self.dir = owner.path / name
+        self.dir.mkdir(exist_ok=True)
+        h, w = owner.height_px, owner.width_px
+        self._rgb_tmp = _tmp(self.dir / "rgb.npy")
+        self._radar_tmp = _tmp(self.dir / "radar.npy")
+        self._rgb = np.lib.format.open_memmap(self._rgb_tmp, mode="w+", dtype=np.uint8, shape=(n_frames, h, w, 3))
+        self._radar = np.lib.format.open_memmap(self._radar_tmp, mode="w+", dtype=np.uint8,
+                                                shape=(n_frames, h, w, len(RADAR_CHANNELS)))
+        self._count = 0
+        self._frames: list[dict[str, Any]] = []
+        self._images: list[dict[str, Any]] = []
+        self._labels: list[dict[str, Any]] = []
+        self._truth: list[dict[str, Any]] = []
+        self._detections: dict[str, list[dict[str, Any]]] = {k: [] for k in DETECTION_KINDS}
+        self._closed = False
+
+    def __len__(self) -> int:
+        return self._count
+
+    def add(self, rgb: ArrayLike, radar: ArrayLike, *, drive: str, frame_index: int, t_ns: int,
+            labels: FrameBoxes, truth: FrameBoxes | None = None,
+            detections: Mapping[str, FrameBoxes] | None = None) -> int:
+        """Add one frame; returns its image id.
+
+        ``rgb`` (H, W, 3) uint8 and ``radar`` (H, W, 2) uint8 at the dataset's size;
+        ``labels`` the automatic labels (with scores and a ``source`` attribute);
+        ``truth`` the frame's truth boxes (None when the drive has none);
+        ``detections`` optional scored boxes by kind ("wide", "combined") for label quality.
+        """
+        if self._closed:
+            raise RuntimeError(f"split {self.name}: already closed")
+        if self._count >= self.n_frames:
+            raise ValueError(f"split {self.name}: declared {self.n_frames} frames, got more")
+        rgb_a = np.asarray(rgb)
+        radar_a = np.asarray(radar)
+        if rgb_a.shape != self._rgb.shape[1:] or rgb_a.dtype != np.uint8:
+            raise ValueError(f"rgb: expected uint8 {self._rgb.shape[1:]}, got {rgb_a.dtype} {rgb_a.shape}")
+        if radar_a.shape != self._radar.shape[1:] or radar_a.dtype != np.uint8:
+            raise ValueError(f"radar: expected uint8 {self._radar.shape[1:]}, got {radar_a.dtype} {radar_a.shape}")
+        if labels.scores is None:
+            raise ValueError("labels: automatic labels need scores")
+        image_id = self._owner._next_image_id()
+        self._rgb[self._count] = rgb_a
+        self._radar[self._count] = radar_a
+        self._count += 1
+        self._frames.append({"image_id": image_id, "drive": str(drive), "frame_index": int(frame_index),
+                             "t_ns": int(t_ns)})
+        self._images.append({"id": image_id, "width": self._owner.width_px, "height": self._owner.height_px,
+                             "file_name": f"{self.name}/{len(self._images)}"})
+        self._labels += coco_annotations(labels, image_id, len(self._labels) + 1)
+        if truth is not None:
+            self._truth += coco_annotations(truth, image_id, len(self._truth) + 1)
+        for kind, boxes in (detections or {}).items():
+            if kind not in self._detections:
+                raise ValueError(f"detections: unknown kind {kind!r} (known: {', '.join(DETECTION_KINDS)})")
+            self._detections[kind] += coco_results(boxes, image_id)
+        return image_id
+
+    def _coco(self, annotations: list[dict[str, Any]], what: str) -> dict[str, Any]:
+        return {"info": {"format": FORMAT, "version": VERSION, "split": self.name, "content": what},
+                "images": self._images, "annotations": annotations, "categories": _categories()}
+
+    def close(self) -> None:
+        """Flush the arrays, rename them and write the split's JSON files (all atomically)."""
+        if self._closed:
+            return
+        if self._count != self.n_frames:
+            self.abort()
+            raise ValueError(f"split {self.name}: declared {self.n_frames} frames, wrote {self._count}")
+        self._rgb.flush()
+        self._radar.flush()
+        del self._rgb, self._radar
+        os.replace(self._rgb_tmp, self.dir / "rgb.npy")
+        os.replace(self._radar_tmp, self.dir / "radar.npy")
+        write_json_atomic(self.dir / "frames.json", self._frames)
+        write_json_atomic(self.dir / "labels.json", self._coco(self._labels, "automatic labels"))
+        write_json_atomic(self._owner.path / "truth" / f"{self.name}.json", self._coco(self._truth, "truth"))
+        for kind, results in self._detections.items():
+            write_json_atomic(self._owner.path / "detections" / f"{self.name}_{kind}.json", results)
+        self._closed = True
+        self._owner._split_done(self.name, self._count)
+
+    def abort(self) -> None:
+        """Drop what was written; nothing of this split is left behind."""
+        self._closed = True
+        for name in ("_rgb", "_radar"):
+            if hasattr(self, name):
+                delattr(self, name)
+        for tmp in (self._rgb_tmp, self._radar_tmp):
+            tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> SplitWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class DatasetWriter:
+    """Writes a dataset at ``path``: the splits one by one (:meth:`split`), then :meth:`finish`.
+
+    ``width_px`` x ``height_px`` is the dataset image size (640 x 256 for the default rig).
+    An existing non-empty ``path`` is refused unless ``force``; with ``force`` an old dataset
+    there is removed (its manifest first, so it is never left looking complete), but a folder
+    holding anything that is not part of a dataset is refused rather than deleted.
+    """
+
+    def __init__(self, path: str | Path, *, width_px: int, height_px: int, force: bool = False) -> None:
+        if width_px <= 0 or height_px <= 0:
+            raise ValueError(f"width_px: image size must be positive, got {width_px} x {height_px}")
+        self.path = Path(path)
+        self.width_px = int(width_px)
+        self.height_px = int(height_px)
+        self._prepare(force)
+        (self.path / "truth").mkdir(exist_ok=True)
+        (self.path / "detections").mkdir(exist_ok=True)
+        self._image_id = 0
+        self._split_sizes: dict[str, int] = {}
+        self._finished = False
+
+    def _prepare(self, force: bool) -> None:
+        p = self.path
+        if p.exists() and not p.is_dir():
+            raise UserError(f"{p}: exists and is not a directory")
+        if not p.exists():
+            p.mkdir(parents=True)
+            return
+        entries = sorted(e.name for e in p.iterdir())
+        if not entries:
+            return
+        if not force:
+            raise UserError(f"{p}: already exists and is not empty; pass --force to overwrite it")
+        foreign = [e for e in entries if e not in _OWN_ENTRIES and not e.endswith(".tmp")]
+        if foreign:
+            raise UserError(f"{p}: --force refused: {foreign[0]!r} is not part of a dataset; not deleting it")
+        (p / MANIFEST).unlink(missing_ok=True)
+        for e in entries:
+            target = p / e
+            if target.is_dir():
+                shutil.rmtree(target)
+            else:
+                target.unlink(missing_ok=True)
+
+    def _next_image_id(self) -> int:
+        self._image_id += 1
+        return self._image_id
+
+    def _split_done(self, name: str, n: int) -> None:
+        self._split_sizes[name] = n
+
+    def split(self, name: str, n_frames: int) -> SplitWriter:
+        """A writer for split ``name`` (train, val or test) of exactly ``n_frames`` frames."""
+        if name not in SPLITS:
+            raise ValueError(f"split: must be one of {', '.join(SPLITS)}, got {name!r}")
+        if name in self._split_sizes:
+            raise ValueError(f"split: {name} was already written")
+        if n_frames < 0:
+            raise ValueError(f"n_frames: must be >= 0, got {n_frames}")
+        if self._finished:
+            raise RuntimeError("dataset: already finished")
+        return SplitWriter(self, name, int(n_frames))
+
+    def finish(self, *, statistics: Mapping[str, Any], settings: Mapping[str, Any], drives: Sequence[Any],
+               seed: int | None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Write any split not yet written as empty, then ``manifest.json`` (last). Returns the manifest."""
+        for name in SPLITS:
+            if name not in self._split_sizes:
+                self.split(name, 0).close()
+        files = {}
+        for f in sorted(self.path.rglob("*")):
+            if f.is_file() and f.name != MANIFEST and not f.name.endswith(".tmp"):
+                rel = f.relative_to(self.path).as_posix()
+                files[rel] = {"size_bytes": f.stat().st_size, "sha256": sha256_file(f)}
+        manifest: dict[str, Any] = {
+            "format": FORMAT, "version": VERSION, "software_version": __version__,
+            "image_size": {"width_px": self.width_px, "height_px": self.height_px},
+            "classes": _categories(),
+            "radar_channels": list(RADAR_CHANNELS),
+            "splits": {name: self._split_sizes[name] for name in SPLITS},
+            "statistics": dict(statistics), "settings": dict(settings), "drives": list(drives), "seed": seed,
+            **(dict(extra) if extra else {}),
+            "files": files,
+        }
+        write_json_atomic(self.path / MANIFEST, manifest, indent=2)
+        self._finished = True
+        return manifest
+
+
+# --------------------------------------------------------------------------- reader
+
+
+def _load_json(path: Path) -> Any:
+    try:
+        with path.open(encoding="utf-8") as fh:
+            return json.load(fh)
+    except FileNotFoundError:
+        raise DataError(f"{path}: missing") from None
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{path}: not valid JSON: {exc}") from None
+
+
+class DatasetSplit:
+    """One split of a dataset: arrays as read-only memmaps and the labels, frame by frame.
+
+    ``rgb`` (N, H, W, 3) uint8 and ``radar`` (N, H, W, 2) uint8 memmaps; ``image_ids`` (N,)
+    int64; ``frames`` the per-frame records of frames.json. Frame ``i`` is the i-th in time
+    order; its labels come from ``labels_path`` (COCO).
+    """
+
+    def __init__(self, dataset: Dataset, name: str) -> None:
+        self.name = name
+        self.dir = dataset.path / name
+        self.labels_path = self.dir / "labels.json"
+        self.rgb: np.ndarray = self._load_array("rgb.npy", 3, dataset)
+        self.radar: np.ndarray = self._load_array("radar.npy", len(RADAR_CHANNELS), dataset)
+        self.frames: list[dict[str, Any]] = _load_json(self.dir / "frames.json")
+        n = self.rgb.shape[0]
+        if self.radar.shape[0] != n or len(self.frames) != n:
+            raise DataError(f"{self.dir}: rgb.npy, radar.npy and frames.json disagree on the number of frames "
+                            f"({n}, {self.radar.shape[0]}, {len(self.frames)})")
+        self.image_ids = np.array([f["image_id"] for f in self.frames], dtype=np.int64)
+        self._labels: tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[list[str]]] | None = None
+
+    def _load_array(self, name: str, channels: int, dataset: Dataset) -> np.ndarray:
+        path = self.dir / name
+        try:
+            a = np.load(path, mmap_mode="r")
+        except FileNotFoundError:
+            raise DataError(f"{path}: missing") from None
+        except ValueError as exc:
+            raise DataError(f"{path}: not a valid .npy array: {exc}") from None
+        expected = (dataset.height_px, dataset.width_px, channels)
+        if a.dtype != np.uint8 or a.ndim != 4 or a.shape[1:] != expected:
+            raise DataError(f"{path}: expected uint8 (N, {', '.join(map(str, expected))}), got {a.dtype} {a.shape}")
+        return a
+
+    def __len__(self) -> int:
+        return int(self.rgb.shape[0])
+
+    def _grouped(self) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[list[str]]]:
+        if self._labels is None:
+            coco = _load_json(self.labels_path)
+            index = {int(i): k for k, i in enumerate(self.image_ids)}
+            per: list[list[dict[str, Any]]] = [[] for _ in range(len(self))]
+            for ann in coco.get("annotations", []):
+                k = index.get(int(ann["image_id"]))
+                if k is None:
+                    raise DataError(f"{self.labels_path}: annotation {ann.get('id')} names image "
+                                    f"{ann['image_id']} which is not in frames.json")
+                per[k].append(ann)
+            boxes = [xywh_to_xyxy([a["bbox"] for a in anns]).astype(np.float32) for anns in per]
+            cats = [np.array([a["category_id"] for a in anns], dtype=np.int64) for anns in per]
+            scores = [np.array([a.get("score", 1.0) for a in anns], dtype=np.float32) for anns in per]
+            sources = [[str(a.get("source", "")) for a in anns] for anns in per]
+            self._labels = (boxes, cats, scores, sources)
+        return self._labels
+
+    def boxes_xyxy_px(self, i: int) -> NDArray[np.float32]:
+        """Label boxes (n, 4) float32 of frame ``i``, ``x1, y1, x2, y2`` in dataset pixels."""
+        return self._grouped()[0][i]
+
+    def category_ids(self, i: int) -> NDArray[np.int64]:
+        """Label classes (n,) int64 of frame ``i`` (1 vehicle, 2 pedestrian/cyclist)."""
+        return self._grouped()[1][i]
+
+    def scores(self, i: int) -> NDArray[np.float32]:
+        """Label scores P(O) P(C|O) (n,) float32 of frame ``i``."""
+        return self._grouped()[2][i]
+
+    def sources(self, i: int) -> list[str]:
+        """Which camera each label of frame ``i`` came from: "A" or "B"."""
+        return self._grouped()[3][i]
+
+
+class Dataset:
+    """An opened dataset (see the module docstring). Use :func:`open_dataset`."""
+
+    def __init__(self, path: Path, manifest: dict[str, Any]) -> None:
+        self.path = path
+        self.manifest = manifest
+        size = manifest["image_size"]
+        self.width_px = int(size["width_px"])
+        self.height_px = int(size["height_px"])
+        self.classes: list[dict[str, Any]] = list(manifest["classes"])
+        self._splits: dict[str, DatasetSplit] = {}
+
+    @property
+    def split_names(self) -> tuple[str, ...]:
+        return SPLITS
+
+    def split(self, name: str) -> DatasetSplit:
+        """The split ``name`` (train, val or test), opened once and cached."""
+        if name not in SPLITS:
+            raise UserError(f"{self.path}: split: must be one of {', '.join(SPLITS)}, got {name!r}")
+        if name not in self._splits:
+            self._splits[name] = DatasetSplit(self, name)
+        return self._splits[name]
+
+    def truth_path(self, split: str) -> Path:
+        """The COCO truth file of ``split`` (for evaluation only)."""
+        if split not in SPLITS:
+            raise UserError(f"{self.path}: split: must be one of {', '.join(SPLITS)}, got {split!r}")
+        return self.path / "truth" / f"{split}.json"
+
+    def detections_path(self, split: str, kind: str) -> Path:
+        """The COCO result list of the ``kind`` ("wide" or "combined") detections of ``split``."""
+        if kind not in DETECTION_KINDS:
+            raise UserError(f"{self.path}: kind: must be one of {', '.join(DETECTION_KINDS)}, got {kind!r}")
+        if split not in SPLITS:
+            raise UserError(f"{self.path}: split: must be one of {', '.join(SPLITS)}, got {split!r}")
+        return self.path / "detections" / f"{split}_{kind}.json"
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        return dict(self.manifest.get("settings", {}))
+
+    @property
+    def statistics(self) -> dict[str, Any]:
+        return dict(self.manifest.get("statistics", {}))
+
+
+def open_dataset(path: str | Path, *, verify_checksums: bool = False) -> Dataset:
+    """Open the dataset at ``path``.
+
+    Refuses (:class:`DataError`, naming the file) a dataset without ``manifest.json``, of
+    another format or version, or with a listed file missing or of the wrong size; with
+    ``verify_checksums`` every file's sha256 is checked as well.
+    """
+    p = Path(path)
+    if not p.is_dir():
+        raise DataError(f"{p}: not a dataset directory (missing)")
+    mpath = p / MANIFEST
+    if not mpath.is_file():
+        raise DataError(f"{mpath}: missing: the dataset is incomplete (was `rvd label` interrupted?)")
+    manifest = _load_json(mpath)
+    if not isinstance(manifest, dict):
+        raise DataError(f"{mpath}: expected a JSON object")
+    if manifest.get("format") != FORMAT:
+        raise DataError(f"{mpath}: format: expected {FORMAT!r}, got {manifest.get('format')!r}")
+    if manifest.get("version") != VERSION:
+        raise DataError(f"{mpath}: version: expected {VERSION}, got {manifest.get('version')!r}")
+    for key in ("image_size", "classes", "splits", "files"):
+        if key not in manifest:
+            raise DataError(f"{mpath}: {key}: missing")
+    for rel, info in manifest["files"].items():
+        f = p / rel
+        if not f.is_file():
+            raise DataError(f"{f}: missing (listed in manifest.json)")
+        if f.stat().st_size != info["size_bytes"]:
+            raise DataError(f"{f}: size {f.stat().st_size} bytes does not match the manifest's {info['size_bytes']}")
+        if verify_checksums and sha256_file(f) != info["sha256"]:
+            raise DataError(f"{f}: sha256 does not match the manifest")
+    return Dataset(p, manifest)

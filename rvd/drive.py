@@ -1,0 +1,864 @@
+"""The Drive: one recording on disk. Schema, writer and reader in one module (DESIGN.md, The Drive).
+
+A drive is one directory, documented field by field in docs/drive-format.md::
+
+    DRIVE/
+      meta.json                     format "rvd-drive", version, software version, scenario as run, seed,
+                                    sensors, what was rendered, the detector that made detections/
+      calibration.json              rvd.calibration.rig_to_json(rig)
+      cameras/<name>/timestamps_ns.npy   (F,) int64: every frame the camera took
+      cameras/<name>/rendered.npy        (K,) int64: the frame indices that have an image, sorted
+      cameras/<name>/frames/<i:06d>.png  lossless RGB frame i
+      radar/scans.npz               flat target table with a scan index (RadarScans)
+      egomotion.npz                 EgoMotion: the ego's velocity and yaw rate as visual odometry estimates it
+      detections/<name>.npz         Detections of a 2D detector on camera <name>
+      truth/ego_poses.npz           EgoPoses: true ego trajectory, world frame
+      truth/cameras/<name>.npz      CameraTruth: per frame and visible actor, box, class, visibility, 3D box
+      truth/radar.npz               RadarTruth: per radar target (same rows as radar/scans.npz) its source
+      manifest.json                 written LAST: every other file with its size and sha256
+
+Writing: :class:`DriveWriter` writes into ``DRIVE.partial/`` (each file to a temporary name, then
+``os.replace``), writes the manifest last and only then renames the folder to ``DRIVE``. An interrupted
+run leaves at most a ``.partial`` folder, which the next writer removes. Arrays go into ``.npz`` files
+written with fixed zip timestamps (and no creation time anywhere), so the same content gives the same
+bytes: the same scenario and seed give an identical drive, file for file.
+
+Reading: :func:`open_drive` refuses a folder without a manifest (incomplete) and any file whose size
+does not match the manifest; every non-image file is hashed on open, each PNG when it is read. A
+mismatch is a :class:`~rvd.errors.DataError` naming the file.
+
+Ragged per-frame and per-scan data are flat tables: one row per box or target and an index column
+(``frame_index`` / ``scan_index``) that says which frame or scan the row belongs to, sorted by it.
+
+``rvd`` reads drives as a real car would have recorded them; ``truth/`` is there for the harness's
+evaluation and is never used by labelling or training.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import os
+import re
+import shutil
+import zipfile
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+
+from rvd import __version__
+from rvd.calibration import Rig, rig_from_json, rig_to_json
+from rvd.errors import DataError, UserError
+
+DRIVE_FORMAT = "rvd-drive"
+DRIVE_VERSION = 1
+MANIFEST = "manifest.json"
+PARTIAL_SUFFIX = ".partial"
+
+#: The two detection classes (the paper labels vehicles and pedestrians/cyclists).
+LABEL_CLASSES: dict[int, str] = {1: "vehicle", 2: "pedestrian_cyclist"}
+VEHICLE, PEDESTRIAN_CYCLIST = 1, 2
+#: The label class of each actor class.
+LABEL_CLASS_OF_ACTOR: dict[str, int] = {
+    "car": VEHICLE, "van": VEHICLE, "truck": VEHICLE, "bus": VEHICLE, "motorcycle": VEHICLE,
+    "pedestrian": PEDESTRIAN_CYCLIST, "bicycle": PEDESTRIAN_CYCLIST,
+}
+
+#: Radar beams: ``beam`` column of :class:`RadarScans`.
+BEAM_MEDIUM_RANGE, BEAM_LONG_RANGE = 0, 1
+#: Where a radar target came from: ``source`` column of :class:`RadarTruth`.
+SOURCE_ACTOR, SOURCE_CLUTTER, SOURCE_GHOST, SOURCE_FALSE_ALARM = 0, 1, 2, 3
+RADAR_SOURCES: dict[int, str] = {SOURCE_ACTOR: "actor", SOURCE_CLUTTER: "clutter", SOURCE_GHOST: "ghost",
+                                 SOURCE_FALSE_ALARM: "false_alarm"}
+
+# Zip entries get this date so that .npz bytes do not depend on when they were written.
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+_NAME = re.compile(r"^[a-z0-9][a-z0-9_]*$")
+_PNG_COMPRESSION = 1  # lossless either way; level 1 is several times faster than the default 3
+
+
+# --------------------------------------------------------------------------------------------------
+# Schema: frozen tables of arrays, validated and cast to their documented dtypes on construction.
+# --------------------------------------------------------------------------------------------------
+
+class _Table:
+    """Base of the schema's tables. ``_COLUMNS`` maps field -> (dtype, trailing shape, length group).
+
+    Fields of one length group share their first dimension. Subclasses are frozen dataclasses;
+    ``__post_init__`` casts every field to its dtype (contiguous) and checks the shapes.
+    """
+
+    _COLUMNS: ClassVar[dict[str, tuple[Any, tuple[int, ...], str]]] = {}
+    _FILE: ClassVar[str] = "table"
+
+    def __post_init__(self) -> None:
+        lengths: dict[str, tuple[str, int]] = {}
+        for name, (dtype, tail, group) in self._COLUMNS.items():
+            try:
+                arr = np.ascontiguousarray(getattr(self, name), dtype=dtype)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{name}: cannot be read as {np.dtype(dtype).name}: {exc}") from None
+            if arr.ndim != 1 + len(tail) or tuple(arr.shape[1:]) != tail:
+                want = "(N" + "".join(f", {t}" for t in tail) + ")"
+                raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
+            if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name}: contains NaN or infinity")
+            if group in lengths and lengths[group][1] != arr.shape[0]:
+                other, n = lengths[group]
+                raise ValueError(f"{name}: has {arr.shape[0]} rows but {other} has {n}")
+            lengths.setdefault(group, (name, arr.shape[0]))
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        self._check()
+
+    def _check(self) -> None:
+        """Further checks of a subclass (raise ValueError("field: reason"))."""
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name) for name in self._COLUMNS}
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], *, source: str) -> Any:
+        missing = [name for name in cls._COLUMNS if name not in arrays]
+        if missing:
+            raise DataError(f"{source}: missing array {missing[0]!r}")
+        try:
+            return cls(**{name: arrays[name] for name in cls._COLUMNS})
+        except ValueError as exc:
+            raise DataError(f"{source}: {exc}") from None
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(np.array_equal(a, b) for a, b in zip(self.arrays().values(), other.arrays().values(),
+                                                        strict=True))
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def _check_sorted_index(index: np.ndarray, n: int, name: str, count_name: str) -> None:
+    if index.size and (index.min() < 0 or index.max() >= n):
+        raise ValueError(f"{name}: values must lie in [0, {n}) ({count_name} has {n} entries)")
+    if index.size > 1 and np.any(np.diff(index) < 0):
+        raise ValueError(f"{name}: rows must be sorted by {name}")
+
+
+def _check_increasing(t_ns: np.ndarray, name: str = "t_ns") -> None:
+    if t_ns.size > 1 and np.any(np.diff(t_ns) <= 0):
+        raise ValueError(f"{name}: must be strictly increasing")
+
+
+def _rows(index: np.ndarray, value: int) -> slice:
+    """The slice of rows whose sorted ``index`` equals ``value``."""
+    lo, hi = np.searchsorted(index, [value, value + 1])
+    return slice(int(lo), int(hi))
+
+
+@dataclass(frozen=True, eq=False)
+class RadarScans(_Table):
+    """Radar scans as a flat target table (M targets over S scans), radar frame (x forward, y left).
+
+    ``t_ns`` (S,) int64, strictly increasing: each scan's timestamp on the radar's clock. Per target:
+    ``scan_index`` (M,) int64 into ``t_ns``, sorted; ``beam`` (M,) int64, 0 medium range, 1 long range;
+    ``range_m`` (M,) float32; ``azimuth_rad`` (M,) float32, positive to the left; ``range_rate_mps``
+    (M,) float32, positive when the range grows, relative to the MOVING ego (not ego-motion
+    compensated, as the sensor reports it); ``amplitude_db`` (M,) float32.
+    """
+
+    t_ns: np.ndarray
+    scan_index: np.ndarray
+    beam: np.ndarray
+    range_m: np.ndarray
+    azimuth_rad: np.ndarray
+    range_rate_mps: np.ndarray
+    amplitude_db: np.ndarray
+
+    _COLUMNS: ClassVar = {
+        "t_ns": (np.int64, (), "scans"),
+        "scan_index": (np.int64, (), "targets"),
+        "beam": (np.int64, (), "targets"),
+        "range_m": (np.float32, (), "targets"),
+        "azimuth_rad": (np.float32, (), "targets"),
+        "range_rate_mps": (np.float32, (), "targets"),
+        "amplitude_db": (np.float32, (), "targets"),
+    }
+
+    def _check(self) -> None:
+        _check_increasing(self.t_ns)
+        _check_sorted_index(self.scan_index, self.n_scans, "scan_index", "t_ns")
+        if self.beam.size and not np.all(np.isin(self.beam, (BEAM_MEDIUM_RANGE, BEAM_LONG_RANGE))):
+            raise ValueError("beam: must be 0 (medium range) or 1 (long range)")
+        if self.range_m.size and self.range_m.min() < 0:
+            raise ValueError("range_m: must be >= 0")
+
+    @property
+    def n_scans(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @property
+    def n_targets(self) -> int:
+        return int(self.scan_index.shape[0])
+
+    def rows_of_scan(self, s: int) -> slice:
+        """The rows (a slice) of scan ``s``."""
+        return _rows(self.scan_index, s)
+
+
+@dataclass(frozen=True, eq=False)
+class EgoMotion(_Table):
+    """Ego-motion estimates as a stereo visual odometry system gives them (not the truth).
+
+    ``t_ns`` (E,) int64, strictly increasing; ``velocity_mps`` (E, 3) float64, ego frame
+    (ISO 8855: x forward, y left, z up); ``yaw_rate_rad_s`` (E,) float64, counter-clockwise seen
+    from above.
+    """
+
+    t_ns: np.ndarray
+    velocity_mps: np.ndarray
+    yaw_rate_rad_s: np.ndarray
+
+    _COLUMNS: ClassVar = {
+        "t_ns": (np.int64, (), "t"),
+        "velocity_mps": (np.float64, (3,), "t"),
+        "yaw_rate_rad_s": (np.float64, (), "t"),
+    }
+
+    def _check(self) -> None:
+        _check_increasing(self.t_ns)
+
+
+@dataclass(frozen=True, eq=False)
+class EgoPoses(_Table):
+    """The ego's true trajectory (truth/), world frame.
+
+    ``t_ns`` (T,) int64, strictly increasing; ``pose`` (T, 4) float64 x_m, y_m, z_m, yaw_rad of the
+    footprint centre (yaw counter-clockwise from world x); ``velocity_mps`` (T, 3) float64, world
+    frame; ``yaw_rate_rad_s`` (T,) float64.
+    """
+
+    t_ns: np.ndarray
+    pose: np.ndarray
+    velocity_mps: np.ndarray
+    yaw_rate_rad_s: np.ndarray
+
+    _COLUMNS: ClassVar = {
+        "t_ns": (np.int64, (), "t"),
+        "pose": (np.float64, (4,), "t"),
+        "velocity_mps": (np.float64, (3,), "t"),
+        "yaw_rate_rad_s": (np.float64, (), "t"),
+    }
+
+    def _check(self) -> None:
+        _check_increasing(self.t_ns)
+
+
+class FrameDetections(NamedTuple):
+    """The detections of one frame: (n, 4) float32 boxes, (n,) float32, (n,) int64, (n,) float32."""
+
+    boxes_xyxy_px: np.ndarray
+    p_object: np.ndarray
+    class_id: np.ndarray
+    p_class_given_object: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Detections(_Table):
+    """A 2D detector's output on one camera, as a flat table.
+
+    ``frames`` (K,) int64, strictly increasing: the frame indices the detector ran on (a frame in
+    ``frames`` with no rows had no detections; a frame not in it was not looked at). Per box:
+    ``frame_index`` (M,) int64, sorted, each in ``frames``; ``boxes_xyxy_px`` (M, 4) float32,
+    ``x1, y1, x2, y2`` pixels of that camera's image, ``0 <= x1 < x2 <= W``; ``p_object`` (M,)
+    float32 in [0, 1], P(O); ``class_id`` (M,) int64, 1 vehicle or 2 pedestrian/cyclist (the most
+    likely class); ``p_class_given_object`` (M,) float32 in [0, 1], P(C|O) of that class.
+    """
+
+    frames: np.ndarray
+    frame_index: np.ndarray
+    boxes_xyxy_px: np.ndarray
+    p_object: np.ndarray
+    class_id: np.ndarray
+    p_class_given_object: np.ndarray
+
+    _COLUMNS: ClassVar = {
+        "frames": (np.int64, (), "frames"),
+        "frame_index": (np.int64, (), "rows"),
+        "boxes_xyxy_px": (np.float32, (4,), "rows"),
+        "p_object": (np.float32, (), "rows"),
+        "class_id": (np.int64, (), "rows"),
+        "p_class_given_object": (np.float32, (), "rows"),
+    }
+
+    def _check(self) -> None:
+        _check_increasing(self.frames, "frames")
+        _check_rows_in_frames(self.frame_index, self.frames)
+        _check_boxes(self.boxes_xyxy_px)
+        _check_classes(self.class_id)
+        for name in ("p_object", "p_class_given_object"):
+            p = getattr(self, name)
+            if p.size and (p.min() < 0 or p.max() > 1):
+                raise ValueError(f"{name}: must lie in [0, 1]")
+
+    def for_frame(self, i: int) -> FrameDetections:
+        """The detections of frame ``i`` (empty arrays when there were none)."""
+        r = _rows(self.frame_index, i)
+        return FrameDetections(self.boxes_xyxy_px[r], self.p_object[r], self.class_id[r],
+                               self.p_class_given_object[r])
+
+    @property
+    def scores(self) -> np.ndarray:
+        """P(O) * P(C|O) per row (M,) float32: the score of the box's class."""
+        return self.p_object * self.p_class_given_object
+
+
+@dataclass(frozen=True, eq=False)
+class CameraTruth(_Table):
+    """What each camera frame truly shows (truth/): one row per actor visible in a frame.
+
+    ``frames`` (K,) int64, strictly increasing: the frames truth was computed for (the rendered
+    ones). Per row: ``frame_index`` (M,) int64, sorted; ``actor_id`` (M,) int64 (stable over the
+    drive, as in the traffic run; negative for parked vehicles of the static world);
+    ``actor_class`` (M,) int64 index into meta's ``truth.actor_classes``; ``class_id`` (M,) int64
+    label class (1 vehicle, 2 pedestrian/cyclist); ``boxes_xyxy_px`` (M, 4) float32, the tight box
+    of the actor's VISIBLE pixels; ``visibility`` (M,) float32 in [0, 1], visible pixels over the
+    pixels the actor would cover inside the image if nothing occluded it; ``visible_px`` (M,) int64;
+    ``truncation`` (M,) float32 in [0, 1], the share of the projected 3D box's bounding rectangle
+    outside the image; ``center_cam_m`` (M, 3) float64, the 3D box centre in the camera frame
+    (OpenCV: x right, y down, z forward); ``size_m`` (M, 3) float64 length, width, height;
+    ``yaw_ego_rad`` (M,) float64 the actor's heading in the ego frame (counter-clockwise seen from
+    above, 0 = the ego's heading; the box's up axis is world z); ``range_m`` (M,) float64, distance
+    from the camera centre to the box centre.
+    """
+
+    frames: np.ndarray
+    frame_index: np.ndarray
+    actor_id: np.ndarray
+    actor_class: np.ndarray
+    class_id: np.ndarray
+    boxes_xyxy_px: np.ndarray
+    visibility: np.ndarray
+    visible_px: np.ndarray
+    truncation: np.ndarray
+    center_cam_m: np.ndarray
+    size_m: np.ndarray
+    yaw_ego_rad: np.ndarray
+    range_m: np.ndarray
+
+    _COLUMNS: ClassVar = {
+        "frames": (np.int64, (), "frames"),
+        "frame_index": (np.int64, (), "rows"),
+        "actor_id": (np.int64, (), "rows"),
+        "actor_class": (np.int64, (), "rows"),
+        "class_id": (np.int64, (), "rows"),
+        "boxes_xyxy_px": (np.float32, (4,), "rows"),
+        "visibility": (np.float32, (), "rows"),
+        "visible_px": (np.int64, (), "rows"),
+        "truncation": (np.float32, (), "rows"),
+        "center_cam_m": (np.float64, (3,), "rows"),
+        "size_m": (np.float64, (3,), "rows"),
+        "yaw_ego_rad": (np.float64, (), "rows"),
+        "range_m": (np.float64, (), "rows"),
+    }
+
+    def _check(self) -> None:
+        _check_increasing(self.frames, "frames")
+        _check_rows_in_frames(self.frame_index, self.frames)
+        _check_boxes(self.boxes_xyxy_px)
+        _check_classes(self.class_id)
+        for name in ("visibility", "truncation"):
+            p = getattr(self, name)
+            if p.size and (p.min() < 0 or p.max() > 1):
+                raise ValueError(f"{name}: must lie in [0, 1]")
+
+    def rows_of_frame(self, i: int) -> slice:
+        return _rows(self.frame_index, i)
+
+    def for_frame(self, i: int) -> dict[str, np.ndarray]:
+        """The rows of frame ``i`` as a dict of arrays (every column but ``frames``)."""
+        r = self.rows_of_frame(i)
+        return {name: getattr(self, name)[r] for name in self._COLUMNS if name != "frames"}
+
+
+@dataclass(frozen=True, eq=False)
+class RadarTruth(_Table):
+    """The source of every radar target (truth/): rows align with :class:`RadarScans`' rows.
+
+    ``source`` (M,) int64: 0 actor, 1 clutter (a static roadside object), 2 multipath ghost, 3 false
+    alarm (RADAR_SOURCES); ``source_actor_id`` (M,) int64, the actor a target came from (for a ghost:
+    the actor whose reflection it is), -1 when none.
+    """
+
+    source: np.ndarray
+    source_actor_id: np.ndarray
+
+    _COLUMNS: ClassVar = {
+        "source": (np.int64, (), "targets"),
+        "source_actor_id": (np.int64, (), "targets"),
+    }
+
+    def _check(self) -> None:
+        if self.source.size and not np.all(np.isin(self.source, tuple(RADAR_SOURCES))):
+            raise ValueError("source: must be one of 0 actor, 1 clutter, 2 ghost, 3 false alarm")
+        if np.any((self.source == SOURCE_ACTOR) & (self.source_actor_id < 0)):
+            raise ValueError("source_actor_id: a target from an actor needs its actor id (>= 0)")
+
+
+def _check_rows_in_frames(frame_index: np.ndarray, frames: np.ndarray) -> None:
+    if frame_index.size > 1 and np.any(np.diff(frame_index) < 0):
+        raise ValueError("frame_index: rows must be sorted by frame_index")
+    if frame_index.size:
+        pos = np.searchsorted(frames, frame_index)
+        if np.any(pos >= frames.size) or np.any(frames[np.minimum(pos, frames.size - 1)] != frame_index):
+            raise ValueError("frame_index: every row's frame must be listed in frames")
+
+
+def _check_boxes(boxes: np.ndarray) -> None:
+    if boxes.size and (np.any(boxes[:, 2] <= boxes[:, 0]) or np.any(boxes[:, 3] <= boxes[:, 1])):
+        raise ValueError("boxes_xyxy_px: every box needs x1 < x2 and y1 < y2")
+    if boxes.size and (boxes[:, :2].min() < 0):
+        raise ValueError("boxes_xyxy_px: boxes must lie inside the image (x1, y1 >= 0)")
+
+
+def _check_classes(class_id: np.ndarray) -> None:
+    if class_id.size and not np.all(np.isin(class_id, tuple(LABEL_CLASSES))):
+        raise ValueError("class_id: must be 1 (vehicle) or 2 (pedestrian/cyclist)")
+
+
+# --------------------------------------------------------------------------------------------------
+# Bytes: deterministic encodings.
+# --------------------------------------------------------------------------------------------------
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.asdict(value)
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def json_bytes(data: Any) -> bytes:
+    """JSON with sorted keys, two-space indent, no NaN, a final newline (deterministic)."""
+    return (json.dumps(data, indent=2, sort_keys=True, allow_nan=False, default=_json_default) + "\n").encode()
+
+
+def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    """An ``.npz`` (uncompressed zip of ``.npy``) whose bytes depend only on the arrays.
+
+    ``np.savez`` stamps each zip entry with the current time; here every entry gets 1980-01-01.
+    Entries are written in sorted name order. ``np.load`` reads the result.
+    """
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name in sorted(arrays):
+            arr_buf = io.BytesIO()
+            np.lib.format.write_array(arr_buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_STORED
+            info.create_system = 3
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, arr_buf.getvalue())
+    return buf.getvalue()
+
+
+def npy_bytes(array: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, np.ascontiguousarray(array), allow_pickle=False)
+    return buf.getvalue()
+
+
+def png_bytes(rgb: np.ndarray, compression: int = _PNG_COMPRESSION) -> bytes:
+    """Lossless PNG of an (H, W, 3) uint8 RGB image (stored as RGB; OpenCV's BGR order is undone).
+
+    ``compression`` is the zlib level (0-9); every level is lossless.
+    """
+    import cv2
+
+    img = np.asarray(rgb)
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"rgb: expected (H, W, 3) uint8, got {img.shape} {img.dtype}")
+    ok, enc = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]),
+                           [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    if not ok:
+        raise RuntimeError("cv2.imencode failed to encode a PNG")
+    return enc.tobytes()
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary name in the same folder, then ``os.replace``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def frame_path(camera: str, index: int) -> str:
+    """The drive-relative path of camera ``camera``'s frame ``index``."""
+    return f"cameras/{camera}/frames/{index:06d}.png"
+
+
+# --------------------------------------------------------------------------------------------------
+# Writer
+# --------------------------------------------------------------------------------------------------
+
+def is_complete_drive(path: str | Path) -> bool:
+    """Whether ``path`` is a folder holding a drive manifest (it may still be corrupt)."""
+    return (Path(path) / MANIFEST).is_file()
+
+
+class DriveWriter:
+    """Writes one drive. Use as a context manager; :meth:`close` finishes it.
+
+    ``DriveWriter(path, force=False)``: an existing drive at ``path`` is a :class:`UserError` unless
+    ``force`` (then it is replaced when the new one is complete; a folder that is not a drive is never
+    replaced). Files go into ``path.partial/``; a stale one from an interrupted run is removed.
+    Leaving the ``with`` block by an exception removes the partial folder, and nothing is at ``path``
+    unless a complete drive was there before.
+
+    Required before :meth:`close`: :meth:`write_meta`, :meth:`write_calibration` and, for every
+    camera of the rig, :meth:`write_camera_timestamps`. Everything else is optional.
+    """
+
+    def __init__(self, path: str | Path, *, force: bool = False) -> None:
+        self.path = Path(path)
+        if self.path.name.endswith(PARTIAL_SUFFIX):
+            raise UserError(f"{self.path}: a drive's name may not end with {PARTIAL_SUFFIX}")
+        if self.path.exists():
+            if not self.path.is_dir():
+                raise UserError(f"{self.path}: exists and is not a folder")
+            looks_like_drive = is_complete_drive(self.path) or (self.path / "meta.json").is_file()
+            if any(self.path.iterdir()) and not looks_like_drive:
+                raise UserError(f"{self.path}: exists and is not a drive; refusing to replace it")
+            if looks_like_drive and not force:
+                raise UserError(f"{self.path}: a drive exists here (use --force to replace it)")
+        self.force = force
+        self.partial = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
+        if self.partial.exists():
+            shutil.rmtree(self.partial)
+        self.partial.mkdir(parents=True)
+        self._files: dict[str, dict[str, Any]] = {}
+        self._rig: Rig | None = None
+        self._timestamps: dict[str, int] = {}
+        self._rendered: dict[str, list[int]] = {}
+        self._closed = False
+
+    # -- context manager --------------------------------------------------------------------------
+    def __enter__(self) -> DriveWriter:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is not None:
+            self.abort()
+        elif not self._closed:
+            self.close()
+
+    def abort(self) -> None:
+        """Remove everything written; the drive at ``path`` (if any) is untouched."""
+        self._closed = True
+        shutil.rmtree(self.partial, ignore_errors=True)
+
+    # -- files ------------------------------------------------------------------------------------
+    def _put(self, relpath: str, data: bytes) -> None:
+        if self._closed:
+            raise RuntimeError("DriveWriter: already closed")
+        write_atomic(self.partial / relpath, data)
+        self._files[relpath] = {"size": len(data), "sha256": _sha256(data)}
+
+    def write_meta(self, meta: Mapping[str, Any]) -> None:
+        """``meta.json``: the given mapping plus ``format``, ``version`` and ``software_version``.
+
+        It should hold the scenario as run, the seed, the sensors and what was rendered
+        (docs/drive-format.md); it must not hold a creation time (drives are reproducible).
+        """
+        data = {**meta, "format": DRIVE_FORMAT, "version": DRIVE_VERSION, "software_version": __version__}
+        self._put("meta.json", json_bytes(data))
+
+    def write_calibration(self, rig: Rig) -> None:
+        self._rig = rig
+        self._put("calibration.json", (rig_to_json(rig) + "\n").encode())
+
+    def _camera(self, name: str) -> None:
+        if not _NAME.match(name):
+            raise ValueError(f"camera: invalid camera name {name!r}")
+        if self._rig is not None:
+            self._rig.camera(name)  # KeyError for a camera the rig does not have
+
+    def write_camera_timestamps(self, name: str, t_ns: np.ndarray) -> None:
+        """Every frame camera ``name`` took: (F,) int64 ns, strictly increasing."""
+        self._camera(name)
+        t = np.ascontiguousarray(t_ns, dtype=np.int64)
+        if t.ndim != 1:
+            raise ValueError(f"t_ns: expected shape (F,), got {t.shape}")
+        _check_increasing(t)
+        self._timestamps[name] = int(t.size)
+        self._put(f"cameras/{name}/timestamps_ns.npy", npy_bytes(t))
+
+    def write_frame(self, name: str, index: int, rgb: np.ndarray) -> None:
+        """Frame ``index`` of camera ``name``: (H, W, 3) uint8 RGB, lossless PNG."""
+        self._camera(name)
+        img = np.asarray(rgb)
+        if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+            raise ValueError(f"rgb: expected (H, W, 3) uint8, got {img.shape} {img.dtype}")
+        if self._rig is not None:
+            size = self._rig.camera(name).image_size
+            if img.shape[:2] != (size.height_px, size.width_px):
+                raise ValueError(f"rgb: {name} images are {size.height_px}x{size.width_px}, got {img.shape[:2]}")
+        self.write_frame_png(name, index, png_bytes(img))
+
+    def write_frame_png(self, name: str, index: int, png: bytes) -> None:
+        """Frame ``index`` of camera ``name`` as already-encoded PNG bytes (e.g. from a worker)."""
+        self._camera(name)
+        if index < 0:
+            raise ValueError(f"index: must be >= 0, got {index}")
+        self._put(frame_path(name, index), png)
+        self._rendered.setdefault(name, []).append(int(index))
+
+    def write_radar(self, scans: RadarScans) -> None:
+        self._put("radar/scans.npz", npz_bytes(scans.arrays()))
+
+    def write_egomotion(self, egomotion: EgoMotion) -> None:
+        self._put("egomotion.npz", npz_bytes(egomotion.arrays()))
+
+    def write_detections(self, name: str, detections: Detections) -> None:
+        self._camera(name)
+        self._put(f"detections/{name}.npz", npz_bytes(detections.arrays()))
+
+    def write_truth_ego_poses(self, poses: EgoPoses) -> None:
+        self._put("truth/ego_poses.npz", npz_bytes(poses.arrays()))
+
+    def write_truth_camera(self, name: str, truth: CameraTruth) -> None:
+        self._camera(name)
+        self._put(f"truth/cameras/{name}.npz", npz_bytes(truth.arrays()))
+
+    def write_truth_radar(self, truth: RadarTruth) -> None:
+        self._put("truth/radar.npz", npz_bytes(truth.arrays()))
+
+    # -- finish -----------------------------------------------------------------------------------
+    def close(self) -> Path:
+        """Write the rendered-frame lists and the manifest, then move the drive into place."""
+        if self._closed:
+            raise RuntimeError("DriveWriter: already closed")
+        for required in ("meta.json", "calibration.json"):
+            if required not in self._files:
+                raise ValueError(f"{required}: was not written")
+        assert self._rig is not None
+        for cam in self._rig.cameras:
+            if cam.name not in self._timestamps:
+                raise ValueError(f"cameras/{cam.name}/timestamps_ns.npy: was not written")
+        for name, n in self._timestamps.items():
+            rendered = np.array(sorted(set(self._rendered.get(name, []))), dtype=np.int64)
+            if rendered.size and rendered[-1] >= n:
+                raise ValueError(f"cameras/{name}: frame {rendered[-1]} written but only {n} timestamps")
+            self._put(f"cameras/{name}/rendered.npy", npy_bytes(rendered))
+        manifest = {"format": DRIVE_FORMAT, "version": DRIVE_VERSION,
+                    "files": {k: self._files[k] for k in sorted(self._files)}}
+        write_atomic(self.partial / MANIFEST, json_bytes(manifest))
+        self._closed = True
+        if self.path.exists():
+            old = self.path.with_name(f".{self.path.name}.old-{os.getpid()}")
+            os.replace(self.path, old)
+            os.replace(self.partial, self.path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(self.partial, self.path)
+        return self.path
+
+
+# --------------------------------------------------------------------------------------------------
+# Reader
+# --------------------------------------------------------------------------------------------------
+
+class Drive:
+    """A drive on disk, verified against its manifest. Use :func:`open_drive`."""
+
+    def __init__(self, path: Path, manifest: dict[str, Any]) -> None:
+        self.path = path
+        self.manifest = manifest
+        self._files: dict[str, dict[str, Any]] = manifest["files"]
+        self._cache: dict[str, Any] = {}
+        self.meta: dict[str, Any] = json.loads(self._read("meta.json"))
+        if self.meta.get("format") != DRIVE_FORMAT or self.meta.get("version") != DRIVE_VERSION:
+            raise DataError(f"{path / 'meta.json'}: format: expected {DRIVE_FORMAT} version {DRIVE_VERSION}, "
+                            f"got {self.meta.get('format')!r} version {self.meta.get('version')!r}")
+        self.rig: Rig = rig_from_json(self._read("calibration.json").decode(),
+                                      source=str(path / "calibration.json"))
+
+    def __repr__(self) -> str:
+        return f"Drive({str(self.path)!r})"
+
+    # -- raw access -------------------------------------------------------------------------------
+    def has(self, relpath: str) -> bool:
+        return relpath in self._files
+
+    def _read(self, relpath: str) -> bytes:
+        """The verified bytes of one file (DataError naming it if missing or not as in the manifest)."""
+        full = self.path / relpath
+        entry = self._files.get(relpath)
+        if entry is None:
+            raise DataError(f"{full}: not in the drive's manifest")
+        try:
+            data = full.read_bytes()
+        except FileNotFoundError:
+            raise DataError(f"{full}: missing (listed in the manifest)") from None
+        if len(data) != entry["size"]:
+            raise DataError(f"{full}: size {len(data)} bytes, the manifest says {entry['size']} (truncated?)")
+        if _sha256(data) != entry["sha256"]:
+            raise DataError(f"{full}: sha256 does not match the manifest (corrupt)")
+        return data
+
+    def _npy(self, relpath: str) -> np.ndarray:
+        if relpath not in self._cache:
+            try:
+                arr = np.load(io.BytesIO(self._read(relpath)), allow_pickle=False)
+            except (ValueError, OSError) as exc:
+                raise DataError(f"{self.path / relpath}: not a valid .npy: {exc}") from None
+            arr.setflags(write=False)
+            self._cache[relpath] = arr
+        return self._cache[relpath]
+
+    def _table(self, relpath: str, cls: type[_Table]) -> Any:
+        if relpath not in self._cache:
+            data = self._read(relpath)
+            try:
+                with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                    arrays = {k: npz[k] for k in npz.files}
+            except (ValueError, OSError, zipfile.BadZipFile) as exc:
+                raise DataError(f"{self.path / relpath}: not a valid .npz: {exc}") from None
+            self._cache[relpath] = cls.from_arrays(arrays, source=str(self.path / relpath))
+        return self._cache[relpath]
+
+    def verify(self) -> None:
+        """Hash every file of the drive against the manifest (images included)."""
+        for relpath in self._files:
+            self._read(relpath)
+
+    # -- cameras ----------------------------------------------------------------------------------
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        """The cameras recorded (those of the rig), A first."""
+        return tuple(c.name for c in self.rig.cameras if self.has(f"cameras/{c.name}/timestamps_ns.npy"))
+
+    def _check_camera(self, name: str) -> None:
+        if name not in self.camera_names:
+            raise DataError(f"{self.path}: no camera named {name!r} (cameras: {', '.join(self.camera_names)})")
+
+    def camera_timestamps_ns(self, name: str) -> np.ndarray:
+        """(F,) int64 ns: the time of every frame camera ``name`` took (rendered or not)."""
+        self._check_camera(name)
+        return self._npy(f"cameras/{name}/timestamps_ns.npy")
+
+    def rendered_frames(self, name: str) -> np.ndarray:
+        """(K,) int64: the frame indices of camera ``name`` that have an image."""
+        self._check_camera(name)
+        return self._npy(f"cameras/{name}/rendered.npy")
+
+    def frame(self, name: str, i: int) -> np.ndarray:
+        """Frame ``i`` of camera ``name``: (H, W, 3) uint8 RGB."""
+        import cv2
+
+        self._check_camera(name)
+        rel = frame_path(name, int(i))
+        if rel not in self._files:
+            raise DataError(f"{self.path}: camera {name} has no image for frame {i} "
+                            f"(rendering: {self.meta.get('rendering', {}).get('mode', '?')})")
+        img = cv2.imdecode(np.frombuffer(self._read(rel), dtype=np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise DataError(f"{self.path / rel}: not a valid PNG")
+        return np.ascontiguousarray(img[..., ::-1])
+
+    def iter_frames(self, name: str) -> Iterator[tuple[int, np.ndarray]]:
+        """(index, RGB image) for every rendered frame of camera ``name``, in order."""
+        for i in self.rendered_frames(name):
+            yield int(i), self.frame(name, int(i))
+
+    # -- other sensors ----------------------------------------------------------------------------
+    def radar_scans(self) -> RadarScans:
+        return self._table("radar/scans.npz", RadarScans)
+
+    def egomotion(self) -> EgoMotion:
+        return self._table("egomotion.npz", EgoMotion)
+
+    def has_detections(self, name: str) -> bool:
+        return self.has(f"detections/{name}.npz")
+
+    def detections(self, name: str) -> Detections:
+        self._check_camera(name)
+        return self._table(f"detections/{name}.npz", Detections)
+
+    # -- truth ------------------------------------------------------------------------------------
+    def truth_ego_poses(self) -> EgoPoses:
+        return self._table("truth/ego_poses.npz", EgoPoses)
+
+    def truth_camera(self, name: str) -> CameraTruth:
+        self._check_camera(name)
+        return self._table(f"truth/cameras/{name}.npz", CameraTruth)
+
+    def truth_radar(self) -> RadarTruth:
+        truth = self._table("truth/radar.npz", RadarTruth)
+        n = self.radar_scans().n_targets
+        if truth.source.shape[0] != n:
+            raise DataError(f"{self.path / 'truth/radar.npz'}: {truth.source.shape[0]} rows but "
+                            f"radar/scans.npz has {n} targets")
+        return truth
+
+    @property
+    def actor_classes(self) -> tuple[str, ...]:
+        """Names of the ``actor_class`` indices in truth/ (from meta)."""
+        return tuple(self.meta.get("truth", {}).get("actor_classes", ()))
+
+
+def open_drive(path: str | Path) -> Drive:
+    """Open the drive at ``path``, verifying it against its manifest (see the module docstring).
+
+    Raises :class:`DataError` naming the file when the drive is missing, incomplete (no manifest),
+    truncated or corrupt.
+    """
+    p = Path(path)
+    if not p.is_dir():
+        partial = p.with_name(p.name + PARTIAL_SUFFIX)
+        hint = f" (an incomplete {partial.name} exists: the run that wrote it was interrupted)" \
+            if partial.exists() else ""
+        raise DataError(f"{p}: no such drive{hint}")
+    if p.name.endswith(PARTIAL_SUFFIX):
+        raise DataError(f"{p}: an incomplete drive (its writer was interrupted)")
+    mpath = p / MANIFEST
+    try:
+        manifest = json.loads(mpath.read_text())
+    except FileNotFoundError:
+        raise DataError(f"{mpath}: missing: the drive is incomplete") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{mpath}: not valid JSON (corrupt): {exc}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != DRIVE_FORMAT:
+        raise DataError(f"{mpath}: format: expected {DRIVE_FORMAT!r}")
+    if manifest.get("version") != DRIVE_VERSION:
+        raise DataError(f"{mpath}: version: expected {DRIVE_VERSION}, got {manifest.get('version')!r}")
+    files = manifest.get("files")
+    if not isinstance(files, dict):
+        raise DataError(f"{mpath}: files: expected an object")
+    for relpath, entry in files.items():
+        full = p / relpath
+        try:
+            size = full.stat().st_size
+        except FileNotFoundError:
+            raise DataError(f"{full}: missing (listed in the manifest)") from None
+        if size != entry.get("size"):
+            raise DataError(f"{full}: size {size} bytes, the manifest says {entry.get('size')} (truncated?)")
+    drive = Drive(p, manifest)
+    # Hash every non-image file now (they are small); images are hashed as they are read.
+    for relpath in files:
+        if not relpath.endswith(".png"):
+            drive._read(relpath)
+    return drive

@@ -1,0 +1,276 @@
+"""VOC2012 average precision by object size (paper V-B): THE one AP implementation in rvd.
+
+Training evaluation (``rvd evaluate``) and label quality (``rvd label-quality``) both score
+with this module, so their numbers are comparable. The rules, exactly (issue 7):
+
+* IoU of continuous pixel boxes (``x1, y1, x2, y2``, no +1 convention), threshold 0.5.
+* Per class, detections are taken in descending score order (ties keep their input order).
+  Each is compared with the truth box of its image and class with which it has the highest
+  IoU (the first such box on ties). If that IoU >= 0.5: a truth box outside the size category
+  makes the detection *ignored* (neither TP nor FP); an unmatched truth box in the category
+  makes it a TP and marks the box matched; an already matched box makes it not a TP.
+  Every detection that is neither TP nor ignored is an FP when its own area is in the
+  category (for "all": always).
+* Truth outside the category is not counted as missed. AP is the area under the precision-
+  recall curve with precision at recall r set to the maximum precision at any recall >= r,
+  integrated over all recall points (VOC2012, not 11-point). No truth in the category: AP is
+  ``None`` (null in JSON).
+* Size categories by the box's own area as a fraction of its image's area (paper V-B):
+  small < 0.25 %, medium 0.25 % to < 2.5 %, large >= 2.5 %; no minimum size.
+
+Everything is vectorised numpy: the greedy matching of VOC reduces to "the first detection,
+in score order, whose best truth box is that box", because each detection only ever looks at
+its single best box.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+#: Size categories, in table order.
+SIZE_CATEGORIES: tuple[str, ...] = ("all", "small", "medium", "large")
+#: Upper bound (exclusive) of "small", as a fraction of the image area (paper V-B: 0.25 %).
+SMALL_MAX_FRACTION = 0.0025
+#: Upper bound (exclusive) of "medium" (paper V-B: 2.5 %).
+MEDIUM_MAX_FRACTION = 0.025
+#: IoU at which a detection counts as finding a truth box (paper V-B).
+IOU_THRESHOLD = 0.5
+
+
+@dataclass(frozen=True)
+class PRCurve:
+    """A precision-recall curve of one class and size category.
+
+    ``precision``, ``recall`` (K,) float64 and ``scores`` (K,) float64, one point per counted
+    detection (TP or FP) in descending score order; ``n_truth`` the truth boxes in the
+    category; ``ap`` the VOC2012 AP, or None when ``n_truth`` is 0.
+    """
+
+    precision: NDArray[np.float64]
+    recall: NDArray[np.float64]
+    scores: NDArray[np.float64]
+    n_truth: int
+    n_tp: int
+    n_fp: int
+    ap: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"ap": self.ap, "n_truth": self.n_truth, "n_tp": self.n_tp, "n_fp": self.n_fp,
+                "precision": self.precision.tolist(), "recall": self.recall.tolist(), "scores": self.scores.tolist()}
+
+    @staticmethod
+    def from_json(data: Mapping[str, Any]) -> PRCurve:
+        return PRCurve(np.asarray(data["precision"], float), np.asarray(data["recall"], float),
+                       np.asarray(data["scores"], float), int(data["n_truth"]), int(data["n_tp"]),
+                       int(data["n_fp"]), None if data["ap"] is None else float(data["ap"]))
+
+
+def size_category_masks(area_fraction: ArrayLike) -> dict[str, NDArray[np.bool_]]:
+    """For each of :data:`SIZE_CATEGORIES`, which boxes (by area / image area) belong to it."""
+    f = np.asarray(area_fraction, dtype=np.float64).reshape(-1)
+    return {
+        "all": np.ones(f.shape, dtype=bool),
+        "small": f < SMALL_MAX_FRACTION,
+        "medium": (f >= SMALL_MAX_FRACTION) & (f < MEDIUM_MAX_FRACTION),
+        "large": f >= MEDIUM_MAX_FRACTION,
+    }
+
+
+def voc2012_ap(recall: ArrayLike, precision: ArrayLike) -> float:
+    """VOC2012 all-point AP of a curve given in descending score order (recall non-decreasing)."""
+    r = np.concatenate([[0.0], np.asarray(recall, dtype=np.float64), [1.0]])
+    p = np.concatenate([[0.0], np.asarray(precision, dtype=np.float64), [0.0]])
+    # precision at r := max precision at any recall >= r
+    p = np.maximum.accumulate(p[::-1])[::-1]
+    i = np.flatnonzero(r[1:] != r[:-1])
+    return float(np.sum((r[i + 1] - r[i]) * p[i + 1]))
+
+
+def _areas(b: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+
+
+def best_truth(det_image: NDArray[np.int64], det_boxes: NDArray[np.float64], gt_image: NDArray[np.int64],
+               gt_boxes: NDArray[np.float64], n_images: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """For each detection the highest IoU with a truth box of its image, and that box's index.
+
+    Images are indices in ``[0, n_images)``. Returns (D,) IoU (0 where the image has no truth)
+    and (D,) truth index (-1 there); ties go to the lowest truth index. Works on the ragged
+    set of (detection, truth-of-same-image) pairs, so memory is sum_i D_i * T_i.
+    """
+    D = det_image.shape[0]
+    best_iou = np.zeros(D, dtype=np.float64)
+    best_idx = np.full(D, -1, dtype=np.int64)
+    if D == 0 or gt_image.shape[0] == 0:
+        return best_iou, best_idx
+    gt_order = np.argsort(gt_image, kind="stable")
+    counts = np.bincount(gt_image, minlength=n_images)
+    starts = np.cumsum(counts) - counts
+    n_pairs = counts[det_image]
+    total = int(n_pairs.sum())
+    if total == 0:
+        return best_iou, best_idx
+    det_of_pair = np.repeat(np.arange(D), n_pairs)
+    pair_start = np.cumsum(n_pairs) - n_pairs
+    within = np.arange(total) - np.repeat(pair_start, n_pairs)
+    gt_of_pair = gt_order[np.repeat(starts[det_image], n_pairs) + within]
+    a = det_boxes[det_of_pair]
+    b = gt_boxes[gt_of_pair]
+    iw = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
+    ih = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
+    inter = iw * ih
+    union = _areas(a) + _areas(b) - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iou = np.where(union > 0, inter / union, 0.0)
+    has = n_pairs > 0
+    seg = pair_start[has]
+    seg_max = np.maximum.reduceat(iou, seg)
+    # first pair of each detection reaching its maximum; pairs are grouped by detection and,
+    # within a detection, in ascending truth index (stable sort), so "first" is the lowest index
+    is_max = iou == np.repeat(seg_max, n_pairs[has])
+    pos = np.flatnonzero(is_max)
+    d = det_of_pair[pos]
+    first = np.concatenate([[True], d[1:] != d[:-1]])
+    best_iou[has] = seg_max
+    best_idx[d[first]] = gt_of_pair[pos[first]]
+    return best_iou, best_idx
+
+
+def evaluate_class(det_image: ArrayLike, det_boxes_xyxy_px: ArrayLike, det_scores: ArrayLike,
+                   det_area_fraction: ArrayLike, gt_image: ArrayLike, gt_boxes_xyxy_px: ArrayLike,
+                   gt_area_fraction: ArrayLike, *, n_images: int | None = None,
+                   iou_threshold: float = IOU_THRESHOLD) -> dict[str, PRCurve]:
+    """Precision-recall curves and AP of one class, for every size category.
+
+    ``det_image`` (D,) int image index per detection, ``det_boxes_xyxy_px`` (D, 4) pixels,
+    ``det_scores`` (D,), ``det_area_fraction`` (D,) box area / its image's area; the same for
+    the truth (T,) without scores. Image indices must be in ``[0, n_images)``.
+    """
+    di = np.asarray(det_image, dtype=np.int64).reshape(-1)
+    db = np.asarray(det_boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
+    ds = np.asarray(det_scores, dtype=np.float64).reshape(-1)
+    dfrac = np.asarray(det_area_fraction, dtype=np.float64).reshape(-1)
+    gi = np.asarray(gt_image, dtype=np.int64).reshape(-1)
+    gb = np.asarray(gt_boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
+    gfrac = np.asarray(gt_area_fraction, dtype=np.float64).reshape(-1)
+    if not (di.shape[0] == db.shape[0] == ds.shape[0] == dfrac.shape[0]):
+        raise ValueError("detections: image, boxes, scores and area fractions differ in length")
+    if not (gi.shape[0] == gb.shape[0] == gfrac.shape[0]):
+        raise ValueError("truth: image, boxes and area fractions differ in length")
+    if n_images is None:
+        n_images = int(max(di.max(initial=-1), gi.max(initial=-1)) + 1)
+    order = np.argsort(-ds, kind="stable")
+    di, db, ds, dfrac = di[order], db[order], ds[order], dfrac[order]
+    iou, idx = best_truth(di, db, gi, gb, n_images)
+    hit = (idx >= 0) & (iou >= iou_threshold)
+    # the first detection (in score order) whose best box is a given box is the one that matches it
+    first = np.zeros(hit.shape, dtype=bool)
+    hit_pos = np.flatnonzero(hit)
+    if hit_pos.size:
+        _, first_of_box = np.unique(idx[hit_pos], return_index=True)
+        first[hit_pos[first_of_box]] = True
+    safe_idx = np.where(idx >= 0, idx, 0)
+    gt_masks = size_category_masks(gfrac)
+    det_masks = size_category_masks(dfrac)
+    curves: dict[str, PRCurve] = {}
+    for cat in SIZE_CATEGORIES:
+        gt_in = gt_masks[cat]
+        truth_in = hit & gt_in[safe_idx] if gi.size else np.zeros_like(hit)
+        ignored = hit & ~truth_in
+        tp = truth_in & first
+        fp = ~tp & ~ignored & det_masks[cat]
+        counted = tp | fp
+        tp_c = np.cumsum(tp[counted], dtype=np.float64)
+        fp_c = np.cumsum(fp[counted], dtype=np.float64)
+        n_truth = int(gt_in.sum())
+        precision = tp_c / np.maximum(tp_c + fp_c, 1.0)
+        recall = tp_c / n_truth if n_truth else np.zeros_like(tp_c)
+        ap = voc2012_ap(recall, precision) if n_truth else None
+        curves[cat] = PRCurve(precision, recall, ds[counted], n_truth, int(tp.sum()), int(fp.sum()), ap)
+    return curves
+
+
+def evaluate_arrays(truth: Any, detections: Any, *, category_ids: Iterable[int] | None = None,
+                    iou_threshold: float = IOU_THRESHOLD) -> dict[int, dict[str, PRCurve]]:
+    """Curves per category id and size category for parsed COCO truth and detections.
+
+    ``truth`` a :class:`rvd.evaluation.coco.CocoTruth`, ``detections`` a
+    :class:`rvd.evaluation.coco.CocoDetections`. Detections of images not in the truth are an
+    error (ValueError naming the first such image id).
+    """
+    img_index = {int(i): k for k, i in enumerate(truth.image_ids.tolist())}
+    image_area = truth.widths_px * truth.heights_px
+    gt_img = np.array([img_index[i] for i in truth.ann_image_ids.tolist()], dtype=np.int64)
+    det_img = _index_of(truth.image_ids, detections.image_ids)
+    cats = sorted(truth.categories) if category_ids is None else [int(c) for c in category_ids]
+    det_frac = _areas(detections.boxes_xyxy_px) / image_area[det_img] if det_img.size else np.zeros(0)
+    gt_frac = _areas(truth.ann_boxes_xyxy_px) / image_area[gt_img] if gt_img.size else np.zeros(0)
+    out: dict[int, dict[str, PRCurve]] = {}
+    for c in cats:
+        dm = detections.category_ids == c
+        gm = truth.ann_category_ids == c
+        out[c] = evaluate_class(det_img[dm], detections.boxes_xyxy_px[dm], detections.scores[dm], det_frac[dm],
+                                gt_img[gm], truth.ann_boxes_xyxy_px[gm], gt_frac[gm],
+                                n_images=len(img_index), iou_threshold=iou_threshold)
+    return out
+
+
+def _index_of(image_ids: NDArray[np.int64], query: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Positions of ``query`` ids in ``image_ids``; ValueError for an id that is not there."""
+    if query.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(image_ids, kind="stable")
+    sorted_ids = image_ids[order]
+    pos = np.clip(np.searchsorted(sorted_ids, query), 0, max(len(sorted_ids) - 1, 0))
+    ok = sorted_ids[pos] == query if len(sorted_ids) else np.zeros(query.shape, bool)
+    if not ok.all():
+        bad = int(query[np.flatnonzero(~ok)[0]])
+        raise ValueError(f"image_id: detection of image {bad}, which is not among the truth's images")
+    return order[pos]
+
+
+def pr_curves_coco(truth: Mapping[str, Any], results: list[Mapping[str, Any]], *,
+                   category_ids: Iterable[int] | None = None,
+                   iou_threshold: float = IOU_THRESHOLD) -> dict[str, dict[str, PRCurve]]:
+    """PR curves {category name: {size category: PRCurve}} for COCO truth (dict) and results (list).
+
+    Raises :class:`rvd.errors.DataError` for malformed input (see :mod:`rvd.evaluation.coco`).
+    """
+    from rvd.errors import DataError
+    from rvd.evaluation.coco import parse_results, parse_truth
+
+    t = parse_truth(truth)
+    d = parse_results(results)
+    try:
+        curves = evaluate_arrays(t, d, category_ids=category_ids, iou_threshold=iou_threshold)
+    except ValueError as exc:
+        raise DataError(f"<results>: {exc}") from None
+    return {t.categories.get(c, str(c)): v for c, v in curves.items()}
+
+
+def evaluate_coco(truth: Mapping[str, Any], results: list[Mapping[str, Any]], *,
+                  category_ids: Iterable[int] | None = None,
+                  iou_threshold: float = IOU_THRESHOLD) -> dict[str, dict[str, float | None]]:
+    """AP {category name: {"all", "small", "medium", "large": AP or None}} (see module docstring)."""
+    curves = pr_curves_coco(truth, results, category_ids=category_ids, iou_threshold=iou_threshold)
+    return ap_table(curves)
+
+
+def ap_table(curves: Mapping[str, Mapping[str, PRCurve]]) -> dict[str, dict[str, float | None]]:
+    """The AP values of a curve set, as written by ``rvd evaluate --json``."""
+    return {name: {cat: c[cat].ap for cat in SIZE_CATEGORIES} for name, c in curves.items()}
+
+
+def format_table(table: Mapping[str, Mapping[str, float | None]]) -> str:
+    """The AP table as text, one row per category (``-`` for null), as in the paper's Tables II-III."""
+    width = max([len("category"), *(len(n) for n in table)])
+    lines = [f"{'category':<{width}}  " + "  ".join(f"{c:>7}" for c in SIZE_CATEGORIES)]
+    for name, row in table.items():
+        cells = ["      -" if row[c] is None else f"{row[c]:7.3f}" for c in SIZE_CATEGORIES]
+        lines.append(f"{name:<{width}}  " + "  ".join(cells))
+    return "\n".join(lines)

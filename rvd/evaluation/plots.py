@@ -1,0 +1,82 @@
+"""Precision-recall plots as PNG (paper Figs. 6-8): one curve per size category, and runs compared."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+from rvd.evaluation.ap import SIZE_CATEGORIES, PRCurve
+
+_COLOURS = {"all": "black", "small": "tab:red", "medium": "tab:orange", "large": "tab:blue"}
+_STYLES = ("-", "--", ":", "-.")
+
+
+def _figure():
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless: never needs a display
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str | Path) -> Path:
+    p = Path(path)
+    tmp = p.with_name(p.stem + ".tmp" + p.suffix)
+    fig.savefig(tmp, dpi=120, format="png")
+    os.replace(tmp, p)
+    return p
+
+
+def _label(name: str, curve: PRCurve) -> str:
+    ap = "n/a" if curve.ap is None else f"{curve.ap:.3f}"
+    return f"{name} (AP {ap}, {curve.n_truth} truth)"
+
+
+def plot_pr_curves(curves: Mapping[str, PRCurve], path: str | Path, *, title: str = "") -> Path:
+    """One PNG with a precision-recall curve per size category (``curves``: size -> PRCurve)."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    for cat in SIZE_CATEGORIES:
+        c = curves.get(cat)
+        if c is None or c.ap is None:
+            continue
+        ax.plot(c.recall, c.precision, color=_COLOURS[cat], label=_label(cat, c))
+    _axes(ax, title)
+    p = _save(fig, path)
+    plt.close(fig)
+    return p
+
+
+def plot_compare_runs(runs: Mapping[str, Mapping[str, PRCurve]], path: str | Path, *, title: str = "") -> Path:
+    """Runs compared (paper Figs. 7-8): colour = size category, line style = run.
+
+    ``runs`` maps a run's label (e.g. "RGB", "RGB + radar (concat)") to its size -> PRCurve.
+    """
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for k, (run, curves) in enumerate(runs.items()):
+        for cat in SIZE_CATEGORIES:
+            c = curves.get(cat)
+            if c is None or c.ap is None:
+                continue
+            ax.plot(c.recall, c.precision, color=_COLOURS[cat], linestyle=_STYLES[k % len(_STYLES)],
+                    label=_label(f"{run}: {cat}", c))
+    _axes(ax, title)
+    p = _save(fig, path)
+    plt.close(fig)
+    return p
+
+
+def _axes(ax, title: str) -> None:
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="lower left", fontsize=7)
+    ax.figure.tight_layout()

@@ -1,0 +1,292 @@
+"""Labelling drives into a dataset (paper section III): ``label_drives(drive_paths, out, settings)``.
+
+Per drive (read only through :func:`rvd.drive.open_drive`):
+
+1. Frame selection (III-D): camera A's frames whose nearest radar scan is within
+   ``max_offset_ns`` (10 ms), then every ``every``-th (5) of those
+   (:func:`rvd.frame_selection.select_frames`). Of those, the frames A has an image and
+   detections for are used (a drive rendered only at the selected frames has exactly these).
+2. Split (III-E): the drive's frames in time order, 70 / 10 / 20 % to train / val / test
+   (:mod:`rvd.labelling.splits`).
+3. Per frame: A's and B's detections combined into labels (:mod:`rvd.labelling.combine`;
+   B's frame is the one nearest in time, within ``max_ab_offset_ns``: the paper's cameras are
+   synchronised); the nearest radar scan drawn as range and range-rate channels
+   (:mod:`rvd.labelling.radar_channels`, with the ego-motion estimate nearest each scan); the
+   image cropped and downscaled, boxes with it (:mod:`rvd.labelling.crop`).
+4. The truth of A's frame (truth/, when the drive has it), cropped and scaled the same way, is
+   written as COCO beside the dataset (``truth/{split}.json``) for evaluation only; actors whose
+   visibility is below ``truth_min_visibility`` are left out.
+
+For label quality (paper Table I) the wide camera's detections alone and the combined
+detections before the score threshold are written as COCO results (``detections/``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rvd import boxes as bx
+from rvd.calibration import Rig
+from rvd.dataset import SPLITS, DatasetWriter, FrameBoxes
+from rvd.drive import Drive, open_drive
+from rvd.errors import DataError, UserError
+from rvd.frame_selection import DEFAULT_EVERY, DEFAULT_MAX_OFFSET_NS, nearest_index, select_frames
+from rvd.labelling.combine import (
+    CameraDetections,
+    CombinedLabels,
+    CombineSettings,
+    combine_detections,
+    wide_only,
+)
+from rvd.labelling.crop import Crop, CropSettings, crop_image, transform_boxes
+from rvd.labelling.radar_channels import RadarChannelSettings, compensate_range_rate, radar_channels
+from rvd.labelling.splits import PAPER_FRACTIONS, check_fractions, split_indices
+from rvd.labelling.stats import LabelCounter, format_statistics, merge
+from rvd.typed_config import to_dict
+
+
+@dataclass(frozen=True)
+class LabelSettings:
+    """Everything ``rvd label`` can be told (defaults: the paper's where it gives one)."""
+
+    combine: CombineSettings = field(default_factory=CombineSettings)
+    radar: RadarChannelSettings = field(default_factory=RadarChannelSettings)
+    crop: CropSettings = field(default_factory=CropSettings)
+    max_offset_ns: int = DEFAULT_MAX_OFFSET_NS
+    every: int = DEFAULT_EVERY
+    max_ab_offset_ns: int = 1_000_000
+    split_fractions: tuple[float, float, float] = PAPER_FRACTIONS
+    truth_min_visibility: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.max_offset_ns < 0:
+            raise ValueError(f"max_offset_ns: must be >= 0, got {self.max_offset_ns}")
+        if self.every < 1:
+            raise ValueError(f"every: must be >= 1, got {self.every}")
+        if self.max_ab_offset_ns < 0:
+            raise ValueError(f"max_ab_offset_ns: must be >= 0, got {self.max_ab_offset_ns}")
+        check_fractions(self.split_fractions)
+        if not 0.0 <= self.truth_min_visibility <= 1.0:
+            raise ValueError(f"truth_min_visibility: must be in [0, 1], got {self.truth_min_visibility}")
+
+
+class Timings:
+    """Seconds spent per stage (for the benchmark): ``with timings("radar"): ...``."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, stage: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
+
+
+@dataclass
+class _DrivePlan:
+    """One drive, opened, with its frames chosen and split."""
+
+    drive: Drive
+    name: str
+    frames: np.ndarray  # A's frame indices used, in time order
+    splits: dict[str, np.ndarray]  # split -> positions into frames
+    info: dict[str, Any]
+    b_frames: np.ndarray  # per used frame, B's frame index, -1 when none within max_ab_offset_ns
+    scan_of_frame: np.ndarray  # per used frame, the nearest radar scan
+    rr_compensated: np.ndarray  # per radar target, ego-motion compensated range rate
+
+
+def _require_detections(drive: Drive, camera: str) -> None:
+    if not drive.has_detections(camera):
+        raise DataError(f"{drive.path / 'detections' / (camera + '.npz')}: missing: labelling needs the "
+                        f"detections of camera {camera} (run a detector over the drive first)")
+
+
+def _detections(det: Any, i: int) -> CameraDetections:
+    f = det.for_frame(int(i))
+    return CameraDetections.from_arrays(f.boxes_xyxy_px, f.class_id, f.p_object, f.p_class_given_object)
+
+
+def plan_drive(path: str | Path, settings: LabelSettings) -> _DrivePlan:
+    """Open a drive and decide which of its frames go to which split (nothing is read yet)."""
+    drive = open_drive(path)
+    rig = drive.rig
+    a, b = rig.camera_a.name, rig.camera_b.name
+    _require_detections(drive, a)
+    _require_detections(drive, b)
+    if not drive.has("radar/scans.npz"):
+        raise DataError(f"{drive.path / 'radar' / 'scans.npz'}: missing: labelling needs the radar scans")
+    if not drive.has("egomotion.npz"):
+        raise DataError(f"{drive.path / 'egomotion.npz'}: missing: labelling needs the ego-motion estimates")
+    t_a = drive.camera_timestamps_ns(a)
+    scans = drive.radar_scans()
+    selected = select_frames(t_a, scans.t_ns, max_offset_ns=settings.max_offset_ns, every=settings.every)
+    det_a, det_b = drive.detections(a), drive.detections(b)
+    usable = np.intersect1d(drive.rendered_frames(a), det_a.frames)
+    frames = selected[np.isin(selected, usable)]
+    # B's frame nearest in time to each of A's frames, among those B's detector looked at.
+    t_b = drive.camera_timestamps_ns(b)
+    if det_b.frames.size:
+        k = nearest_index(t_b[det_b.frames], t_a[frames])
+        b_frames = det_b.frames[k]
+        b_frames = np.where(np.abs(t_b[b_frames] - t_a[frames]) <= settings.max_ab_offset_ns, b_frames, -1)
+    else:
+        b_frames = np.full(frames.shape, -1, dtype=np.int64)
+    scan_of_frame = nearest_index(scans.t_ns, t_a[frames]) if scans.n_scans else np.zeros(0, np.int64)
+    ego = drive.egomotion()
+    if ego.t_ns.size == 0 and scans.n_targets:
+        raise DataError(f"{drive.path / 'egomotion.npz'}: no ego-motion estimates; cannot compensate range rates")
+    rr = compensate_range_rate(rig, scans.azimuth_rad, scans.range_rate_mps, scans.t_ns[scans.scan_index],
+                               ego.t_ns, ego.velocity_mps, ego.yaw_rate_rad_s) if scans.n_targets else np.zeros(0)
+    splits = split_indices(frames.size, settings.split_fractions)
+    scenario = drive.meta.get("scenario")
+    info = {
+        "path": str(drive.path), "name": drive.path.name, "seed": drive.meta.get("seed"),
+        "scenario": scenario.get("name") if isinstance(scenario, dict) else scenario,
+        "camera_frames": int(t_a.size), "selected_frames": int(selected.size), "used_frames": int(frames.size),
+        "frames_without_camera_b": int((b_frames < 0).sum()),
+        "splits": {name: int(idx.size) for name, idx in splits.items()},
+        "has_truth": drive.has(f"truth/cameras/{a}.npz"),
+    }
+    return _DrivePlan(drive, drive.path.name, frames, splits, info, b_frames, scan_of_frame, rr)
+
+
+def _check_rigs(plans: Sequence[_DrivePlan]) -> tuple[Rig, Crop]:
+    rig = plans[0].drive.rig
+    for p in plans[1:]:
+        r = p.drive.rig
+        if (r.camera_a.image_size != rig.camera_a.image_size or r.crop_top_px != rig.crop_top_px
+                or r.bonnet_rows_px != rig.bonnet_rows_px):
+            raise UserError(f"{p.drive.path / 'calibration.json'}: camera_a: image size or crop rows differ from "
+                            f"{plans[0].drive.path}; one dataset needs one image size")
+    return rig, Crop.for_rig(rig)
+
+
+def _to_frame_boxes(labels: CombinedLabels, crop: Crop, settings: LabelSettings, reason: str,
+                    dropped: dict[str, int]) -> FrameBoxes:
+    boxes, keep = transform_boxes(labels.boxes_xyxy_px, crop, settings.crop)
+    dropped[reason] = dropped.get(reason, 0) + int((~keep).sum())
+    return FrameBoxes(boxes, labels.class_id[keep], labels.scores[keep],
+                      {"source": labels.sources[keep].tolist()})
+
+
+def _truth_boxes(drive: Drive, camera: str, i: int, crop: Crop, settings: LabelSettings) -> FrameBoxes:
+    t = drive.truth_camera(camera).for_frame(int(i))
+    vis = t["visibility"] >= settings.truth_min_visibility
+    boxes, keep = transform_boxes(t["boxes_xyxy_px"][vis], crop, settings.crop)
+    sel = np.flatnonzero(vis)[keep]
+    classes = drive.actor_classes
+    return FrameBoxes(boxes, t["class_id"][sel], None, {
+        "actor_id": t["actor_id"][sel].tolist(),
+        "actor_class": [classes[c] if 0 <= c < len(classes) else int(c) for c in t["actor_class"][sel].tolist()],
+        "visibility": [round(float(v), 4) for v in t["visibility"][sel]],
+        "truncation": [round(float(v), 4) for v in t["truncation"][sel]],
+        "depth_m": [round(float(v), 3) for v in t["center_cam_m"][sel, 2]],
+    })
+
+
+def _label_frame(plan: _DrivePlan, pos: int, rig: Rig, crop: Crop, settings: LabelSettings,
+                 timings: Timings, counter: LabelCounter, split_writer: Any) -> None:
+    drive = plan.drive
+    a, b = rig.camera_a.name, rig.camera_b.name
+    i = int(plan.frames[pos])
+    with timings("read"):
+        rgb_full = drive.frame(a, i)
+        det_a = _detections(drive.detections(a), i)
+        jb = int(plan.b_frames[pos])
+        det_b = _detections(drive.detections(b), jb) if jb >= 0 else None
+    with timings("combine"):
+        labels = combine_detections(rig, det_a, det_b, settings.combine)
+        unthresholded = combine_detections(rig, det_a, det_b,
+                                           dataclasses.replace(settings.combine, score_threshold=0.0))
+        wide = wide_only(rig, det_a)
+    with timings("radar"):
+        scans = drive.radar_scans()
+        if scans.n_scans:
+            s = int(plan.scan_of_frame[pos])
+            rows = scans.rows_of_scan(s)
+            radar = radar_channels(rig, scans.range_m[rows], scans.azimuth_rad[rows], plan.rr_compensated[rows],
+                                   crop.transform, settings.radar)
+        else:
+            radar = radar_channels(rig, [], [], [], crop.transform, settings.radar)
+    with timings("crop"):
+        rgb = crop_image(rgb_full, crop)
+        dropped: dict[str, int] = {}
+        label_boxes = _to_frame_boxes(labels, crop, settings, "labels_outside_crop", dropped)
+        detections = {"wide": _to_frame_boxes(wide, crop, settings, "_wide", {}),
+                      "combined": _to_frame_boxes(unthresholded, crop, settings, "_combined", {})}
+        truth = _truth_boxes(drive, a, i, crop, settings) if plan.info["has_truth"] else None
+    with timings("write"):
+        split_writer.add(rgb, radar, drive=plan.name, frame_index=i,
+                         t_ns=int(drive.camera_timestamps_ns(a)[i]), labels=label_boxes, truth=truth,
+                         detections=detections)
+    counter.add(bx.area(label_boxes.boxes_xyxy_px), label_boxes.category_ids, label_boxes.attributes["source"],
+                has_b=det_b is not None, dropped=dropped)
+
+
+def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: LabelSettings | None = None, *,
+                 force: bool = False, timings: Timings | None = None,
+                 progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
+    """Label the drives into a dataset at ``out`` (module docstring); returns the manifest.
+
+    ``force`` replaces an existing dataset at ``out``; ``timings`` collects seconds per stage
+    (read, combine, radar, crop, write); ``progress(split, done, total)`` is called per frame.
+    """
+    settings = settings or LabelSettings()
+    timings = timings or Timings()
+    paths = [Path(p) for p in drive_paths]
+    if not paths:
+        raise UserError("label: no drives given")
+    plans = [plan_drive(p, settings) for p in paths]
+    total = sum(int(p.frames.size) for p in plans)
+    if total == 0:
+        raise UserError(f"{paths[0]}: no frames to label: no camera A frame with an image and detections is within "
+                        f"{settings.max_offset_ns / 1e6:g} ms of a radar scan")
+    rig, crop = _check_rigs(plans)
+    writer = DatasetWriter(out, width_px=crop.out_width_px, height_px=crop.out_height_px, force=force)
+    image_area = crop.out_width_px * crop.out_height_px
+    split_stats: dict[str, dict[str, Any]] = {}
+    for split in SPLITS:
+        n = sum(int(p.splits[split].size) for p in plans)
+        counter = LabelCounter(image_area)
+        with writer.split(split, n) as sw:
+            done = 0
+            for plan in plans:
+                for pos in plan.splits[split]:
+                    _label_frame(plan, int(pos), rig, crop, settings, timings, counter, sw)
+                    done += 1
+                    if progress is not None:
+                        progress(split, done, n)
+        split_stats[split] = counter.as_dict()
+    statistics = {"all": merge(split_stats.values()), **split_stats}
+    settings_out = {
+        **to_dict(settings),
+        "range_rate_zero_value": 127,
+        "range_rate_scale_per_mps": settings.radar.range_rate_scale,
+        "crop_rows_px": [crop.top_px, crop.bottom_px], "downscale_factor": crop.factor,
+        "camera_a_size_px": [rig.camera_a.image_size.width_px, rig.camera_a.image_size.height_px],
+        "joint_region_box_px": [float(v) for v in rig.joint_region_box()],
+    }
+    seeds = [p.info["seed"] for p in plans]
+    return writer.finish(statistics=statistics, settings=settings_out, drives=[p.info for p in plans],
+                         seed=seeds[0] if len(seeds) == 1 else None, extra={"drive_seeds": seeds})
+
+
+def format_manifest_statistics(manifest: Mapping[str, Any]) -> str:
+    """The manifest's label statistics as text (what ``rvd label`` prints)."""
+    stats = manifest["statistics"]
+    parts = [format_statistics(stats["all"], "labels (all splits)")]
+    parts.append("splits: " + ", ".join(f"{s} {manifest['splits'][s]} frames / {stats[s]['labels']} labels"
+                                        for s in SPLITS))
+    return "\n".join(parts)

@@ -1,0 +1,200 @@
+"""The study's report: the paper's tables and figures, reproduced on a run's own numbers.
+
+:func:`write_report` writes one Markdown file with
+
+* Table I, label quality (paper VI-A): AP of the wide-only detections and of the combined
+  labels against the truth, and of the wide-only detections against the combined labels;
+* Table II, each trained variant against the automatic test labels, AP by size (paper VI-B);
+* Table III, each variant against the truth, the simulation's counterpart of the paper's
+  hand-labelled set (paper VI-C);
+* the precision-recall figures, example frames like the paper's Fig. 4 (image with boxes,
+  then the range and range-rate channels coloured for viewing) and the histogram of label
+  sizes, automatic against true (the paper's Fig. 9);
+* the settings and seeds the run used.
+
+Every number comes from the arguments: nothing here is computed from constants.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rvd.dataset import RANGE_RATE_ZERO_VALUE, Dataset
+
+APTable = Mapping[str, Mapping[str, float | None]]
+SIZES: tuple[str, ...] = ("all", "small", "medium", "large")
+
+#: The paper's own figures, printed beside ours for orientation (Tables I-III).
+PAPER_TABLE_I = {"wide vs truth": 0.118, "combined vs truth": 0.360, "wide vs combined": 0.308}
+PAPER_TABLE_II = {"none": {"all": 0.460, "small": 0.287, "medium": 0.588, "large": 0.816},
+                  "concat": {"all": 0.506, "small": 0.346, "medium": 0.644, "large": 0.833},
+                  "add": {"all": 0.461, "small": 0.327, "medium": 0.599, "large": 0.723}}
+PAPER_TABLE_III = {"none": {"all": 0.263, "small": 0.178, "medium": 0.541, "large": 0.526},
+                   "concat": {"all": 0.265, "small": 0.170, "medium": 0.558, "large": 0.542},
+                   "add": {"all": 0.279, "small": 0.188, "medium": 0.577, "large": 0.544}}
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+def ap_markdown_table(rows: APTable, *, first_column: str = "") -> str:
+    """A Markdown table: one row per entry of ``rows``, columns all/small/medium/large."""
+    lines = [f"| {first_column} | " + " | ".join(SIZES) + " |", "|---|" + "---:|" * len(SIZES)]
+    for name, aps in rows.items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(aps.get(s)) for s in SIZES) + " |")
+    return "\n".join(lines)
+
+
+def colour_radar_channels(radar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Range and range-rate channels (H, W, 2) uint8 as RGB images for viewing.
+
+    Range: a colour map over the pixels that hold a target, black elsewhere. Range rate:
+    grey at 127 (0 m/s after ego-motion), red for receding, blue for approaching targets.
+    """
+    import cv2
+
+    rng, rate = radar[..., 0], radar[..., 1].astype(np.int16)
+    has_target = rng > 0
+    range_rgb = cv2.applyColorMap(rng, cv2.COLORMAP_TURBO)[..., ::-1].copy()
+    range_rgb[~has_target] = 0
+    dev = np.clip((rate - RANGE_RATE_ZERO_VALUE) * 4, -127, 127)
+    rate_rgb = np.zeros((*rate.shape, 3), np.uint8)
+    rate_rgb[..., 0] = np.clip(128 + dev, 0, 255)
+    rate_rgb[..., 1] = 128 - np.abs(dev)
+    rate_rgb[..., 2] = np.clip(128 - dev, 0, 255)
+    rate_rgb[~has_target] = 0
+    return range_rgb, rate_rgb
+
+
+def _draw_boxes(image: np.ndarray, boxes_xyxy: np.ndarray, colour: tuple[int, int, int]) -> np.ndarray:
+    import cv2
+
+    out = image.copy()
+    for x1, y1, x2, y2 in np.asarray(boxes_xyxy).reshape(-1, 4):
+        cv2.rectangle(out, (int(np.floor(x1)), int(np.floor(y1))), (int(np.ceil(x2)) - 1, int(np.ceil(y2)) - 1),
+                      colour, 1)
+    return out
+
+
+def _truth_boxes_by_image(truth: Mapping[str, Any], category_id: int) -> dict[int, np.ndarray]:
+    out: dict[int, list[list[float]]] = {}
+    for a in truth.get("annotations", []):
+        if a["category_id"] == category_id:
+            x, y, w, h = a["bbox"]
+            out.setdefault(int(a["image_id"]), []).append([x, y, x + w, y + h])
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def example_frames(dataset: Dataset, split: str, path: Path, *, n: int = 3, category_id: int = 1,
+                   detections: Sequence[Mapping[str, Any]] | None = None) -> Path:
+    """The paper's Fig. 4: per example, the image with boxes, then range and range rate.
+
+    Automatic labels are drawn in red, truth in blue, a model's detections (score >= 0.5)
+    in yellow. The examples are the ``n`` frames of ``split`` with the most truth boxes.
+    """
+    import cv2
+
+    s = dataset.split(split)
+    truth = json.loads(dataset.truth_path(split).read_text())
+    truth_by_image = _truth_boxes_by_image(truth, category_id)
+    det_by_image: dict[int, list[list[float]]] = {}
+    for d in detections or []:
+        if d["category_id"] == category_id and d["score"] >= 0.5:
+            x, y, w, h = d["bbox"]
+            det_by_image.setdefault(int(d["image_id"]), []).append([x, y, x + w, y + h])
+    counts = np.array([len(truth_by_image.get(int(i), ())) for i in s.image_ids])
+    order = np.argsort(-counts, kind="stable")[:n]
+    tiles = []
+    for i in sorted(int(k) for k in order):
+        image_id = int(s.image_ids[i])
+        img = np.ascontiguousarray(s.rgb[i])
+        img = _draw_boxes(img, truth_by_image.get(image_id, np.zeros((0, 4))), (60, 120, 255))
+        img = _draw_boxes(img, s.boxes_xyxy_px(i)[s.category_ids(i) == category_id], (255, 40, 40))
+        img = _draw_boxes(img, np.array(det_by_image.get(image_id, np.zeros((0, 4)))), (255, 230, 0))
+        rng, rate = colour_radar_channels(np.asarray(s.radar[i]))
+        tiles.append(np.concatenate([img, rng, rate], axis=0))
+    sheet = np.concatenate([np.pad(t, ((0, 0), (2, 2), (0, 0)), constant_values=255) for t in tiles], axis=1)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.png")
+    cv2.imwrite(str(tmp), sheet[..., ::-1])
+    os.replace(tmp, path)
+    return path
+
+
+def label_size_histogram(dataset: Dataset, splits: Sequence[str], path: Path, *, category_id: int = 1) -> Path:
+    """The paper's Fig. 9: how many labels of each height (px), automatic against true."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def heights(coco: Mapping[str, Any]) -> np.ndarray:
+        return np.array([a["bbox"][3] for a in coco.get("annotations", []) if a["category_id"] == category_id])
+
+    auto = np.concatenate([heights(json.loads(dataset.split(s).labels_path.read_text())) for s in splits])
+    true = np.concatenate([heights(json.loads(dataset.truth_path(s).read_text())) for s in splits])
+    top = max(float(np.max(auto, initial=1.0)), float(np.max(true, initial=1.0)))
+    bins = np.geomspace(1.0, max(top, 2.0) * 1.01, 25)
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=120)
+    ax.hist(true, bins=bins, alpha=0.6, label=f"truth ({true.size})", color="tab:blue")
+    ax.hist(auto, bins=bins, alpha=0.6, label=f"automatic labels ({auto.size})", color="tab:red")
+    ax.set_xscale("log")
+    ax.set_xlabel("box height in the dataset image (px)")
+    ax.set_ylabel("labels")
+    ax.set_title("Label sizes, automatic against true (cf. paper Fig. 9)")
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def write_report(path: Path, *, title: str, settings: Mapping[str, Any], table_i: APTable,
+                 table_ii: Mapping[str, APTable], table_iii: Mapping[str, APTable],
+                 figures: Mapping[str, Path], notes: Sequence[str] = ()) -> Path:
+    """Write the Markdown report to ``path`` (atomically); figures are linked relative to it.
+
+    ``table_i`` maps a comparison ("wide vs truth", ...) to AP by size; ``table_ii`` and
+    ``table_iii`` map a fusion variant to {class name: AP by size}; ``figures`` maps a caption
+    to a PNG path.
+    """
+    def rel(p: Path) -> str:
+        return os.path.relpath(p, path.parent)
+
+    def variant_rows(table: Mapping[str, APTable]) -> dict[str, Mapping[str, float | None]]:
+        return {f"{variant} ({cls})": aps for variant, per_class in table.items() for cls, aps in per_class.items()}
+
+    parts = [f"# {title}", ""]
+    parts += ["Every number below was computed by this run; the paper's figures are given for orientation only.", ""]
+    parts += ["## Table I: label quality (AP at IoU 0.5)", "", ap_markdown_table(table_i, first_column="comparison"),
+              "", "Paper (overall AP): " + ", ".join(f"{k} {v:.3f}" for k, v in PAPER_TABLE_I.items()), ""]
+    parts += ["## Table II: trained variants against the automatic test labels", "",
+              ap_markdown_table(variant_rows(table_ii), first_column="fusion (class)"), "",
+              "Paper: " + "; ".join(f"{k}: " + ", ".join(f"{s} {v:.3f}" for s, v in aps.items())
+                                    for k, aps in PAPER_TABLE_II.items()), ""]
+    parts += ["## Table III: trained variants against the truth", "",
+              ap_markdown_table(variant_rows(table_iii), first_column="fusion (class)"), "",
+              "Paper (hand-labelled subset): " + "; ".join(f"{k}: " + ", ".join(f"{s} {v:.3f}" for s, v in aps.items())
+                                                           for k, aps in PAPER_TABLE_III.items()), ""]
+    if notes:
+        parts += ["## Notes", "", *[f"- {n}" for n in notes], ""]
+    parts += ["## Figures", ""]
+    for caption, fig in figures.items():
+        parts += [f"### {caption}", "", f"![{caption}]({rel(Path(fig))})", ""]
+    parts += ["## Settings and seeds", "", "```json", json.dumps(settings, indent=2, sort_keys=True, default=str),
+              "```", ""]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("\n".join(parts))
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,258 @@
+"""The training loop (paper V-A) and the run folder it writes.
+
+A run folder::
+
+    RUN/
+      run.json             format "rvd-run", the config as trained, dataset, classes and their
+                           dataset category ids, normalisation statistics, software version
+      checkpoints/last.pt  model, optimiser, RNG states, iteration (every checkpoint_every and at the end)
+      model.pt             final weights (state_dict), written when training completes
+      log.jsonl            iteration, loss, cls, box, positives, images/s
+
+Running ``train`` on a folder that has run.json resumes from its last checkpoint; the
+config must match (iterations may grow). Because batches are keyed by (seed, iteration,
+slot) (:mod:`rvd.training.data`) and the checkpoint holds the optimiser and RNG states, a
+run killed and resumed reaches the same weights as one never interrupted (on the CPU,
+bit for bit; CUDA kernels are not all deterministic).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from rvd import __version__
+from rvd.errors import DataError, UserError
+from rvd.model import build_loss, build_model
+from rvd.model.ssd import SSD
+from rvd.training.checkpoint import load_checkpoint, save_checkpoint
+from rvd.training.config import TrainConfig
+from rvd.training.data import (
+    FrameSource,
+    IterationBatches,
+    Normalisation,
+    TrainSamples,
+    compute_normalisation,
+    make_loader,
+)
+from rvd.typed_config import from_dict, to_dict
+
+RUN_FORMAT = "rvd-run"
+RUN_VERSION = 1
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What run.json holds, parsed."""
+
+    path: Path
+    config: TrainConfig
+    normalisation: Normalisation
+    category_ids: tuple[int, ...]
+    dataset: dict[str, Any]
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise UserError("device: cuda asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    from rvd.evaluation.coco import write_json_atomic
+
+    write_json_atomic(path, obj, indent=2)
+
+
+def read_run(run_dir: str | Path) -> RunInfo:
+    """Parse RUN/run.json (DataError naming the file if it is missing or malformed)."""
+    p = Path(run_dir) / "run.json"
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"{p}: missing: not a training run") from None
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{p}: not valid JSON: {exc}") from None
+    if data.get("format") != RUN_FORMAT:
+        raise DataError(f"{p}: format: expected {RUN_FORMAT!r}, got {data.get('format')!r}")
+    try:
+        config = from_dict(TrainConfig, data["config"], file=str(p), prefix="config")
+        norm = Normalisation.from_json(data["normalisation"])
+        cats = tuple(int(c) for c in data["category_ids"])
+    except KeyError as exc:
+        raise DataError(f"{p}: {exc.args[0]}: missing") from None
+    return RunInfo(Path(run_dir), config, norm, cats, dict(data.get("dataset", {})))
+
+
+def load_trained_model(run_dir: str | Path, *, device: torch.device | None = None) -> tuple[SSD, RunInfo]:
+    """The run's model (final weights, else the last checkpoint), in eval mode, and its RunInfo."""
+    info = read_run(run_dir)
+    model = build_model(info.config.model)
+    final = Path(run_dir) / "model.pt"
+    if final.is_file():
+        try:
+            model.load_state_dict(torch.load(final, map_location="cpu", weights_only=True))
+        except Exception as exc:
+            raise DataError(f"{final}: not loadable into this run's model: {str(exc).splitlines()[0]}") from None
+    else:
+        load_checkpoint(Path(run_dir) / "checkpoints" / "last.pt", model=model, restore_rng=False)
+    model.to(device or torch.device("cpu")).eval()
+    return model, info
+
+
+def _comparable(config: TrainConfig) -> dict[str, Any]:
+    d = to_dict(config)
+    for key in ("iterations", "num_workers", "checkpoint_every", "log_every", "device", "torch_threads"):
+        d.pop(key, None)
+    return d
+
+
+def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            if a.get(k) != b.get(k):
+                return _first_difference(a.get(k), b.get(k), f"{prefix}.{k}" if prefix else k)
+    return prefix or "-"
+
+
+def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, *, category_ids: Sequence[int],
+                 dataset_info: dict[str, Any] | None = None, progress: bool = True,
+                 callback: Callable[[int, dict[str, float]], None] | None = None) -> Path:
+    """Train on ``source`` into ``run_dir`` (created, or resumed if it holds run.json); returns model.pt.
+
+    ``category_ids[k]`` is the dataset category of model class k + 1. ``callback(iteration,
+    losses)`` is called after every step (the iteration just completed, 1-based).
+    """
+    run = Path(run_dir)
+    if len(source) == 0:
+        raise UserError(f"{run}: the training split is empty")
+    if config.torch_threads:
+        torch.set_num_threads(config.torch_threads)
+    device = resolve_device(config.device)
+    run_json = run / "run.json"
+    if run_json.is_file():
+        info = read_run(run)
+        if _comparable(info.config) != _comparable(config):
+            key = _first_difference(_comparable(info.config), _comparable(config))
+            raise UserError(f"{run_json}: config.{key}: differs from the run being resumed; use a new --out")
+        norm = info.normalisation
+        if info.config.iterations != config.iterations:  # a run may be extended
+            data = json.loads(run_json.read_text(encoding="utf-8"))
+            data["config"]["iterations"] = config.iterations
+            _write_json(run_json, data)
+    else:
+        run.mkdir(parents=True, exist_ok=True)
+        norm = compute_normalisation(source.rgb, source.radar)
+        _write_json(run_json, {
+            "format": RUN_FORMAT, "version": RUN_VERSION, "software_version": __version__,
+            "config": to_dict(config), "category_ids": [int(c) for c in category_ids],
+            "classes": list(config.model.classes), "normalisation": norm.to_json(),
+            "dataset": dataset_info or {}, "train_frames": len(source),
+        })
+
+    torch.manual_seed(config.seed)
+    model = build_model(config.model)
+    loss_fn = build_loss(config.model, model)
+    oc = config.optim
+    # Adam's weight_decay adds decay * w to the gradient: L2 weight decay as the paper has it (not AdamW)
+    optimizer = torch.optim.Adam(model.parameters(), lr=oc.lr, betas=(oc.beta1, oc.beta2), eps=oc.eps,
+                                 weight_decay=oc.weight_decay)
+    ckpt = run / "checkpoints" / "last.pt"
+    start = 0
+    if ckpt.is_file():
+        start = int(load_checkpoint(ckpt, model=model, optimizer=optimizer)["iteration"])
+    model.to(device)
+    loss_fn.to(device)
+    # optimizer state follows the parameters to the device
+    for st in optimizer.state.values():
+        for k, v in st.items():
+            if isinstance(v, torch.Tensor) and k != "step":
+                st[k] = v.to(device)
+    if device.type == "cuda":
+        torch.backends.cudnn.benchmark = True
+    use_radar = model.uses_radar
+    size = (config.model.input_width_px, config.model.input_height_px)
+    samples = TrainSamples(source, config.augment, size, seed=config.seed, batch_size=config.batch_size)
+    loader = make_loader(samples, IterationBatches(start, config.iterations, config.batch_size),
+                         num_workers=config.num_workers, pin_memory=device.type == "cuda", seed=config.seed)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.iterations, initial=start, desc=f"train {config.model.fusion}", unit="it",
+                   dynamic_ncols=True)
+    log = (run / "log.jsonl").open("a", encoding="utf-8")
+    model.train()
+    it = start
+    t_last, n_last = time.perf_counter(), 0
+    try:
+        for host_batch in loader:
+            batch = host_batch.to(device)
+            rgb, radar = norm.apply(batch.rgb, batch.radar if use_radar else None)
+            cls, box = model(rgb, radar)
+            losses = loss_fn(cls, box, batch.boxes, batch.labels, batch.mask)
+            optimizer.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            optimizer.step()
+            it += 1
+            n_last += batch.rgb.shape[0]
+            values = {k: float(v) for k, v in losses.items()}
+            if it % config.log_every == 0 or it == config.iterations:
+                now = time.perf_counter()
+                values["images_per_s"] = n_last / max(now - t_last, 1e-9)
+                t_last, n_last = now, 0
+                log.write(json.dumps({"iteration": it, **values}) + "\n")
+                log.flush()
+                if bar is not None:
+                    bar.set_postfix(loss=f"{values['loss']:.3f}", img_s=f"{values['images_per_s']:.1f}")
+            if bar is not None:
+                bar.update(1)
+            if it % config.checkpoint_every == 0 or it == config.iterations:
+                save_checkpoint(ckpt, iteration=it, model=model, optimizer=optimizer,
+                                extra={"config": to_dict(config)})
+            if callback is not None:
+                callback(it, values)
+    finally:
+        log.close()
+        if bar is not None:
+            bar.close()
+    final = run / "model.pt"
+    tmp = final.with_name("model.pt.tmp")
+    torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, tmp)
+    os.replace(tmp, final)
+    return final
+
+
+def class_category_ids(dataset: Any, classes: Sequence[str], where: str) -> list[int]:
+    """Dataset category ids of the class names the model is trained on (UserError for unknown names)."""
+    by_name = {str(c["name"]): int(c["id"]) for c in dataset.classes}
+    unknown = [c for c in classes if c not in by_name]
+    if unknown:
+        raise UserError(f"{where}: model.classes: {unknown[0]!r} is not a class of the dataset "
+                        f"(it has {', '.join(by_name)})")
+    return [by_name[c] for c in classes]
+
+
+def train(dataset_path: str | Path, run_dir: str | Path, config: TrainConfig, *, progress: bool = True) -> Path:
+    """``rvd train``: train ``config`` on the train split of the dataset at ``dataset_path``."""
+    from rvd.dataset import open_dataset
+
+    ds = open_dataset(dataset_path)
+    cats = class_category_ids(ds, config.model.classes, str(dataset_path))
+    source = FrameSource.from_split(ds.split("train"), cats)
+    info = {"path": str(Path(dataset_path).resolve()), "image_size": ds.manifest.get("image_size"),
+            "splits": ds.manifest.get("splits"), "seed": ds.manifest.get("seed")}
+    return train_source(source, run_dir, config, category_ids=cats, dataset_info=info, progress=progress)
+
+
+__all__ = ["RunInfo", "class_category_ids", "load_trained_model", "read_run", "resolve_device", "train",
+           "train_source"]

@@ -1,0 +1,483 @@
+"""A dual-beam pulse-Doppler radar after the Delphi ESR 2.5 (paper section III, III-D).
+
+The real sensor does its own target identification and reports, per scan, at most 64 targets
+per beam, each with range, bearing (azimuth), range rate and amplitude (paper III-D). This
+model produces the same output from a :class:`sim.state.WorldState` and a
+:class:`sim.state.StaticWorld`, with the imperfections the paper describes: sparse and
+inconsistent ("no guarantee that a moving vehicle will be detected"), clutter and multipath,
+and "occasional high range-rate targets ... without any apparent relation to the environment".
+
+One scan, all vectorised over candidate returns (the only Python loop is over the two beams):
+
+1. **Candidates.** Each actor gives one reflection point: the point of its footprint rectangle
+   nearest the sensor, at ``min(h / 2, 1 m)`` above its base. Parked vehicles and buildings are
+   boxes treated the same way (stationary). Guard rails give a point every
+   ``guard_rail_spacing_m`` along their length; poles, signs and trees give one point each.
+   Static scatterers have a fixed RCS per scatterer (the kind's value plus a spread drawn once
+   from the seed).
+2. **Ghosts.** An actor return spawns, with ``mirror_ghost_probability``, a ghost mirrored through
+   the nearest guard rail whose specular point lies on the rail (sensor and actor on the same
+   side), and, with ``double_ghost_probability``, a double-bounce ghost at twice the range and
+   range rate along the same azimuth. Ghosts are ``ghost_loss_db`` weaker.
+3. **Measurement geometry.** range = |p - s| (slant range, metres); azimuth = atan2(y, x) in the
+   radar frame (positive left); range rate = (p - s) . (v_p - v_s) / |p - s|, positive when the range
+   grows, with v_s the radar's own velocity including the yaw-rate lever arm
+   (v_s = v_ego + omega z x r_mount). Not ego-motion compensated, as the real sensor.
+4. **Detection**, per beam: SNR = threshold + (RCS - 10) + 40 log10(detection_range / R)
+   - edge_loss (az / half_fov)^2 (radar equation, 1/R^4 in power); detected when SNR plus a
+   N(0, rcs_fluctuation_db) fluctuation exceeds the threshold; moving actors further dropped with
+   ``dropout_probability``; returns shadowed in azimuth by a nearer box (actor, parked vehicle,
+   building) kept only with ``shadowed_detection_probability``; in a dropout burst every real
+   return dropped with the burst's ``drop_probability``.
+5. **Merging**: among a beam's detections, a return with a stronger one closer than the range
+   and azimuth resolution (and, if ``merge_range_rate_resolution_mps`` > 0, the range-rate
+   resolution) is merged into its strongest such neighbour: the survivor reports the
+   power-weighted mean range, azimuth and range rate of itself and the returns merged into it,
+   the summed power as amplitude, and its own truth.
+6. **Noise**: N(0, range_noise_m), N(0, azimuth_noise_deg of the beam), N(0, range_rate_noise_mps).
+   A target whose noisy range or azimuth leaves the beam's coverage is not reported.
+7. **False alarms**, per beam: Poisson(``false_alarms_per_scan``), uniform in range and azimuth
+   over the beam, amplitude threshold + Exp(2 dB); a fraction ``high_range_rate_fraction`` has a
+   spurious range rate of random sign and magnitude U(high_range_rate_min_mps, _max_mps), the
+   rest the range rate of ground clutter (minus the radar's speed along the line of sight) plus
+   N(0, false_alarm_range_rate_spread_mps).
+8. **At most ``max_targets`` per beam**: when more are left, the strongest (highest amplitude_db)
+   are reported; ties go to the nearer. Reported targets are ordered by beam, then range.
+
+Truth per target (``truth_source``): the source actor's id (>= 0), or
+:data:`TRUTH_STATIC_CLUTTER`, :data:`TRUTH_GHOST`, :data:`TRUTH_FALSE_ALARM`.
+Randomness: :meth:`RadarModel.scan` takes its Generator explicitly; :func:`scan_rng` gives the
+one for scan ``i`` of a drive from the seed alone, so a scan does not depend on evaluation order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from rvd.calibration import RadarMounting
+from sensors.radar_config import RadarSettings
+from sim.state import ROADSIDE_KINDS, StaticWorld, WorldState
+
+#: ``truth_source`` codes for targets that come from no actor.
+TRUTH_STATIC_CLUTTER = -1
+TRUTH_GHOST = -2
+TRUTH_FALSE_ALARM = -3
+#: ``beam`` codes.
+BEAM_MEDIUM = 0
+BEAM_LONG = 1
+#: Stream ids for ``np.random.default_rng([seed, stream, ...])``.
+RNG_STREAM_SCAN = 0x52_41_44_01
+RNG_STREAM_STATIC = 0x52_41_44_02
+RNG_STREAM_BURSTS = 0x52_41_44_03
+
+_KIND = {name: i for i, name in enumerate(ROADSIDE_KINDS)}
+_POINT_KINDS = (_KIND["pole"], _KIND["sign"], _KIND["tree"])
+_BOX_KINDS = (_KIND["parked_vehicle"], _KIND["building"])
+#: Reflection height above an object's base: half its height, at most this (bumper/body height).
+_MAX_REFLECTION_HEIGHT_M = 1.0
+#: False alarms' amplitude above the threshold: exponential with this mean, dB.
+_FALSE_ALARM_EXCESS_DB = 2.0
+
+
+def scan_rng(seed: int, scan_index: int) -> np.random.Generator:
+    """The Generator for scan ``scan_index`` of a drive with ``seed`` (independent of other scans)."""
+    return np.random.default_rng([int(seed), RNG_STREAM_SCAN, int(scan_index)])
+
+
+@dataclass(frozen=True)
+class RadarScan:
+    """One scan: K targets over both beams. Arrays are (K,).
+
+    ``t_ns`` the scan's timestamp (int64 ns from the drive's start). ``beam`` int64, 0 = medium
+    range, 1 = long range. ``range_m``, ``azimuth_rad`` (radar frame, positive left),
+    ``range_rate_mps`` (positive when the range grows, relative to the moving radar),
+    ``amplitude_db`` (the return's SNR), all float64. Truth: ``truth_source`` int64 (actor id, or
+    a ``TRUTH_*`` code); ``truth_object`` int64: the actor id for actor targets and for ghosts of
+    an actor, the index into the StaticWorld's objects for clutter, -1 for false alarms.
+    """
+
+    t_ns: int
+    beam: np.ndarray
+    range_m: np.ndarray
+    azimuth_rad: np.ndarray
+    range_rate_mps: np.ndarray
+    amplitude_db: np.ndarray
+    truth_source: np.ndarray
+    truth_object: np.ndarray
+
+    @property
+    def n_targets(self) -> int:
+        return int(self.beam.shape[0])
+
+    def __len__(self) -> int:
+        return self.n_targets
+
+
+def stack_scans(scans: Sequence[RadarScan]) -> dict[str, np.ndarray]:
+    """Scans as flat arrays: ``t_ns`` (S,) int64 per scan; per target ``scan_index`` (K,) int64 and
+    every per-target field of :class:`RadarScan` concatenated (K,)."""
+    fields = ("beam", "range_m", "azimuth_rad", "range_rate_mps", "amplitude_db", "truth_source", "truth_object")
+    dtypes = (np.int64, np.float64, np.float64, np.float64, np.float64, np.int64, np.int64)
+    out: dict[str, np.ndarray] = {
+        "t_ns": np.array([s.t_ns for s in scans], dtype=np.int64),
+        "scan_index": np.repeat(np.arange(len(scans), dtype=np.int64), [s.n_targets for s in scans]),
+    }
+    for name, dtype in zip(fields, dtypes, strict=True):
+        parts = [getattr(s, name) for s in scans]
+        out[name] = np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype=dtype)
+    return out
+
+
+def _nearest_box_points(sensor_xy: np.ndarray, pose: np.ndarray, size_m: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest point of each oriented footprint rectangle to the sensor.
+
+    ``pose`` (N, 4) x, y, z, yaw of the footprint centre; ``size_m`` (N, 3) l, w, h.
+    Returns (points (N, 3) world, with z = base + min(h / 2, 1 m); offsets (N, 2) of the point from
+    the box centre, world frame; half-widths (N,) of the box seen from the sensor, metres,
+    perpendicular to the line of sight to its centre).
+    """
+    c, s = np.cos(pose[:, 3]), np.sin(pose[:, 3])
+    d = sensor_xy - pose[:, :2]
+    half_l, half_w = 0.5 * size_m[:, 0], 0.5 * size_m[:, 1]
+    local_x = np.clip(c * d[:, 0] + s * d[:, 1], -half_l, half_l)
+    local_y = np.clip(-s * d[:, 0] + c * d[:, 1], -half_w, half_w)
+    offset = np.column_stack([c * local_x - s * local_y, s * local_x + c * local_y])
+    z = pose[:, 2] + np.minimum(0.5 * size_m[:, 2], _MAX_REFLECTION_HEIGHT_M)
+    points = np.column_stack([pose[:, :2] + offset, z])
+    # The box's extent across the line of sight: |n . e_l| l/2 + |n . e_w| w/2, n normal to the LOS.
+    dist = np.hypot(d[:, 0], d[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nx, ny = -d[:, 1] / dist, d[:, 0] / dist
+    half_across = np.abs(nx * c + ny * s) * half_l + np.abs(-nx * s + ny * c) * half_w
+    return points, offset, np.nan_to_num(half_across)
+
+
+class RadarModel:
+    """The radar of :mod:`sensors.radar` for one rig and one static world.
+
+    ``settings`` the scenario's ``[radar]``; ``mounting`` the rig's radar (``T_ego_from_sensor``);
+    ``static_world`` the roadside objects (precomputed into scatterers once, here); ``seed`` the
+    scenario seed, used for the fixed per-scatterer RCS spread and the dropout-burst schedule.
+    """
+
+    def __init__(self, settings: RadarSettings, mounting: RadarMounting, static_world: StaticWorld,
+                 *, seed: int) -> None:
+        self.settings = settings
+        self.seed = int(seed)
+        T = mounting.T_ego_from_sensor_array
+        self._R_ego_from_radar = T[:3, :3].copy()
+        self._t_ego_radar = T[:3, 3].copy()
+        self._actor_rcs = np.asarray(settings.actor_rcs_table_dbsm(), dtype=np.float64)
+        static_rcs = np.asarray(settings.static_rcs_table_dbsm(), dtype=np.float64)
+        rng = np.random.default_rng([self.seed, RNG_STREAM_STATIC])
+
+        kinds = np.asarray(static_world.object_kinds, dtype=np.int64).reshape(-1)
+        pose = np.asarray(static_world.object_pose, dtype=np.float64).reshape(-1, 4)
+        size = np.asarray(static_world.object_size_m, dtype=np.float64).reshape(-1, 3)
+        index = np.arange(kinds.shape[0], dtype=np.int64)
+
+        # Guard rails: one scatterer every spacing along the rail's length (yaw), centred.
+        rail = kinds == _KIND["guard_rail"]
+        rail_pose, rail_size, rail_index = pose[rail], size[rail], index[rail]
+        n_per_rail = np.maximum(1, np.floor(rail_size[:, 0] / settings.guard_rail_spacing_m).astype(np.int64))
+        owner = np.repeat(np.arange(rail_pose.shape[0]), n_per_rail)
+        first = np.cumsum(n_per_rail) - n_per_rail
+        k = np.arange(owner.shape[0]) - first[owner]
+        along = (k + 0.5) * settings.guard_rail_spacing_m - 0.5 * n_per_rail[owner] * settings.guard_rail_spacing_m
+        yaw = rail_pose[owner, 3]
+        rail_points = np.column_stack([
+            rail_pose[owner, 0] + along * np.cos(yaw),
+            rail_pose[owner, 1] + along * np.sin(yaw),
+            rail_pose[owner, 2] + np.minimum(0.5 * rail_size[owner, 2], _MAX_REFLECTION_HEIGHT_M),
+        ])
+        point = np.isin(kinds, _POINT_KINDS)
+        single_points = np.column_stack([
+            pose[point, :2], pose[point, 2] + np.minimum(0.5 * size[point, 2], _MAX_REFLECTION_HEIGHT_M)])
+        self._static_points = np.concatenate([rail_points, single_points]).reshape(-1, 3)
+        self._static_point_object = np.concatenate([rail_index[owner], index[point]]).astype(np.int64)
+        point_kinds = kinds[self._static_point_object]
+        self._static_point_rcs = static_rcs[point_kinds] + settings.static_rcs_spread_db * rng.standard_normal(
+            point_kinds.shape[0])
+
+        box = np.isin(kinds, _BOX_KINDS)
+        self._static_box_pose, self._static_box_size = pose[box], size[box]
+        self._static_box_object = index[box]
+        self._static_box_rcs = static_rcs[kinds[box]] + settings.static_rcs_spread_db * rng.standard_normal(
+            int(box.sum()))
+
+        # Guard rails as mirrors: centre (x, y), unit direction, unit normal, half length.
+        self._rail_xy = rail_pose[:, :2]
+        self._rail_dir = np.column_stack([np.cos(rail_pose[:, 3]), np.sin(rail_pose[:, 3])])
+        self._rail_normal = np.column_stack([-self._rail_dir[:, 1], self._rail_dir[:, 0]])
+        self._rail_half_length = 0.5 * rail_size[:, 0]
+
+        beams = settings.beams
+        self._half_fov = np.array([np.deg2rad(b.half_fov_deg) for b in beams])
+        self._max_range = np.array([b.max_range_m for b in beams])
+        self._cull_range_m = float(self._max_range.max()) + 1.0
+
+    # ------------------------------------------------------------------ public
+
+    def scan_rng(self, scan_index: int) -> np.random.Generator:
+        """:func:`scan_rng` for this model's seed."""
+        return scan_rng(self.seed, scan_index)
+
+    def in_dropout_burst(self, t_ns: int) -> bool:
+        """Whether ``t_ns`` falls in a dropout burst (a function of the seed and the time only)."""
+        bursts = self.settings.dropout_bursts
+        if not bursts.enabled or bursts.rate_per_min <= 0.0:
+            return False
+        window = int(t_ns) // round(bursts.duration_s * 1e9)
+        p = bursts.rate_per_min * bursts.duration_s / 60.0
+        return bool(np.random.default_rng([self.seed, RNG_STREAM_BURSTS, window]).random() < p)
+
+    def sensor_state(self, world: WorldState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The radar's position (3,) and velocity (3,) in the world frame, and R_world_from_radar (3, 3).
+
+        The velocity includes the lever arm of the ego's yaw rate: v_s = v_ego + omega z x (R r_mount).
+        """
+        yaw = float(world.ego_pose[3])
+        c, s = np.cos(yaw), np.sin(yaw)
+        R_world_from_ego = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        arm = R_world_from_ego @ self._t_ego_radar
+        position = np.asarray(world.ego_pose[:3], dtype=np.float64) + arm
+        omega = float(world.ego_yaw_rate_rad_s)
+        velocity = np.asarray(world.ego_velocity_mps, dtype=np.float64) + np.array([-omega * arm[1], omega * arm[0],
+                                                                                     0.0])
+        return position, velocity, R_world_from_ego @ self._R_ego_from_radar
+
+    def scan(self, world: WorldState, rng: np.random.Generator) -> RadarScan:
+        """One scan of ``world`` at ``world.t_ns`` (see the module docstring for each step)."""
+        st = self.settings
+        s_pos, s_vel, R_wr = self.sensor_state(world)
+        s_xy = s_pos[:2]
+
+        # 1. Candidates: actor boxes, static boxes, static points (culled to the radar's reach).
+        a_pose = np.asarray(world.pose, dtype=np.float64).reshape(-1, 4)
+        a_size = np.asarray(world.size_m, dtype=np.float64).reshape(-1, 3)
+        a_vel = np.asarray(world.velocity_mps, dtype=np.float64).reshape(-1, 3)
+        a_yaw_rate = np.asarray(world.yaw_rate_rad_s, dtype=np.float64).reshape(-1)
+        n_actor = a_pose.shape[0]
+        box_pose = np.concatenate([a_pose, self._static_box_pose])
+        box_size = np.concatenate([a_size, self._static_box_size])
+        box_points, box_offset, box_half = _nearest_box_points(s_xy, box_pose, box_size)
+        # A point on a turning body moves with v + omega z x offset.
+        box_vel = np.zeros((box_pose.shape[0], 3))
+        box_vel[:n_actor] = a_vel
+        box_vel[:n_actor, 0] -= a_yaw_rate * box_offset[:n_actor, 1]
+        box_vel[:n_actor, 1] += a_yaw_rate * box_offset[:n_actor, 0]
+        n_box = box_pose.shape[0]
+
+        d = self._static_points[:, :2] - s_xy
+        near = (d[:, 0] ** 2 + d[:, 1] ** 2) < self._cull_range_m ** 2
+        pts = self._static_points[near]
+
+        positions = np.concatenate([box_points, pts])
+        velocities = np.concatenate([box_vel, np.zeros_like(pts)])
+        rcs = np.concatenate([self._actor_rcs[np.asarray(world.classes, dtype=np.int64)], self._static_box_rcs,
+                              self._static_point_rcs[near]])
+        source = np.concatenate([np.asarray(world.actor_ids, dtype=np.int64),
+                                 np.full(self._static_box_object.shape[0] + pts.shape[0], TRUTH_STATIC_CLUTTER)])
+        obj = np.concatenate([np.asarray(world.actor_ids, dtype=np.int64), self._static_box_object,
+                              self._static_point_object[near]])
+        speed = np.linalg.norm(a_vel, axis=1)
+        moving = np.zeros(positions.shape[0], dtype=bool)
+        moving[:n_actor] = speed > st.moving_speed_mps
+        # The box that casts no shadow on a return: its own (-1: none).
+        own_box = np.full(positions.shape[0], -1, dtype=np.int64)
+        own_box[:n_box] = np.arange(n_box)
+
+        # 2. Mirror ghosts through guard rails (actor returns only), in Cartesian form.
+        m_idx, m_pos, m_vel = self._mirror_ghosts(s_xy, box_points[:n_actor], a_vel, rng)
+        positions = np.concatenate([positions, m_pos])
+        velocities = np.concatenate([velocities, m_vel])
+
+        # 3. Polar measurement geometry.
+        rel = positions - s_pos
+        rng_m = np.linalg.norm(rel, axis=1)
+        local = rel @ R_wr
+        az = np.arctan2(local[:, 1], local[:, 0])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rr = np.einsum("ij,ij->i", rel, velocities - s_vel) / rng_m
+        rr = np.nan_to_num(rr)
+
+        # Double-bounce ghosts: same azimuth, twice range and range rate.
+        dbl = np.flatnonzero(rng.random(n_actor) < st.double_ghost_probability)
+        rng_m = np.concatenate([rng_m, 2.0 * rng_m[dbl]])
+        az = np.concatenate([az, az[dbl]])
+        rr = np.concatenate([rr, 2.0 * rr[dbl]])
+        ghost_src = np.concatenate([m_idx, dbl])
+        rcs = np.concatenate([rcs, rcs[ghost_src] - st.ghost_loss_db])
+        source = np.concatenate([source, np.full(ghost_src.shape[0], TRUTH_GHOST)])
+        obj = np.concatenate([obj, obj[ghost_src]])
+        moving = np.concatenate([moving, np.zeros(ghost_src.shape[0], dtype=bool)])
+        own_box = np.concatenate([own_box, ghost_src])
+        # Only returns inside either beam's coverage go on (the rest cannot be reported).
+        hf, mr = self._half_fov, self._max_range
+        abs_az = np.abs(az)
+        cover = (((abs_az <= hf[0]) & (rng_m <= mr[0])) | ((abs_az <= hf[1]) & (rng_m <= mr[1]))) & (
+            rng_m >= st.min_range_m)
+        b_range = rng_m[:n_box]
+        c = np.flatnonzero(cover)
+        rng_m, az, rr, rcs, source, obj, moving, own_box = (
+            x[c] for x in (rng_m, az, rr, rcs, source, obj, moving, own_box))
+        n = rng_m.shape[0]
+
+        # 4. Shadowing: a nearer box covering the return's azimuth (beam independent geometry).
+        shadowed = np.zeros(n, dtype=bool)
+        if n_box and n:
+            b_rel = box_pose[:, :2] - s_xy
+            b_local = np.column_stack([b_rel, np.zeros(n_box)]) @ R_wr
+            b_az = np.arctan2(b_local[:, 1], b_local[:, 0])
+            b_half_ang = np.arctan2(box_half, np.maximum(np.hypot(b_rel[:, 0], b_rel[:, 1]), 1e-6))
+            # Occluders that can reach into the coverage; own_box is re-indexed to them.
+            occ = np.flatnonzero((b_range < mr.max()) & (np.abs(b_az) - b_half_ang < hf.max()))
+            lookup = np.full(n_box + 1, -1, dtype=np.int64)
+            lookup[occ] = np.arange(occ.shape[0])
+            own = lookup[own_box]  # own_box == -1 reads lookup[-1] == -1
+            covers = (np.abs(az[:, None] - b_az[occ][None, :]) < b_half_ang[occ][None, :]) & (
+                b_range[occ][None, :] + st.shadow_margin_m < rng_m[:, None])
+            has_own = own >= 0
+            covers[np.flatnonzero(has_own), own[has_own]] = False
+            shadowed = covers.any(axis=1)
+
+        burst = self.in_dropout_burst(world.t_ns)
+        beams = st.beams
+        out: list[tuple[np.ndarray, ...]] = []
+        for b, beam in enumerate(beams):
+            half_fov, max_range = self._half_fov[b], self._max_range[b]
+            in_cov = (np.abs(az) <= half_fov) & (rng_m <= max_range)
+            with np.errstate(divide="ignore"):
+                snr = (st.threshold_snr_db + (rcs - 10.0) + 40.0 * np.log10(beam.detection_range_m / rng_m)
+                       - beam.edge_loss_db * (az / half_fov) ** 2)
+            amp = snr + st.rcs_fluctuation_db * rng.standard_normal(n)
+            keep = in_cov & (amp > st.threshold_snr_db)
+            keep &= ~(moving & (rng.random(n) < st.dropout_probability))
+            keep &= ~(shadowed & (rng.random(n) >= st.shadowed_detection_probability))
+            if burst:
+                keep &= rng.random(n) >= st.dropout_bursts.drop_probability
+            idx = np.flatnonzero(keep)
+            kept, t_rng, t_az, t_rr, t_amp = self._merge(rng_m[idx], az[idx], rr[idx], amp[idx],
+                                                         beam.range_resolution_m,
+                                                         np.deg2rad(beam.azimuth_resolution_deg))
+            survivors = idx[kept]
+            k = survivors.shape[0]
+            t_rng = t_rng + st.range_noise_m * rng.standard_normal(k)
+            t_az = t_az + np.deg2rad(beam.azimuth_noise_deg) * rng.standard_normal(k)
+            t_rr = t_rr + st.range_rate_noise_mps * rng.standard_normal(k)
+            ok = (np.abs(t_az) <= half_fov) & (t_rng <= max_range) & (t_rng >= st.min_range_m)
+            fa = self._false_alarms(beam.false_alarms_per_scan, half_fov, max_range, R_wr, s_vel, rng)
+            out.append((np.full(int(ok.sum()) + fa[0].shape[0], b, dtype=np.int64),
+                        np.concatenate([t_rng[ok], fa[0]]), np.concatenate([t_az[ok], fa[1]]),
+                        np.concatenate([t_rr[ok], fa[2]]), np.concatenate([t_amp[ok], fa[3]]),
+                        np.concatenate([source[survivors[ok]], np.full(fa[0].shape[0], TRUTH_FALSE_ALARM)]),
+                        np.concatenate([obj[survivors[ok]], np.full(fa[0].shape[0], -1, dtype=np.int64)])))
+            out[-1] = self._select(out[-1], beam.max_targets)
+        cols = [np.concatenate([o[i] for o in out]) for i in range(7)]
+        return RadarScan(t_ns=int(world.t_ns), beam=cols[0], range_m=cols[1], azimuth_rad=cols[2],
+                         range_rate_mps=cols[3], amplitude_db=cols[4], truth_source=cols[5].astype(np.int64),
+                         truth_object=cols[6].astype(np.int64))
+
+    # ------------------------------------------------------------------ steps
+
+    def _mirror_ghosts(self, s_xy: np.ndarray, points: np.ndarray, vel: np.ndarray, rng: np.random.Generator
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ghosts of actor returns mirrored through the nearest guard rail with a valid specular point.
+
+        Returns (source index (G,) into the actor returns, positions (G, 3), velocities (G, 3), world).
+        """
+        n_actor, n_rail = points.shape[0], self._rail_xy.shape[0]
+        draw = rng.random(n_actor) < self.settings.mirror_ghost_probability
+        empty = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+        if n_rail == 0 or not draw.any():
+            return empty
+        cand = np.flatnonzero(draw)
+        p = points[cand, :2]
+        ds = np.einsum("rk,rk->r", s_xy - self._rail_xy, self._rail_normal)  # (R,) signed distance of the sensor
+        dp = np.einsum("grk,rk->gr", p[:, None, :] - self._rail_xy[None], self._rail_normal)  # (G, R)
+        same_side = ds[None, :] * dp > 0.0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = ds[None, :] / (ds[None, :] + dp)  # along sensor -> mirrored point, where it meets the rail
+        mirrored = p[:, None, :] - 2.0 * dp[..., None] * self._rail_normal[None]  # (G, R, 2)
+        q = s_xy + t[..., None] * (mirrored - s_xy)
+        along = np.einsum("grk,rk->gr", q - self._rail_xy[None], self._rail_dir)
+        valid = same_side & (np.abs(along) <= self._rail_half_length[None, :])
+        dist = np.where(valid, np.abs(dp), np.inf)
+        best = np.argmin(dist, axis=1)
+        ok = np.isfinite(dist[np.arange(cand.shape[0]), best])
+        cand, best = cand[ok], best[ok]
+        if cand.shape[0] == 0:
+            return empty
+        normal = self._rail_normal[best]
+        dpb = dp[ok, best]
+        pos = points[cand].copy()
+        pos[:, :2] -= 2.0 * dpb[:, None] * normal
+        v = vel[cand].copy()
+        v[:, :2] -= 2.0 * np.einsum("gk,gk->g", v[:, :2], normal)[:, None] * normal
+        return cand, pos, v
+
+    def _merge(self, r: np.ndarray, az: np.ndarray, rr: np.ndarray, amp: np.ndarray, res_r: float, res_az: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Merge unresolved returns (module docstring, step 5).
+
+        Returns (survivors (S,) int64 positions into the inputs, and their merged range, azimuth,
+        range rate and amplitude, each (S,)).
+        """
+        n = r.shape[0]
+        if n == 0:
+            z = np.zeros(0)
+            return np.zeros(0, dtype=np.int64), z, z, z, z
+        close = (np.abs(r[:, None] - r[None, :]) < res_r) & (np.abs(az[:, None] - az[None, :]) < res_az)
+        res_rr = self.settings.merge_range_rate_resolution_mps
+        if res_rr > 0.0:
+            close &= np.abs(rr[:, None] - rr[None, :]) < res_rr
+        order = np.lexsort((np.arange(n), -amp))  # strongest first, ties to the lower index
+        rank = np.empty(n, dtype=np.int64)
+        rank[order] = np.arange(n)
+        # stronger[i, j]: j outranks i and is within resolution of it.
+        stronger = close & (rank[None, :] < rank[:, None])
+        merged = stronger.any(axis=1)
+        # The owner of a merged return: its strongest close neighbour (lowest rank).
+        owner = np.where(merged, np.argmin(np.where(stronger, rank[None, :], n), axis=1), np.arange(n))
+        weight = 10.0 ** (amp / 10.0)
+        keep = ~merged
+        owner_ok = keep[owner]  # returns merged into a survivor (a chain's lost ones are dropped)
+        own = np.where(owner_ok, owner, n)
+        wsum = np.bincount(own, weights=weight, minlength=n + 1)[:n]
+        survivors = np.flatnonzero(keep)
+        ws = wsum[survivors]
+
+        def mean(x: np.ndarray) -> np.ndarray:
+            return np.bincount(own, weights=weight * x, minlength=n + 1)[:n][survivors] / ws
+
+        return survivors, mean(r), mean(az), mean(rr), 10.0 * np.log10(ws)
+
+    def _false_alarms(self, rate: float, half_fov: float, max_range: float, R_wr: np.ndarray, s_vel: np.ndarray,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """False alarms of one beam: (range, azimuth, range rate, amplitude), each (F,)."""
+        st = self.settings
+        f = int(rng.poisson(rate))
+        r = rng.uniform(st.min_range_m, max_range, f)
+        az = rng.uniform(-half_fov, half_fov, f)
+        # Ground clutter's range rate: minus the radar's velocity along the line of sight.
+        los = np.column_stack([np.cos(az), np.sin(az), np.zeros(f)]) @ R_wr.T
+        rr = -(los @ s_vel) + st.false_alarm_range_rate_spread_mps * rng.standard_normal(f)
+        high = rng.random(f) < st.high_range_rate_fraction
+        magnitude = rng.uniform(st.high_range_rate_min_mps, st.high_range_rate_max_mps, f)
+        sign = np.where(rng.random(f) < 0.5, -1.0, 1.0)
+        rr = np.where(high, sign * magnitude, rr)
+        amp = st.threshold_snr_db + rng.exponential(_FALSE_ALARM_EXCESS_DB, f)
+        return r, az, rr, amp
+
+    @staticmethod
+    def _select(cols: tuple[np.ndarray, ...], max_targets: int) -> tuple[np.ndarray, ...]:
+        """At most ``max_targets``: the strongest, ties to the nearer; then ordered by range."""
+        r, amp = cols[1], cols[4]
+        n = r.shape[0]
+        chosen = np.lexsort((r, -amp))[:max_targets] if n > max_targets else np.arange(n)
+        chosen = chosen[np.lexsort((chosen, r[chosen]))]
+        return tuple(c[chosen] for c in cols)

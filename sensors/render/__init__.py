@@ -1,0 +1,31 @@
+"""The rig's cameras rendered with pyrender + trimesh (headless, EGL), with ground truth.
+
+- :mod:`sensors.render.config`: ``CameraSettings`` (the scenario's ``[cameras]`` table),
+  ``CameraConditions`` and ``draw_conditions`` (one run's sun, haze, noise, sky).
+- :mod:`sensors.render.meshes`: procedural per-class actor meshes and the static world.
+- :mod:`sensors.render.truth`: ``CameraTruth`` and the box-projection helpers, ``draw_truth``.
+- :mod:`sensors.render.renderer`: ``CameraRenderer``, ``CameraFrame``, ``write_png``,
+  ``read_png``, ``write_quicklook`` (imports pyrender; imported lazily from here).
+
+See docs/cameras.md.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
+
+_LAZY = {"CameraRenderer", "CameraFrame", "write_png", "read_png", "write_quicklook"}
+
+__all__ = ["CameraConditions", "CameraFrame", "CameraRenderer", "CameraSettings", "draw_conditions", "read_png",
+           "write_png", "write_quicklook"]
+
+
+def __getattr__(name: str) -> Any:
+    # pyrender (and its EGL setup) only loads when a renderer is asked for.
+    if name in _LAZY:
+        from sensors.render import renderer
+
+        return getattr(renderer, name)
+    raise AttributeError(f"module 'sensors.render' has no attribute {name!r}")

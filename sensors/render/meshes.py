@@ -1,0 +1,506 @@
+"""Procedural, low-poly trimesh meshes for the actors and the static world.
+
+Every actor mesh is in the actor's body frame (x forward, y left, z up, origin on the
+ground under the centre of the footprint, as ``sim.state`` poses are) and fills its box
+exactly: its vertices span ``[-l/2, l/2] x [-w/2, w/2] x [0, h]`` for the size
+``(l, w, h)`` the traffic gives, so the 3-D truth box is tight around what is drawn.
+Shapes (cabin length and position, clearance, wheel size, lights) and paint vary with a
+``numpy.random.Generator``; paints favour the colours that are hard against road and
+sky (white, black, greys, silver), as real traffic does.
+
+Meshes carry per-face colours (``mesh.visual.face_colors``, RGBA uint8); the renderer
+draws them flat-shaded. The static world is two merged meshes: the ground (terrain,
+road, sidewalks, lane markings), which never occludes an actor, and the roadside objects
+(guard rails, poles, signs, trees, buildings), which may.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS, StaticWorld
+
+#: Car paints (RGB 0..1) and their weights: white, black, greys and silver dominate.
+PAINTS: tuple[tuple[tuple[float, float, float], float], ...] = (
+    ((0.90, 0.90, 0.90), 0.22),  # white
+    ((0.05, 0.05, 0.06), 0.18),  # black
+    ((0.42, 0.43, 0.45), 0.15),  # grey
+    ((0.68, 0.69, 0.71), 0.15),  # silver
+    ((0.10, 0.14, 0.32), 0.07),  # dark blue
+    ((0.58, 0.07, 0.06), 0.07),  # red
+    ((0.22, 0.36, 0.64), 0.05),  # blue
+    ((0.12, 0.28, 0.17), 0.03),  # green
+    ((0.68, 0.60, 0.46), 0.03),  # beige
+    ((0.36, 0.24, 0.14), 0.03),  # brown
+    ((0.85, 0.68, 0.12), 0.02),  # yellow
+)
+GLASS_RGB = (0.07, 0.08, 0.10)
+TYRE_RGB = (0.04, 0.04, 0.04)
+PLASTIC_RGB = (0.12, 0.12, 0.13)
+TAIL_LIGHT_RGB = (0.55, 0.04, 0.04)
+HEAD_LIGHT_RGB = (0.85, 0.85, 0.80)
+
+
+def paint(rng: np.random.Generator) -> np.ndarray:
+    """One paint (3,) RGB in [0, 1], drawn from :data:`PAINTS` with a small jitter."""
+    weights = np.array([w for _, w in PAINTS])
+    i = int(rng.choice(len(PAINTS), p=weights / weights.sum()))
+    return np.clip(np.array(PAINTS[i][0]) + rng.uniform(-0.03, 0.03, 3), 0.0, 1.0)
+
+
+# --------------------------------------------------------------------------- building blocks
+
+
+def _coloured(mesh: trimesh.Trimesh, rgb: np.ndarray | tuple[float, ...]) -> trimesh.Trimesh:
+    colours = np.empty((len(mesh.faces), 4), dtype=np.uint8)
+    colours[:, :3] = np.round(np.clip(np.asarray(rgb, dtype=np.float64), 0, 1) * 255)
+    colours[:, 3] = 255
+    mesh.visual = trimesh.visual.ColorVisuals(mesh=mesh, face_colors=colours)
+    return mesh
+
+
+def box(lo: tuple[float, float, float], hi: tuple[float, float, float], rgb: np.ndarray | tuple[float, ...],
+        ) -> trimesh.Trimesh:
+    """Axis-aligned box from corner ``lo`` to corner ``hi`` (metres), one colour."""
+    lo_a, hi_a = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    m = trimesh.creation.box(extents=hi_a - lo_a)
+    m.apply_translation((lo_a + hi_a) / 2)
+    return _coloured(m, rgb)
+
+
+def tapered_box(x_bottom: tuple[float, float], x_top: tuple[float, float], y_half_bottom: float,
+                y_half_top: float, z: tuple[float, float], side_rgb: np.ndarray | tuple[float, ...],
+                top_rgb: np.ndarray | tuple[float, ...]) -> trimesh.Trimesh:
+    """A cabin: a box whose top face is smaller (sloped windscreens). Faces pointing up get
+    ``top_rgb`` (the roof), the others ``side_rgb`` (glass)."""
+    (xb0, xb1), (xt0, xt1), (z0, z1) = x_bottom, x_top, z
+    v = np.array([[xb0, -y_half_bottom, z0], [xb1, -y_half_bottom, z0], [xb1, y_half_bottom, z0],
+                  [xb0, y_half_bottom, z0], [xt0, -y_half_top, z1], [xt1, -y_half_top, z1],
+                  [xt1, y_half_top, z1], [xt0, y_half_top, z1]])
+    f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5],
+                  [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+    m = trimesh.Trimesh(v, f, process=False)
+    colours = np.where(m.face_normals[:, 2:3] > 0.9, np.asarray(top_rgb), np.asarray(side_rgb))
+    rgba = np.empty((len(f), 4), dtype=np.uint8)
+    rgba[:, :3] = np.round(np.clip(colours, 0, 1) * 255)
+    rgba[:, 3] = 255
+    m.visual = trimesh.visual.ColorVisuals(mesh=m, face_colors=rgba)
+    return m
+
+
+def wheel(x: float, y: float, radius: float, width: float, rgb: tuple[float, ...] = TYRE_RGB,
+          sections: int = 8) -> trimesh.Trimesh:
+    """A wheel: a low-poly cylinder along y, centred at (x, y, radius), touching the ground."""
+    m = trimesh.creation.cylinder(radius=radius, height=width, sections=sections)
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    m.apply_translation([x, y, radius])
+    return _coloured(m, rgb)
+
+
+def _merge(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    merged = trimesh.util.concatenate(parts)
+    assert isinstance(merged, trimesh.Trimesh)
+    return merged
+
+
+def _fit(mesh: trimesh.Trimesh, size_m: np.ndarray) -> trimesh.Trimesh:
+    """Scale and shift a mesh so its bounds are exactly [-l/2, l/2] x [-w/2, w/2] x [0, h]."""
+    lo, hi = mesh.bounds
+    ext = np.where(hi - lo > 1e-9, hi - lo, 1.0)
+    scale = np.asarray(size_m, dtype=np.float64) / ext
+    v = (mesh.vertices - lo) * scale + np.array([-size_m[0] / 2, -size_m[1] / 2, 0.0])
+    out = trimesh.Trimesh(v, mesh.faces, process=False)
+    out.visual = trimesh.visual.ColorVisuals(mesh=out, face_colors=mesh.visual.face_colors.copy())
+    return out
+
+
+# --------------------------------------------------------------------------- actors
+
+
+def _car(size_m: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    ln, w, h = size_m
+    body = paint(rng)
+    clearance = rng.uniform(0.12, 0.17) * h
+    belt = rng.uniform(0.50, 0.60) * h
+    r = rng.uniform(0.19, 0.23) * h
+    hood = rng.uniform(0.22, 0.32) * ln
+    rear = rng.uniform(0.04, 0.20) * ln  # hatchback (short) to saloon (long boot)
+    x0, x1 = -ln / 2, ln / 2
+    parts = [
+        box((x0 + 0.06, -w / 2, clearance), (x1 - 0.06, w / 2, belt), body),
+        box((x0, -w / 2, clearance), (x0 + 0.06, w / 2, clearance + 0.18 * h), PLASTIC_RGB),
+        box((x0, -w / 2, clearance + 0.18 * h), (x0 + 0.06, w / 2, belt), body),
+        box((x1 - 0.06, -w / 2, clearance), (x1, w / 2, clearance + 0.12 * h), PLASTIC_RGB),
+        box((x1 - 0.06, -w / 2, clearance + 0.12 * h), (x1, w / 2, belt), body),
+        # Lights stand 1 cm proud of the end caps (no coplanar faces); _fit restores the length.
+        box((x0 - 0.01, -w / 2 + 0.05, belt - 0.14), (x0 + 0.05, -w / 2 + 0.35, belt - 0.03), TAIL_LIGHT_RGB),
+        box((x0 - 0.01, w / 2 - 0.35, belt - 0.14), (x0 + 0.05, w / 2 - 0.05, belt - 0.03), TAIL_LIGHT_RGB),
+        box((x1 - 0.05, -w / 2 + 0.08, belt - 0.15), (x1 + 0.01, -w / 2 + 0.35, belt - 0.06), HEAD_LIGHT_RGB),
+        box((x1 - 0.05, w / 2 - 0.35, belt - 0.15), (x1 + 0.01, w / 2 - 0.08, belt - 0.06), HEAD_LIGHT_RGB),
+        tapered_box((x0 + rear, x1 - hood), (x0 + rear + 0.10 * ln, x1 - hood - 0.16 * ln), 0.47 * w, 0.40 * w,
+                    (belt, h), GLASS_RGB, body),
+    ]
+    wx = 0.5 * ln - rng.uniform(0.14, 0.17) * ln
+    for x in (wx, -wx):
+        for y in (w / 2 - 0.12, -w / 2 + 0.12):
+            parts.append(wheel(x, y, r, 0.2))
+    return parts
+
+
+def _van(size_m: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    ln, w, h = size_m
+    body = paint(rng) if rng.uniform() < 0.5 else np.array([0.90, 0.90, 0.90])
+    clearance = 0.16
+    belt = rng.uniform(0.40, 0.48) * h
+    hood = rng.uniform(0.10, 0.17) * ln
+    r = 0.33
+    x0, x1 = -ln / 2, ln / 2
+    parts = [
+        box((x0, -w / 2, clearance), (x1, w / 2, belt), body),
+        box((x1 - 0.05, -w / 2, clearance), (x1, w / 2, clearance + 0.2), PLASTIC_RGB),
+        box((x0 - 0.01, -w / 2 + 0.05, belt - 0.25), (x0 + 0.03, -w / 2 + 0.25, belt - 0.02), TAIL_LIGHT_RGB),
+        box((x0 - 0.01, w / 2 - 0.25, belt - 0.25), (x0 + 0.03, w / 2 - 0.05, belt - 0.02), TAIL_LIGHT_RGB),
+        # Cargo box (body colour all round) and the sloped windscreen in front of it.
+        box((x0, -w / 2, belt), (x1 - hood - 0.45, w / 2, h), body),
+        tapered_box((x1 - hood - 0.45, x1 - hood), (x1 - hood - 0.45, x1 - hood - 0.40), w / 2 - 0.01,
+                    w / 2 - 0.06, (belt, h - 0.01), GLASS_RGB, body),
+    ]
+    wx = 0.5 * ln - 0.75
+    for x in (wx, -wx):
+        for y in (w / 2 - 0.13, -w / 2 + 0.13):
+            parts.append(wheel(x, y, r, 0.22))
+    return parts
+
+
+def _truck(size_m: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    ln, w, h = size_m
+    cab_rgb = paint(rng)
+    cargo_rgb = np.array([0.88, 0.88, 0.88]) if rng.uniform() < 0.5 else paint(rng)
+    cab_len = rng.uniform(2.0, 2.4)
+    cab_h = rng.uniform(0.72, 0.85) * h
+    r = 0.5
+    x0, x1 = -ln / 2, ln / 2
+    parts = [
+        box((x1 - cab_len, -w / 2 + 0.02, 0.45), (x1, w / 2 - 0.02, 0.55 * cab_h), cab_rgb),
+        box((x1 - cab_len, -w / 2 + 0.02, 0.55 * cab_h), (x1 - 0.05, w / 2 - 0.02, cab_h), cab_rgb),
+        box((x1 - 0.05, -w / 2 + 0.08, 0.60 * cab_h), (x1, w / 2 - 0.08, 0.92 * cab_h), GLASS_RGB),
+        box((x0 + 0.3, -w / 2 + 0.3, 0.55), (x1 - cab_len, w / 2 - 0.3, 1.05), PLASTIC_RGB),  # chassis
+        box((x0, -w / 2, 1.05), (x1 - cab_len - 0.35, w / 2, h), cargo_rgb),
+        box((x0, -w / 2, 0.55), (x0 + 0.1, w / 2, 0.75), PLASTIC_RGB),  # under-run bar
+        box((x0 - 0.01, -w / 2 + 0.1, 0.62), (x0 + 0.05, -w / 2 + 0.35, 0.72), TAIL_LIGHT_RGB),
+        box((x0 - 0.01, w / 2 - 0.35, 0.62), (x0 + 0.05, w / 2 - 0.1, 0.72), TAIL_LIGHT_RGB),
+    ]
+    axles = [x1 - 0.6 * cab_len, x0 + 1.2, x0 + 2.5] + ([x0 + ln * 0.45] if ln > 11 else [])
+    for x in axles:
+        for y in (w / 2 - 0.2, -w / 2 + 0.2):
+            parts.append(wheel(x, y, r, 0.35, sections=10))
+    return parts
+
+
+def _bus(size_m: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    ln, w, h = size_m
+    livery = [np.array([0.90, 0.90, 0.88]), np.array([0.85, 0.70, 0.10]), np.array([0.65, 0.08, 0.07]),
+              np.array([0.15, 0.30, 0.60]), np.array([0.15, 0.45, 0.25])][int(rng.integers(0, 5))]
+    lower, upper = 0.40 * h, 0.86 * h
+    x0, x1 = -ln / 2, ln / 2
+    parts = [
+        box((x0, -w / 2, 0.30), (x1, w / 2, lower), livery),
+        box((x0, -w / 2, lower), (x1, w / 2, upper), GLASS_RGB),
+        box((x0, -w / 2, upper), (x1, w / 2, h), livery),
+        box((x0 + 0.3, -w / 2, upper - 0.02), (x0 + 0.31, w / 2, upper), livery),
+    ]
+    for x in (x1 - 2.6, x0 + 3.0):
+        for y in (w / 2 - 0.2, -w / 2 + 0.2):
+            parts.append(wheel(x, y, 0.5, 0.35, sections=10))
+    return parts
+
+
+def _rider(x: float, seat_z: float, h: float, w: float, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    jacket = [np.array([0.08, 0.08, 0.09]), np.array([0.25, 0.25, 0.28]), np.array([0.60, 0.10, 0.08]),
+              np.array([0.15, 0.20, 0.45]), np.array([0.85, 0.80, 0.15])][int(rng.integers(0, 5))]
+    head = 0.24
+    return [
+        box((x - 0.15, -0.18, seat_z), (x + 0.12, 0.18, h - head), jacket),
+        box((x - 0.11, -0.11, h - head), (x + 0.11, 0.11, h), np.array([0.1, 0.1, 0.1]) if rng.uniform() < 0.6
+            else np.array([0.8, 0.8, 0.8])),
+        box((x + 0.10, -w / 2, h - head - 0.30), (x + 0.35, w / 2, h - head - 0.22), jacket),  # arms to the bars
+    ]
+
+
+def _motorcycle(size_m: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    ln, w, h = size_m
+    r = 0.30
+    body = paint(rng)
+    parts = [wheel(ln / 2 - r, 0.0, r, 0.14, sections=10), wheel(-ln / 2 + r, 0.0, r, 0.16, sections=10),
+             box((-0.30 * ln, -0.17, 0.30), (0.32 * ln, 0.17, 0.72), body),
+             box((0.30 * ln, -w / 2, 0.95), (0.34 * ln, w / 2, 1.0), PLASTIC_RGB)]
+    parts += _rider(-0.05 * ln, 0.72, h, min(w, 0.7), rng)
+    return parts
+
+
+def _bicycle(size_m: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    ln, w, h = size_m
+    r = 0.34
+    frame = paint(rng)
+    parts = [wheel(ln / 2 - r, 0.0, r, 0.05, sections=10), wheel(-ln / 2 + r, 0.0, r, 0.05, sections=10),
+             box((-ln / 2 + r, -0.03, r), (ln / 2 - r, 0.03, 0.85), frame),
+             box((0.25 * ln, -w / 2, 0.98), (0.29 * ln, w / 2, 1.02), PLASTIC_RGB)]
+    parts += _rider(-0.08 * ln, 0.85, h, min(w, 0.55), rng)
+    return parts
+
+
+def _pedestrian(size_m: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    ln, w, h = size_m
+    shirt = np.clip(rng.uniform(0.05, 0.8) * np.ones(3) + rng.uniform(-0.1, 0.1, 3), 0, 1)
+    trousers = [np.array([0.08, 0.09, 0.12]), np.array([0.15, 0.18, 0.32]), np.array([0.35, 0.33, 0.30])][
+        int(rng.integers(0, 3))]
+    skin = np.array([0.85, 0.65, 0.50]) * rng.uniform(0.45, 1.05)
+    legs, head = 0.47 * h, 0.13 * h
+    return [
+        box((-ln / 2 + 0.03, -0.18 * w / 0.5, 0.0), (ln / 2 - 0.03, -0.02, legs), trousers),
+        box((-ln / 2 + 0.03, 0.02, 0.0), (ln / 2 - 0.03, 0.18 * w / 0.5, legs), trousers),
+        box((-ln / 2, -0.36 * w, legs), (ln / 2, 0.36 * w, h - head), shirt),
+        box((-ln / 2 + 0.05, -w / 2, legs + 0.1), (ln / 2 - 0.05, -0.36 * w, h - head - 0.05), shirt),
+        box((-ln / 2 + 0.05, 0.36 * w, legs + 0.1), (ln / 2 - 0.05, w / 2, h - head - 0.05), shirt),
+        box((-0.1, -0.09, h - head), (0.1, 0.09, h), skin),
+    ]
+
+
+_BUILDERS = {"car": _car, "van": _van, "truck": _truck, "bus": _bus, "motorcycle": _motorcycle,
+             "bicycle": _bicycle, "pedestrian": _pedestrian}
+
+
+def actor_mesh(class_index: int, size_m: np.ndarray, rng: np.random.Generator) -> trimesh.Trimesh:
+    """The mesh of one actor of class ``ACTOR_CLASSES[class_index]`` and size (l, w, h) metres.
+
+    Body frame (x forward, y left, z up; origin on the ground under the footprint centre);
+    the mesh's bounds are exactly the box ``[-l/2, l/2] x [-w/2, w/2] x [0, h]``.
+    """
+    size = np.asarray(size_m, dtype=np.float64)
+    if size.shape != (3,) or not np.all(size > 0):
+        raise ValueError(f"size_m: must be three positive lengths, got {size_m!r}")
+    name = ACTOR_CLASSES[int(class_index)]
+    return _fit(_merge(_BUILDERS[name](size, rng)), size)
+
+
+# --------------------------------------------------------------------------- static world
+
+
+def triangulate_polygon(xy: np.ndarray) -> np.ndarray:
+    """Triangles (T, 3) int64 of a simple polygon (M, 2) by ear clipping (either orientation).
+
+    Collinear vertices are dropped; a closing vertex equal to the first is ignored.
+    """
+    p = np.asarray(xy, dtype=np.float64)
+    if len(p) > 3 and np.allclose(p[0], p[-1]):
+        p = p[:-1]
+    n = len(p)
+    if n < 3:
+        return np.zeros((0, 3), dtype=np.int64)
+    area2 = np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+    idx = list(range(n)) if area2 > 0 else list(range(n))[::-1]
+    tris: list[tuple[int, int, int]] = []
+    i, stall = 0, 0
+    while len(idx) > 3 and stall <= len(idx):
+        m = len(idx)
+        a, b, c = idx[(i - 1) % m], idx[i % m], idx[(i + 1) % m]
+        pa, pb, pc = p[a], p[b], p[c]
+        cross = (pb[0] - pa[0]) * (pc[1] - pa[1]) - (pb[1] - pa[1]) * (pc[0] - pa[0])
+        if abs(cross) < 1e-12:
+            idx.pop(i % m)  # collinear: no triangle, just drop the vertex
+            stall = 0
+            continue
+        if cross > 0:
+            others = np.array([k for k in idx if k not in (a, b, c)], dtype=np.int64)
+            inside = False
+            if len(others):
+                q = p[others]
+                d1 = (pb[0] - pa[0]) * (q[:, 1] - pa[1]) - (pb[1] - pa[1]) * (q[:, 0] - pa[0])
+                d2 = (pc[0] - pb[0]) * (q[:, 1] - pb[1]) - (pc[1] - pb[1]) * (q[:, 0] - pb[0])
+                d3 = (pa[0] - pc[0]) * (q[:, 1] - pc[1]) - (pa[1] - pc[1]) * (q[:, 0] - pc[0])
+                inside = bool(np.any((d1 >= 0) & (d2 >= 0) & (d3 >= 0)))
+            if not inside:
+                tris.append((a, b, c))
+                idx.pop(i % m)
+                stall = 0
+                i = max(i - 1, 0)
+                continue
+        i += 1
+        stall += 1
+    if len(idx) == 3:
+        tris.append((idx[0], idx[1], idx[2]))
+    return np.array(tris, dtype=np.int64).reshape(-1, 3)
+
+
+def _flat_polygon(points_m: np.ndarray, rgb: np.ndarray, dz: float) -> trimesh.Trimesh | None:
+    pts = np.asarray(points_m, dtype=np.float64)
+    tris = triangulate_polygon(pts[:, :2])
+    if len(tris) == 0:
+        return None
+    v = pts.copy()
+    if len(v) > 3 and np.allclose(v[0], v[-1]):
+        v = v[:-1]
+    v[:, 2] += dz
+    # Wind every triangle counter-clockwise seen from above so it faces up (back faces are culled).
+    m = trimesh.Trimesh(v, tris, process=False)
+    return _coloured(m, rgb)
+
+
+def _marking_quads(points_m: np.ndarray, width_m: float, dashed: bool, rgb: np.ndarray,
+                   dash_m: float = 3.0, gap_m: float = 9.0) -> trimesh.Trimesh | None:
+    """Quads along a polyline (dashes 3 m on, 9 m off where dashed), 2 cm above the road."""
+    p = np.asarray(points_m, dtype=np.float64)
+    if len(p) < 2:
+        return None
+    seg = np.diff(p, axis=0)
+    seg_len = np.linalg.norm(seg[:, :2], axis=1)
+    keep = seg_len > 1e-6
+    starts, seg, seg_len = p[:-1][keep], seg[keep], seg_len[keep]
+    if len(seg) == 0:
+        return None
+    s0 = np.concatenate([[0.0], np.cumsum(seg_len)[:-1]])
+    total = float(seg_len.sum())
+    if dashed:
+        on0 = np.arange(0.0, total, dash_m + gap_m)
+        on = np.column_stack([on0, np.minimum(on0 + dash_m, total)])
+    else:
+        on = np.array([[0.0, total]])
+    # Cut every "on" interval at the polyline's vertices: pieces (a, b) on one segment each.
+    cuts = np.sort(np.concatenate([s0, [total], on.ravel()]))
+    a, b = cuts[:-1], cuts[1:]
+    mid = (a + b) / 2
+    on_mask = np.zeros(len(mid), dtype=bool)
+    j = np.searchsorted(on[:, 0], mid, side="right") - 1
+    ok = j >= 0
+    on_mask[ok] = mid[ok] < on[j[ok], 1]
+    on_mask &= (b - a) > 1e-6
+    a, b, mid = a[on_mask], b[on_mask], mid[on_mask]
+    if len(a) == 0:
+        return None
+    k = np.clip(np.searchsorted(s0, mid, side="right") - 1, 0, len(seg) - 1)
+    d = seg[k] / seg_len[k, None]
+    normal = np.column_stack([-d[:, 1], d[:, 0], np.zeros(len(d))]) * (width_m / 2)
+    pa = starts[k] + d * (a - s0[k])[:, None]
+    pb = starts[k] + d * (b - s0[k])[:, None]
+    v = np.stack([pa - normal, pb - normal, pb + normal, pa + normal], axis=1).reshape(-1, 3)
+    v[:, 2] += 0.02
+    base = np.arange(len(a))[:, None] * 4
+    f = np.concatenate([base + np.array([0, 1, 2]), base + np.array([0, 2, 3])], axis=0)
+    return _coloured(trimesh.Trimesh(v, f, process=False), rgb)
+
+
+def _terrain(bounds: tuple[float, float, float, float], z_m: float, rng: np.random.Generator,
+             far_m: float) -> trimesh.Trimesh:
+    """Ground around the road: 40 m fields of seeded colour near it, one plain sheet beyond."""
+    x0, y0, x1, y1 = bounds
+    near = 400.0
+    base = np.array([0.30, 0.38, 0.18]) if rng.uniform() < 0.6 else np.array([0.45, 0.42, 0.26])
+    tile = 40.0
+    xs = np.arange(x0 - near, x1 + near, tile)
+    ys = np.arange(y0 - near, y1 + near, tile)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    gx, gy = gx.ravel(), gy.ravel()
+    n = len(gx)
+    v = np.stack([np.column_stack([gx, gy]), np.column_stack([gx + tile, gy]),
+                  np.column_stack([gx + tile, gy + tile]), np.column_stack([gx, gy + tile])], axis=1)
+    v = np.concatenate([v.reshape(-1, 2), np.full((4 * n, 1), z_m)], axis=1)
+    base_idx = np.arange(n)[:, None] * 4
+    f = np.concatenate([base_idx + np.array([0, 1, 2]), base_idx + np.array([0, 2, 3])], axis=0)
+    jitter = base * rng.uniform(0.75, 1.25, (n, 1)) + rng.uniform(-0.04, 0.04, (n, 3))
+    colours = np.concatenate([jitter, jitter], axis=0)
+    fields = trimesh.Trimesh(v, f, process=False)
+    rgba = np.empty((len(f), 4), dtype=np.uint8)
+    rgba[:, :3] = np.round(np.clip(colours, 0, 1) * 255)
+    rgba[:, 3] = 255
+    fields.visual = trimesh.visual.ColorVisuals(mesh=fields, face_colors=rgba)
+    # The far sheet is a frame around the fields (never under them: no z-fighting).
+    X0, Y0, X1, Y1 = x0 - near, y0 - near, xs[-1] + tile, ys[-1] + tile
+    F0, G0, F1, G1 = X0 - far_m, Y0 - far_m, X1 + far_m, Y1 + far_m
+    sheets = [box((F0, G0, z_m - 0.01), (F1, Y0, z_m), base), box((F0, Y1, z_m - 0.01), (F1, G1, z_m), base),
+              box((F0, Y0, z_m - 0.01), (X0, Y1, z_m), base), box((X1, Y0, z_m - 0.01), (F1, Y1, z_m), base)]
+    return _merge([fields, *sheets])
+
+
+def _place(mesh: trimesh.Trimesh, pose: np.ndarray) -> trimesh.Trimesh:
+    x, y, z, yaw = pose
+    T = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+    T[:3, 3] = [x, y, z]
+    mesh.apply_transform(T)
+    return mesh
+
+
+def roadside_mesh(kind: int, size_m: np.ndarray, rng: np.random.Generator) -> trimesh.Trimesh:
+    """A roadside object of kind ``ROADSIDE_KINDS[kind]`` in its own frame (footprint centre,
+    x along its yaw), bounds ``[-l/2, l/2] x [-w/2, w/2] x [0, h]``."""
+    ln, w, h = (float(s) for s in size_m)
+    name = ROADSIDE_KINDS[int(kind)]
+    steel = np.array([0.62, 0.63, 0.65]) * rng.uniform(0.85, 1.1)
+    if name == "guard_rail":
+        parts = [box((-ln / 2, -w / 2, h - 0.33), (ln / 2, w / 2, h), steel)]
+        for x in np.arange(-ln / 2 + 0.5, ln / 2, 2.0):
+            parts.append(box((x - 0.06, -0.06, 0.0), (x + 0.06, 0.06, h - 0.33), steel * 0.7))
+    elif name == "pole":
+        m = trimesh.creation.cylinder(radius=min(ln, w) / 2, height=h, sections=6)
+        m.apply_translation([0, 0, h / 2])
+        parts = [_coloured(m, steel * 0.8)]
+    elif name == "sign":
+        plate = [np.array([0.10, 0.25, 0.60]), np.array([0.10, 0.45, 0.20]), np.array([0.90, 0.90, 0.90]),
+                 np.array([0.80, 0.10, 0.10])][int(rng.integers(0, 4))]
+        ph = min(0.9 * w, 0.4 * h)
+        parts = [box((-ln / 2, -w / 2, h - ph), (ln / 2, w / 2, h), plate),
+                 box((-ln / 2, -0.04, 0.0), (ln / 2, 0.04, h - ph), steel * 0.8)]
+    elif name == "tree":
+        trunk_h = rng.uniform(0.25, 0.4) * h
+        trunk = trimesh.creation.cylinder(radius=min(ln, w) * 0.06, height=trunk_h + 0.3, sections=6)
+        trunk.apply_translation([0, 0, (trunk_h + 0.3) / 2])
+        crown = trimesh.creation.icosphere(subdivisions=1)
+        crown.apply_scale([ln / 2, w / 2, (h - trunk_h) / 2])
+        crown.apply_translation([0, 0, trunk_h + (h - trunk_h) / 2])
+        leaf = np.array([0.16, 0.30, 0.10]) * rng.uniform(0.7, 1.3) + rng.uniform(-0.03, 0.03, 3)
+        parts = [_coloured(trunk, np.array([0.30, 0.22, 0.14])), _coloured(crown, leaf)]
+    elif name == "building":
+        wall = [np.array([0.72, 0.66, 0.55]), np.array([0.55, 0.30, 0.22]), np.array([0.60, 0.60, 0.62]),
+                np.array([0.85, 0.82, 0.75])][int(rng.integers(0, 4))]
+        parts = [box((-ln / 2, -w / 2, 0.0), (ln / 2, w / 2, h - 0.3), wall),
+                 box((-ln / 2, -w / 2, h - 0.3), (ln / 2, w / 2, h), wall * 0.5)]
+    else:  # parked vehicles are drawn as actors (they get truth boxes), not as scenery
+        raise ValueError(f"kind: {name} is not drawn as scenery")
+    return _fit(_merge(parts), np.array([ln, w, h]))
+
+
+def static_world_meshes(world: StaticWorld, rng: np.random.Generator,
+                        far_m: float = 2000.0) -> tuple[trimesh.Trimesh, trimesh.Trimesh | None]:
+    """The ground (terrain, roads, sidewalks, lane markings) and the roadside objects other
+    than parked vehicles, each merged into one mesh in the world frame (the objects' mesh is
+    None when there are none)."""
+    polys = [np.asarray(p, dtype=np.float64) for p in world.road_polygons]
+    sidewalks = [np.asarray(p, dtype=np.float64) for p in getattr(world, "sidewalk_polygons", [])]
+    zs = [p[:, 2].min() for p in polys + sidewalks if len(p)]
+    z_ground = (min(zs) if zs else 0.0) - 0.15
+    bounds = world.bounds_m
+    if bounds == (0.0, 0.0, 0.0, 0.0) and polys:
+        allp = np.concatenate(polys)
+        bounds = (allp[:, 0].min(), allp[:, 1].min(), allp[:, 0].max(), allp[:, 1].max())
+    ground: list[trimesh.Trimesh] = [_terrain(bounds, z_ground, rng, far_m)]
+    asphalt = np.array([0.24, 0.24, 0.25]) * rng.uniform(0.8, 1.15)
+    for p in polys:
+        m = _flat_polygon(p, asphalt * rng.uniform(0.95, 1.05), 0.0)
+        if m is not None:
+            ground.append(m)
+    for p in sidewalks:
+        m = _flat_polygon(p, np.array([0.55, 0.54, 0.52]) * rng.uniform(0.9, 1.1), 0.01)
+        if m is not None:
+            ground.append(m)
+    paint_rgb = np.array([0.85, 0.85, 0.82]) * rng.uniform(0.8, 1.0)
+    for lm in world.lane_markings:
+        m = _marking_quads(lm.points_m, lm.width_m, lm.dashed, paint_rgb)
+        if m is not None:
+            ground.append(m)
+    objects: list[trimesh.Trimesh] = []
+    parked = ROADSIDE_KINDS.index("parked_vehicle")
+    for kind, pose, size in zip(world.object_kinds, world.object_pose, world.object_size_m, strict=True):
+        if int(kind) == parked:
+            continue
+        objects.append(_place(roadside_mesh(int(kind), size, rng), np.asarray(pose, dtype=np.float64)))
+    return _merge(ground), (_merge(objects) if objects else None)

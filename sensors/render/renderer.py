@@ -1,0 +1,462 @@
+"""The camera renderer: the rig's cameras drawn with pyrender (headless, EGL), with truth.
+
+Public API
+----------
+``CameraRenderer(rig, static_world, settings=None, *, seed, actor_ids=None, actor_classes=None,
+actor_sizes_m=None)``
+    Builds the scene once: the static world (two merged meshes), one node per actor
+    (meshes built once per actor id, seeded by ``(seed, actor_id)``: before the first frame
+    for the actors given, otherwise the first time an actor appears), one camera node per
+    rig camera, the sun and the ambient light drawn from ``settings`` with ``seed``.
+``CameraRenderer.render(camera_name, state) -> CameraFrame``
+    One frame of one camera with the actors where ``state`` (a ``sim.state.WorldState``)
+    has them: pass the state at THAT camera's timestamp (``TrafficRun.state_at(t_ns)``),
+    every camera runs on its own clock. Per frame only node poses and visibility change.
+``CameraFrame``: ``camera``, ``t_ns``, ``rgb`` (H, W, 3) uint8, ``truth`` (a
+    :class:`~sensors.render.truth.CameraTruth`), ``depth_m`` (H, W) float32 (0 where sky).
+``write_png(path, rgb)``, ``write_quicklook(path, frame)``: lossless PNG (atomic), and the
+    frame with its truth boxes drawn (``sensors.render.truth.draw_truth``).
+``CameraRenderer.close()`` (or use it as a context manager) frees the GL contexts.
+
+How a frame is made
+-------------------
+1. Cull: the actors whose 3-D box (clipped to the near plane) projects into the image are
+   drawn, the rest hidden.
+2. Colour render (pyrender, 4x MSAA, sun + ambient, flat-shaded face colours).
+3. Instance render (pyrender's SEG flag): each drawn actor gets a per-frame slot colour,
+   the ground and the roadside objects one code each; its depth buffer gives the range of
+   every pixel.
+4. Sky and haze: sky pixels get a per-camera horizon-to-zenith gradient; the rest is
+   blended towards the horizon colour with transmission ``exp(-beta range)`` (Koschmieder).
+   Then optical blur and Gaussian sensor noise, seeded by ``(seed, camera, t_ns)``.
+5. Truth: from the slot image, per actor the visible pixel count and the tight box
+   (``scipy.ndimage.find_objects``). Unoccluded pixel counts: an actor whose image
+   rectangle overlaps no other drawn actor and holds no roadside-object pixel is wholly
+   visible (the ground never occludes); the others are rendered alone in a small
+   ``solo_viewport_px`` viewport with an off-centre camera over their rectangle (at the
+   camera's own scale when the rectangle fits, else scaled down and counted back up), so
+   visibility costs a fraction of a millisecond per occluded actor, not a full render.
+
+Pixel convention: pyrender's ``IntrinsicsCamera(fx, fy, cx, cy)`` maps a camera-frame point
+to window coordinates ``u = fx X/Z + cx``, ``v = fy Y/Z + cy`` (after its y flip) with pixel
+centres at +0.5, which is the project's convention (``rvd.geometry``), so K goes in as it
+is; the tests check projected points land where ``rvd.geometry.project_points`` says.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyrender
+import trimesh
+from scipy import ndimage
+
+from rvd import geometry
+from rvd.calibration import CameraCalibration, Rig
+from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
+from sensors.render.meshes import actor_mesh, static_world_meshes
+from sensors.render.truth import CameraTruth, box_corners_world, draw_truth, projected_rects, truncation
+from sim.state import CLASS_INDEX, ROADSIDE_KINDS, StaticWorld, WorldState, wrap_angle
+
+_U64 = (1 << 64) - 1
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One rendered frame: ``rgb`` (H, W, 3) uint8, ``truth``, ``depth_m`` (H, W) float32
+    metres along the optical axis (0 where nothing was drawn: sky)."""
+
+    camera: str
+    t_ns: int
+    rgb: np.ndarray
+    truth: CameraTruth
+    depth_m: np.ndarray
+
+
+def _pyrender_mesh(mesh: trimesh.Trimesh, metallic: float, roughness: float) -> pyrender.Mesh:
+    """Flat-shaded, opaque pyrender mesh with the trimesh's face colours as vertex colours."""
+    positions = mesh.vertices[mesh.faces].reshape(-1, 3).astype(np.float32)
+    normals = np.repeat(mesh.face_normals, 3, axis=0).astype(np.float32)
+    colours = np.repeat(mesh.visual.face_colors[:, :4].astype(np.float32) / 255.0, 3, axis=0)
+    # Mesh colours are sRGB; pyrender shades vertex colours as linear and gamma-encodes the output.
+    colours[:, :3] **= 2.2
+    colours[:, 3] = 1.0  # opaque: pyrender would sort and blend anything with alpha < 1
+    material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0], metallicFactor=metallic,
+                                                  roughnessFactor=roughness, alphaMode="OPAQUE")
+    return pyrender.Mesh([pyrender.Primitive(positions=positions, normals=normals, color_0=colours,
+                                             material=material, mode=pyrender.constants.GLTF.TRIANGLES)])
+
+
+def _slot_colours(slots: np.ndarray) -> np.ndarray:
+    """Slot numbers (N,) as SEG colours (N, 3) 0..255: R + 256 G + 65536 B."""
+    s = np.asarray(slots, dtype=np.int64)
+    return np.stack([s & 255, (s >> 8) & 255, (s >> 16) & 255], axis=1)
+
+
+@dataclass
+class _CameraView:
+    calib: CameraCalibration
+    node: pyrender.Node
+    index: int
+    sky_rgb: np.ndarray  # (H, W, 3) uint8
+    ray_len: np.ndarray  # (H, W) float32: range / depth per pixel
+    noise: np.ndarray  # (H, W, 3) int16 buffer
+
+
+class CameraRenderer:
+    """Renders the rig's cameras over one static world and a changing set of actors.
+
+    ``actor_ids`` (N,), ``actor_classes`` (N,) and ``actor_sizes_m`` (N, 3) (a
+    ``TrafficRun``'s) build every actor's mesh up front; actors not given are built the
+    first time a state contains them. Parked vehicles of the static world are drawn as
+    actors with ids ``-1 - k`` (k their index among the world's objects) so they get truth
+    boxes like any vehicle. ``seed`` fixes meshes, paints, lighting, haze and noise:
+    the same seed and states give the same images, byte for byte.
+    """
+
+    def __init__(self, rig: Rig, static_world: StaticWorld, settings: CameraSettings | None = None, *, seed: int,
+                 actor_ids: np.ndarray | None = None, actor_classes: np.ndarray | None = None,
+                 actor_sizes_m: np.ndarray | None = None) -> None:
+        self.rig = rig
+        self.settings = settings or CameraSettings()
+        self.seed = int(seed)
+        self.conditions: CameraConditions = draw_conditions(self.settings, np.random.default_rng([self.seed, 0]))
+        s, c = self.settings, self.conditions
+
+        self._scene = pyrender.Scene(bg_color=[*c.sky_horizon_rgb, 1.0], ambient_light=[c.ambient] * 3)
+        ground, objects = static_world_meshes(static_world, np.random.default_rng([self.seed, 2]), far_m=s.zfar_m)
+        self._ground_node = self._scene.add(_pyrender_mesh(ground, 0.0, 1.0))
+        self._objects_node = self._scene.add(_pyrender_mesh(objects, 0.1, 0.8)) if objects is not None else None
+
+        sun = np.asarray(c.sun_direction_world)
+        # A directional light shines along its node's -z axis: point +z at the sun.
+        z = sun / np.linalg.norm(sun)
+        x = np.cross([0.0, 0.0, 1.0], z) if abs(z[2]) < 0.999 else np.array([1.0, 0.0, 0.0])
+        x /= np.linalg.norm(x)
+        self._scene.add(pyrender.DirectionalLight(color=[1.0, 0.98, 0.94], intensity=c.sun_intensity),
+                        pose=geometry.make_transform(np.column_stack([x, np.cross(z, x), z]), [0, 0, 0]))
+
+        self._views: dict[str, _CameraView] = {}
+        for i, cam in enumerate(rig.cameras):
+            k = cam.intrinsics
+            node = self._scene.add(pyrender.IntrinsicsCamera(k.fx_px, k.fy_px, k.cx_px, k.cy_px, znear=s.znear_m,
+                                                             zfar=s.zfar_m), name=cam.name)
+            sky, ray_len = self._sky(cam)
+            h, w = cam.image_size.height_px, cam.image_size.width_px
+            self._views[cam.name] = _CameraView(cam, node, i, sky, ray_len, np.empty((h, w, 3), np.int16))
+        first = rig.cameras[0].image_size
+        self._renderer = pyrender.OffscreenRenderer(first.width_px, first.height_px)
+
+        # Unoccluded-pixel counts: a second, small renderer with its own copy of the actor meshes.
+        n_solo = s.solo_viewport_px
+        self._solo_scene = pyrender.Scene(bg_color=[0, 0, 0, 1])
+        self._solo_camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=s.znear_m, zfar=s.zfar_m)
+        self._solo_camera_node = self._solo_scene.add(self._solo_camera)
+        self._solo_renderer = pyrender.OffscreenRenderer(n_solo, n_solo)
+
+        self._trimeshes: dict[int, trimesh.Trimesh] = {}
+        self._nodes: dict[int, pyrender.Node] = {}
+        self._solo_nodes: dict[int, pyrender.Node] = {}
+        self._shown: set[int] = set()
+        self._solo_shown: int | None = None
+
+        # Parked vehicles: static actors with negative ids.
+        parked = np.flatnonzero(np.asarray(static_world.object_kinds) == ROADSIDE_KINDS.index("parked_vehicle"))
+        self._parked_ids = -1 - parked.astype(np.int64)
+        self._parked_pose = np.asarray(static_world.object_pose, dtype=np.float64).reshape(-1, 4)[parked]
+        self._parked_size = np.asarray(static_world.object_size_m, dtype=np.float64).reshape(-1, 3)[parked]
+        self._parked_classes = np.where(self._parked_size[:, 0] > 5.0, CLASS_INDEX["van"], CLASS_INDEX["car"])
+        for aid, cls, size in zip(self._parked_ids, self._parked_classes, self._parked_size, strict=True):
+            self._node(int(aid), int(cls), size)
+        if actor_ids is not None:
+            if actor_classes is None or actor_sizes_m is None:
+                raise ValueError("actor_classes: give actor_ids, actor_classes and actor_sizes_m together")
+            for aid, cls, size in zip(np.asarray(actor_ids), np.asarray(actor_classes),
+                                      np.asarray(actor_sizes_m, dtype=np.float64).reshape(-1, 3), strict=True):
+                self._node(int(aid), int(cls), size)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def close(self) -> None:
+        """Free both GL contexts (the renderer is unusable afterwards). Other renderers in the
+        process keep working (pyrender's own ``delete`` would terminate the shared EGL display)."""
+        for r in ("_renderer", "_solo_renderer"):
+            renderer = getattr(self, r, None)
+            if renderer is not None:
+                _delete_offscreen(renderer)
+                setattr(self, r, None)
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):  # interpreter shutdown: GL may be gone already
+            self.close()
+
+    def __enter__(self) -> CameraRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ scene building (once)
+
+    def _sky(self, cam: CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
+        """Per-camera sky gradient (H, W, 3) uint8 and ray-length factor (H, W) float32.
+
+        The ego moves in the plane, so a pixel's elevation depends on the camera's mounting
+        only and both images are computed once per camera."""
+        h, w = cam.image_size.height_px, cam.image_size.width_px
+        k = cam.intrinsics
+        # Normalised ray (x, y, 1) of each pixel centre, separable in u and v.
+        x = ((np.arange(w, dtype=np.float32) + 0.5 - k.cx_px) / k.fx_px)[None, :]
+        y = ((np.arange(h, dtype=np.float32) + 0.5 - k.cy_px) / k.fy_px)[:, None]
+        ray_len = np.sqrt(x * x + y * y + 1.0).astype(np.float32)
+        R = cam.T_ego_from_sensor_array[:3, :3].astype(np.float32)
+        up = (R[2, 0] * x + R[2, 1] * y + R[2, 2]) / ray_len  # sine of the elevation
+        t = (np.clip(np.arcsin(np.clip(up, -1, 1)) / np.float32(np.deg2rad(35.0)), 0.0, 1.0) ** 0.7)[..., None]
+        c = self.conditions
+        horizon = np.asarray(c.sky_horizon_rgb, dtype=np.float32)
+        zenith = np.asarray(c.sky_zenith_rgb, dtype=np.float32)
+        sky = horizon + t * (zenith - horizon)
+        sky_u8 = np.round(np.clip(sky, 0, 1) * 255).astype(np.uint8)
+        return sky_u8, ray_len
+
+    def actor_trimesh(self, actor_id: int) -> trimesh.Trimesh:
+        """The mesh an actor is drawn with (body frame; see ``sensors.render.meshes``)."""
+        return self._trimeshes[int(actor_id)]
+
+    def _node(self, actor_id: int, class_index: int, size_m: np.ndarray) -> pyrender.Node:
+        node = self._nodes.get(actor_id)
+        if node is None:
+            rng = np.random.default_rng([self.seed, 1, actor_id & _U64])
+            mesh = actor_mesh(class_index, np.asarray(size_m, dtype=np.float64), rng)
+            self._trimeshes[actor_id] = mesh
+            pm = _pyrender_mesh(mesh, 0.3, 0.55)
+            pm.is_visible = False
+            node = self._scene.add(pm)
+            self._nodes[actor_id] = node
+        return node
+
+    def _solo_node(self, actor_id: int) -> pyrender.Node:
+        node = self._solo_nodes.get(actor_id)
+        if node is None:
+            pm = _pyrender_mesh(self._trimeshes[actor_id], 0.0, 1.0)
+            pm.is_visible = False
+            node = self._solo_scene.add(pm)
+            self._solo_nodes[actor_id] = node
+        return node
+
+    # ------------------------------------------------------------------ per frame
+
+    def render(self, camera_name: str, state: WorldState) -> CameraFrame:
+        """Render camera ``camera_name`` of the rig with the world as ``state`` has it.
+
+        ``state`` must be the world at this camera's own timestamp. Returns the frame:
+        colour with haze and noise, the truth, and the depth map.
+        """
+        if camera_name not in self._views:
+            raise KeyError(f"camera_name: no camera {camera_name!r} in the rig ({', '.join(self._views)})")
+        view = self._views[camera_name]
+        cam, s = view.calib, self.settings
+        W, H = cam.image_size.width_px, cam.image_size.height_px
+
+        ids = np.concatenate([np.asarray(state.actor_ids, dtype=np.int64), self._parked_ids])
+        classes = np.concatenate([np.asarray(state.classes, dtype=np.int64), self._parked_classes])
+        sizes = np.concatenate([np.asarray(state.size_m, dtype=np.float64).reshape(-1, 3), self._parked_size])
+        poses = np.concatenate([np.asarray(state.pose, dtype=np.float64).reshape(-1, 4), self._parked_pose])
+
+        ego = np.asarray(state.ego_pose, dtype=np.float64)
+        T_world_from_ego = geometry.pose_2d(ego[0], ego[1], ego[3], ego[2])[0]
+        T_world_from_cam = T_world_from_ego @ cam.T_ego_from_sensor_array
+        T_cam_from_world = geometry.invert_transform(T_world_from_cam)
+
+        corners_w = box_corners_world(poses, sizes)  # (N, 8, 3)
+        n_all = len(ids)
+        corners_c = geometry.transform_points(T_cam_from_world, corners_w.reshape(-1, 3)).reshape(n_all, 8, 3)
+        rects, valid = projected_rects(cam.K, corners_c, s.znear_m)
+        with np.errstate(invalid="ignore"):
+            in_view = (valid & (rects[:, 2] > 0) & (rects[:, 0] < W) & (rects[:, 3] > 0) & (rects[:, 1] < H)
+                       & (corners_c[..., 2].min(axis=1) < s.zfar_m))
+        sel = np.flatnonzero(in_view)
+
+        # Move the drawn actors' nodes, hide the rest (meshes are never rebuilt).
+        T_world_from_actor = geometry.pose_2d(poses[sel, 0], poses[sel, 1], poses[sel, 3], poses[sel, 2])
+        drawn: list[pyrender.Node] = []
+        for j, i in enumerate(sel):
+            node = self._node(int(ids[i]), int(classes[i]), sizes[i])
+            self._scene.set_pose(node, T_world_from_actor[j])
+            node.mesh.is_visible = True
+            drawn.append(node)
+        now = {int(ids[i]) for i in sel}
+        for aid in self._shown - now:
+            self._nodes[aid].mesh.is_visible = False
+        self._shown = now
+
+        self._scene.main_camera_node = view.node
+        self._scene.set_pose(view.node, geometry.opengl_pose_from_opencv(T_world_from_cam))
+        if (self._renderer.viewport_width, self._renderer.viewport_height) != (W, H):
+            self._renderer.viewport_width, self._renderer.viewport_height = W, H
+
+        colour, _ = self._renderer.render(self._scene)
+        n = len(sel)
+        slot_ground, slot_objects = n + 1, n + 2
+        slot_rgb = _slot_colours(np.arange(1, n + 3))
+        seg_map = {node: slot_rgb[j] for j, node in enumerate(drawn)}
+        seg_map[self._ground_node] = slot_rgb[slot_ground - 1]
+        if self._objects_node is not None:
+            seg_map[self._objects_node] = slot_rgb[slot_objects - 1]
+        seg, depth = self._renderer.render(self._scene, flags=pyrender.RenderFlags.SEG, seg_node_map=seg_map)
+
+        rgb = self._finish(view, colour, depth, state.t_ns)
+        slots = seg[..., 0].astype(np.int32) | (seg[..., 1].astype(np.int32) << 8) | (
+            seg[..., 2].astype(np.int32) << 16)
+        truth = self._truth(view, T_world_from_ego, T_cam_from_world, ego[3], slots, sel, ids, classes, sizes,
+                            poses, corners_c, rects, n)
+        return CameraFrame(camera=camera_name, t_ns=int(state.t_ns), rgb=rgb, truth=truth, depth_m=depth)
+
+    def _finish(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, t_ns: int) -> np.ndarray:
+        """Sky, haze, blur and noise on the raw colour render."""
+        c = self.conditions
+        rng_len = cv2.multiply(depth, view.ray_len, scale=-c.haze_extinction_per_m)
+        trans = cv2.exp(rng_len)
+        trans *= depth > 0  # sky pixels: all sky
+        out = cv2.blendLinear(np.ascontiguousarray(colour), view.sky_rgb, trans, 1.0 - trans)
+        if c.blur_sigma_px > 0:
+            out = cv2.GaussianBlur(out, (0, 0), c.blur_sigma_px)
+        if c.noise_sigma > 0:
+            frame_seed = np.random.SeedSequence([self.seed, 3, view.index, int(t_ns) & _U64]).generate_state(1)[0]
+            cv2.setRNGSeed(int(frame_seed) & 0x7FFFFFFF)
+            # Per-channel mean and sigma: a scalar would only reach the first channel.
+            cv2.randn(view.noise, (0.0, 0.0, 0.0), (c.noise_sigma,) * 3)
+            out = cv2.add(out, view.noise, dtype=cv2.CV_8U)
+        return out
+
+    def _truth(self, view: _CameraView, T_world_from_ego: np.ndarray, T_cam_from_world: np.ndarray,
+               ego_yaw: float, slots: np.ndarray, sel: np.ndarray, ids: np.ndarray, classes: np.ndarray,
+               sizes: np.ndarray, poses: np.ndarray, corners_c: np.ndarray, rects: np.ndarray,
+               n: int) -> CameraTruth:
+        cam, s = view.calib, self.settings
+        W, H = cam.image_size.width_px, cam.image_size.height_px
+        if n == 0:
+            return CameraTruth.empty()
+        counts = np.bincount(slots.ravel(), minlength=n + 3)
+        visible = counts[1:n + 1].astype(np.int64)
+        boxes = np.zeros((n, 4))
+        for j, sl in enumerate(ndimage.find_objects(slots, max_label=n)):
+            if sl is not None:
+                boxes[j] = (sl[1].start, sl[0].start, sl[1].stop, sl[0].stop)
+
+        # Which actors might be occluded: their in-image rectangle overlaps another drawn
+        # actor's or holds roadside-object pixels. The rest are wholly visible.
+        r = rects[sel]
+        roi = np.column_stack([np.floor(np.clip(r[:, 0], 0, W)), np.floor(np.clip(r[:, 1], 0, H)),
+                               np.ceil(np.clip(r[:, 2], 0, W)), np.ceil(np.clip(r[:, 3], 0, H))]).astype(np.int64)
+        overlap = ((roi[:, None, 0] < roi[None, :, 2]) & (roi[None, :, 0] < roi[:, None, 2])
+                   & (roi[:, None, 1] < roi[None, :, 3]) & (roi[None, :, 1] < roi[:, None, 3]))
+        np.fill_diagonal(overlap, False)
+        suspect = overlap.any(axis=1)
+        if self._objects_node is not None:
+            occ = cv2.integral((slots == n + 2).astype(np.uint8))
+            occ_px = occ[roi[:, 3], roi[:, 2]] - occ[roi[:, 1], roi[:, 2]] - occ[roi[:, 3], roi[:, 0]] + occ[
+                roi[:, 1], roi[:, 0]]
+            suspect |= occ_px > 0
+        unoccluded = visible.astype(np.float64)
+        T_gl = geometry.opengl_pose_from_opencv(geometry.invert_transform(T_cam_from_world))
+        for j in np.flatnonzero(suspect & (visible > 0)):
+            unoccluded[j] = max(self._unoccluded_px(int(ids[sel[j]]), poses[sel[j]], cam, T_gl, roi[j]),
+                                float(visible[j]))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            visibility = np.where(unoccluded > 0, visible / unoccluded, 0.0)
+
+        keep = (visible >= s.min_visible_px) & (visibility >= s.min_visibility) & (visible > 0)
+        k = sel[keep]
+        centre_w = poses[k, :3] + np.column_stack([np.zeros((len(k), 2)), sizes[k, 2] / 2])
+        centre_c = geometry.transform_points(T_cam_from_world, centre_w)
+        return CameraTruth(
+            actor_ids=ids[k].copy(), classes=classes[k].copy(), boxes_xyxy_px=boxes[keep],
+            visibility=visibility[keep], visible_px=visible[keep], truncation=truncation(rects[k], W, H),
+            box3d_centre_cam_m=centre_c, box3d_size_m=sizes[k].copy(),
+            box3d_yaw_rad=np.asarray(wrap_angle(poses[k, 3] - ego_yaw), dtype=np.float64),
+            box3d_corners_cam_m=corners_c[k].copy(), range_m=np.linalg.norm(centre_c, axis=1),
+            depth_m=centre_c[:, 2].copy())
+
+    def _unoccluded_px(self, actor_id: int, pose: np.ndarray, cam: CameraCalibration, T_world_from_cam_gl: np.ndarray,
+                       roi: np.ndarray) -> float:
+        """Pixels the actor covers inside ``roi`` (x1, y1, x2, y2 px, in the image) with nothing
+        else drawn: an off-centre camera whose image is the ROI, scaled to fit the viewport."""
+        x0, y0, x1, y1 = (int(v) for v in roi)
+        w, h = x1 - x0, y1 - y0
+        if w <= 0 or h <= 0:
+            return 0.0
+        side = self.settings.solo_viewport_px
+        scale = min(1.0, side / max(w, h))
+        k = cam.intrinsics
+        self._solo_camera.fx, self._solo_camera.fy = k.fx_px * scale, k.fy_px * scale
+        self._solo_camera.cx, self._solo_camera.cy = (k.cx_px - x0) * scale, (k.cy_px - y0) * scale
+        self._solo_scene.set_pose(self._solo_camera_node, T_world_from_cam_gl)
+        node = self._solo_node(actor_id)
+        if self._solo_shown is not None and self._solo_shown != actor_id:
+            self._solo_nodes[self._solo_shown].mesh.is_visible = False
+        node.mesh.is_visible = True
+        self._solo_shown = actor_id
+        self._solo_scene.set_pose(node, geometry.pose_2d(pose[0], pose[1], pose[3], pose[2])[0])
+        seg, _ = self._solo_renderer.render(self._solo_scene, flags=pyrender.RenderFlags.SEG,
+                                            seg_node_map={node: (255, 255, 255)})
+        # Pixels of the scaled ROI: those whose centres fall inside it.
+        cols, rows = int(np.ceil(w * scale - 0.5)), int(np.ceil(h * scale - 0.5))
+        count = np.count_nonzero(seg[:rows, :cols, 0])
+        return float(count) / (scale * scale)
+
+
+def _delete_offscreen(renderer: pyrender.OffscreenRenderer) -> None:
+    """Free one OffscreenRenderer's GL objects and EGL context without ``eglTerminate``.
+
+    Every EGL context of the process shares one display; pyrender's ``delete`` terminates
+    it, which kills every other renderer's context too."""
+    platform = renderer._platform
+    display = getattr(platform, "_egl_display", None)
+    if display is None:
+        renderer.delete()
+        return
+    from OpenGL.EGL import EGL_NO_CONTEXT, EGL_NO_SURFACE, eglDestroyContext, eglMakeCurrent
+
+    platform.make_current()
+    renderer._renderer.delete()
+    eglMakeCurrent(display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT)
+    eglDestroyContext(display, platform._egl_context)
+    platform._egl_context = None
+    platform._egl_display = None
+    # Its __del__ then finds nothing to delete (and cannot terminate the display).
+    renderer._renderer = None
+    renderer._platform = None
+
+
+def write_png(path: str | Path, rgb: np.ndarray, compression: int = 1) -> None:
+    """Write an (H, W, 3) uint8 RGB image as a lossless PNG, atomically (temp name + rename)."""
+    path = Path(path)
+    ok, data = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
+                            [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed")
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data.tobytes())
+    os.replace(tmp, path)
+
+
+def read_png(path: str | Path) -> np.ndarray:
+    """Read a PNG written by :func:`write_png` back as (H, W, 3) uint8 RGB."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise OSError(f"{path}: not a readable image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def write_quicklook(path: str | Path, frame: CameraFrame) -> None:
+    """The frame with its truth boxes drawn (class colour, ``id class visibility``), as PNG."""
+    write_png(path, draw_truth(frame.rgb, frame.truth))

@@ -1,0 +1,163 @@
+"""The interface every traffic backend implements, and the one recorder that turns its
+ticks into a :class:`~sim.state.TrafficRun`.
+
+A backend (``sim.sumo_backend``, ``sim.highway_env_backend``) owns the simulator and its
+conversions to the world frame (DESIGN.md, Frames): it reports each tick as a
+:class:`Tick` whose poses are already footprint centres on the ground with yaw counter-
+clockwise from world +x. :func:`record_run` is backend-independent: it steps the backend,
+gathers actors by id over the run into (T, N) arrays and derives yaw rates. Heavy imports
+(libsumo, highway-env) live only inside the backend modules.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from sim.state import StaticWorld, TrafficRun, wrap_angle
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One tick as a backend reports it, world frame. n actors (the ego excluded).
+
+    ``keys`` (n,) str, the backend's own actor names, stable over the run;
+    ``classes`` (n,) int64 indices into ACTOR_CLASSES; ``size_m`` (n, 3) length, width,
+    height; ``pose`` (n, 4) x_m, y_m, z_m, yaw_rad of the footprint centre;
+    ``velocity_mps`` (n, 3). ``ego_pose`` (4,), ``ego_velocity_mps`` (3,).
+    """
+
+    keys: list[str]
+    classes: np.ndarray
+    size_m: np.ndarray
+    pose: np.ndarray
+    velocity_mps: np.ndarray
+    ego_pose: np.ndarray
+    ego_velocity_mps: np.ndarray
+
+
+class TrafficBackend(Protocol):
+    """A traffic simulator seen through the adapter. Construction starts it (seeded)."""
+
+    #: Backend name as in ``TrafficConfig.backend``.
+    name: str
+    #: Seconds per tick.
+    tick_s: float
+
+    def ego_size_m(self) -> np.ndarray:
+        """(3,) length, width, height of the ego, metres."""
+        ...
+
+    def step(self) -> Tick:
+        """Advance one tick and report it. The first call reports t = 0."""
+        ...
+
+    def static_world(self, extent_m: tuple[float, float, float, float]) -> StaticWorld:
+        """Road, markings and roadside objects; ``extent_m`` (x_min, y_min, x_max, y_max)
+        bounds the part the run used (a backend with an endless road cuts it there)."""
+        ...
+
+    def close(self) -> None:
+        """Stop the simulator; idempotent."""
+        ...
+
+
+def footprint_centre_from_front(front_xy_m: np.ndarray, length_m: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
+    """(n, 2) footprint centres from (n, 2) front-bumper centres (SUMO's position).
+
+    The centre lies half a length behind the front bumper along the heading:
+    ``c = f - L/2 (cos yaw, sin yaw)``.
+    """
+    front_xy_m = np.asarray(front_xy_m, dtype=np.float64).reshape(-1, 2)
+    half = 0.5 * np.asarray(length_m, dtype=np.float64).reshape(-1)
+    yaw = np.asarray(yaw_rad, dtype=np.float64).reshape(-1)
+    return front_xy_m - half[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+
+
+def yaw_from_sumo_angle(angle_deg: np.ndarray | float) -> np.ndarray:
+    """Yaw in [-pi, pi), counter-clockwise from world +x, from SUMO's angle (degrees
+    clockwise from north, i.e. from +y): ``yaw = pi/2 - radians(angle)``."""
+    return wrap_angle(0.5 * np.pi - np.radians(np.asarray(angle_deg, dtype=np.float64)))
+
+
+def yaw_rates(yaw_rad: np.ndarray, present: np.ndarray, tick_s: float) -> np.ndarray:
+    """(T, N) yaw rates in rad/s from (T, N) yaws: the mean of the wrapped backward and
+    forward differences that exist (both neighbours present), zero where none does."""
+    T = yaw_rad.shape[0]
+    out = np.zeros_like(yaw_rad, dtype=np.float64)
+    if T < 2:
+        return out
+    d = wrap_angle(yaw_rad[1:] - yaw_rad[:-1]) / tick_s  # (T-1, ...)
+    m = (present[1:] & present[:-1]).astype(np.float64)
+    d = np.where(m > 0, d, 0.0)
+    num = np.zeros_like(out)
+    den = np.zeros_like(out)
+    num[1:] += d
+    den[1:] += m
+    num[:-1] += d
+    den[:-1] += m
+    np.divide(num, den, out=out, where=den > 0)
+    return out
+
+
+def record_run(backend: TrafficBackend, duration_s: float, seed: int) -> TrafficRun:
+    """Step ``backend`` for ``duration_s`` (round(duration_s / tick) + 1 ticks, t = 0
+    first) and gather a :class:`TrafficRun`. Actor ids are 1..N in order of first
+    appearance (ties broken by the backend's name), so equal runs give equal arrays."""
+    tick_ns = round(backend.tick_s * 1e9)
+    n_ticks = round(duration_s / backend.tick_s) + 1
+    index: dict[str, int] = {}
+    classes: list[int] = []
+    sizes: list[np.ndarray] = []
+    rows: list[tuple[np.ndarray, Tick]] = []
+    ego_pose = np.zeros((n_ticks, 4))
+    ego_vel = np.zeros((n_ticks, 3))
+    for k in range(n_ticks):
+        tick = backend.step()
+        cols = np.empty(len(tick.keys), dtype=np.int64)
+        for j in np.argsort(np.asarray(tick.keys, dtype=object), kind="stable") if tick.keys else []:
+            key = tick.keys[j]
+            col = index.get(key)
+            if col is None:
+                col = index[key] = len(index)
+                classes.append(int(tick.classes[j]))
+                sizes.append(np.asarray(tick.size_m[j], dtype=np.float64))
+            cols[j] = col
+        rows.append((cols, tick))
+        ego_pose[k] = tick.ego_pose
+        ego_vel[k] = tick.ego_velocity_mps
+    n = len(index)
+    present = np.zeros((n_ticks, n), dtype=bool)
+    pose = np.zeros((n_ticks, n, 4))
+    vel = np.zeros((n_ticks, n, 3))
+    for k, (cols, tick) in enumerate(rows):
+        present[k, cols] = True
+        pose[k, cols] = tick.pose
+        vel[k, cols] = tick.velocity_mps
+    pose[..., 3] = wrap_angle(pose[..., 3])
+    ego_pose[:, 3] = wrap_angle(ego_pose[:, 3])
+    yaw_rate = yaw_rates(pose[..., 3], present, backend.tick_s)
+    ego_yaw_rate = yaw_rates(ego_pose[:, 3:4], np.ones((n_ticks, 1), dtype=bool), backend.tick_s)[:, 0]
+    xy = [ego_pose[:, :2]] + [pose[k, cols, :2] for k, (cols, _) in enumerate(rows) if len(cols)]
+    allxy = np.concatenate(xy, axis=0)
+    extent = (float(allxy[:, 0].min()), float(allxy[:, 1].min()), float(allxy[:, 0].max()), float(allxy[:, 1].max()))
+    return TrafficRun(
+        backend=backend.name,
+        seed=int(seed),
+        tick_ns=tick_ns,
+        times_ns=np.arange(n_ticks, dtype=np.int64) * tick_ns,
+        actor_ids=np.arange(1, n + 1, dtype=np.int64),
+        classes=np.asarray(classes, dtype=np.int64).reshape(n),
+        size_m=np.asarray(sizes, dtype=np.float64).reshape(n, 3),
+        present=present,
+        pose=pose,
+        velocity_mps=vel,
+        yaw_rate_rad_s=yaw_rate,
+        ego_size_m=np.asarray(backend.ego_size_m(), dtype=np.float64),
+        ego_pose=ego_pose,
+        ego_velocity_mps=ego_vel,
+        ego_yaw_rate_rad_s=ego_yaw_rate,
+        static_world=backend.static_world(extent),
+    )

@@ -1,0 +1,176 @@
+"""VOC2012 AP by object size: cases computed by hand, COCO parsing errors, the evaluate command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rvd.cli import main
+from rvd.errors import DataError
+from rvd.evaluation import evaluate_class, evaluate_coco, pr_curves_coco, size_category_masks, voc2012_ap
+from rvd.evaluation.coco import parse_results, parse_truth
+
+W, H = 100, 100  # image area 10000 px^2: small < 25 px^2, medium < 250 px^2, large >= 250 px^2
+
+
+def _truth(boxes_by_image, cats=None):
+    """COCO truth; ``boxes_by_image`` {image_id: [[x, y, w, h], ...]}, all category 1 unless ``cats``."""
+    images = [{"id": i, "width": W, "height": H} for i in sorted(boxes_by_image)]
+    anns = []
+    for i in sorted(boxes_by_image):
+        for b in boxes_by_image[i]:
+            anns.append({"id": len(anns) + 1, "image_id": i, "category_id": 1, "bbox": list(b)})
+    if cats:
+        for a, c in zip(anns, cats, strict=True):
+            a["category_id"] = c
+    return {"images": images, "annotations": anns,
+            "categories": [{"id": 1, "name": "vehicle"}, {"id": 2, "name": "pedestrian_cyclist"}]}
+
+
+def _det(image_id, bbox, score, cat=1):
+    return {"image_id": image_id, "category_id": cat, "bbox": list(bbox), "score": score}
+
+
+LARGE = [10, 10, 40, 20]   # 800 px^2 = 8 %
+MEDIUM = [60, 60, 10, 10]  # 100 px^2 = 1 %
+SMALL = [80, 10, 4, 4]     # 16 px^2 = 0.16 %
+
+
+def test_perfect_detections_give_one_in_every_category():
+    truth = _truth({1: [LARGE, MEDIUM, SMALL], 2: [SMALL]})
+    results = [_det(1, LARGE, 0.9), _det(1, MEDIUM, 0.8), _det(1, SMALL, 0.7), _det(2, SMALL, 0.6)]
+    ap = evaluate_coco(truth, results)
+    assert ap["vehicle"] == {"all": 1.0, "small": 1.0, "medium": 1.0, "large": 1.0}
+    # no pedestrian truth: null everywhere
+    assert ap["pedestrian_cyclist"] == {"all": None, "small": None, "medium": None, "large": None}
+
+
+def test_one_false_positive_ranked_above_the_true_positive():
+    truth = _truth({1: [LARGE]})
+    results = [_det(1, [60, 60, 30, 30], 0.9), _det(1, LARGE, 0.8)]
+    curves = pr_curves_coco(truth, results)["vehicle"]
+    # points: (r 0, p 0), (r 1, p 1/2) -> AP = 1 * 1/2
+    assert curves["all"].ap == pytest.approx(0.5)
+    np.testing.assert_allclose(curves["all"].precision, [0.0, 0.5])
+    np.testing.assert_allclose(curves["all"].recall, [0.0, 1.0])
+    assert curves["large"].ap == pytest.approx(0.5)  # the FP is 900 px^2, large too
+    assert curves["small"].ap is None and curves["medium"].ap is None
+
+
+def test_false_positive_of_another_size_does_not_count_in_that_category():
+    truth = _truth({1: [LARGE]})
+    results = [_det(1, [60, 60, 5, 5], 0.9), _det(1, LARGE, 0.8)]  # a small FP above the large TP
+    ap = evaluate_coco(truth, results)["vehicle"]
+    assert ap["all"] == pytest.approx(0.5)
+    assert ap["large"] == pytest.approx(1.0)  # the FP's own area is small: not an FP for "large"
+    assert ap["small"] is None  # no small truth
+
+
+def test_duplicates_are_false_positives():
+    truth = _truth({1: [LARGE, MEDIUM]})
+    results = [_det(1, LARGE, 0.9), _det(1, [10, 11, 40, 20], 0.8), _det(1, MEDIUM, 0.7)]
+    curves = pr_curves_coco(truth, results)["vehicle"]["all"]
+    # TP (r .5 p 1), dup FP (r .5 p .5), TP (r 1, p 2/3): AP = .5 * 1 + .5 * 2/3
+    assert curves.ap == pytest.approx(0.5 + 0.5 * 2 / 3)
+    assert (curves.n_tp, curves.n_fp) == (2, 1)
+
+
+def test_truth_outside_the_category_is_ignored_not_missed():
+    truth = _truth({1: [LARGE, SMALL]})
+    # detects the large box only, plus a duplicate of it
+    results = [_det(1, LARGE, 0.9), _det(1, [10, 10, 40, 21], 0.5)]
+    curves = pr_curves_coco(truth, results)["vehicle"]
+    assert curves["large"].ap == pytest.approx(1.0)  # the duplicate is an FP below the TP
+    assert curves["large"].n_fp == 1
+    # for "small": both detections hit the large box (out of category) -> ignored, and the small box is missed
+    assert curves["small"].ap == pytest.approx(0.0)
+    assert curves["small"].n_truth == 1 and curves["small"].n_fp == 0 and len(curves["small"].precision) == 0
+    assert curves["all"].ap == pytest.approx(0.5)
+
+
+def test_detection_matching_out_of_category_truth_is_ignored():
+    # a medium-sized detection over a large truth box: for "medium" it is ignored, not an FP
+    truth = _truth({1: [LARGE, MEDIUM]})
+    results = [_det(1, [10, 10, 40, 14], 0.95), _det(1, MEDIUM, 0.9)]  # IoU with LARGE = 560/800 = 0.7
+    curves = pr_curves_coco(truth, results)["vehicle"]
+    assert curves["medium"].ap == pytest.approx(1.0)
+    assert curves["medium"].n_fp == 0
+    assert curves["large"].ap == pytest.approx(1.0)
+
+
+def test_category_without_truth_is_null_and_iou_threshold_is_inclusive():
+    truth = _truth({1: [[0, 0, 10, 10]]})
+    # IoU exactly 0.5: [0, 0, 10, 5] against [0, 0, 10, 10] = 50 / 100
+    ap = evaluate_coco(truth, [_det(1, [0, 0, 10, 5], 0.9)])["vehicle"]
+    assert ap["all"] == 1.0 and ap["medium"] == 1.0
+    assert ap["small"] is None and ap["large"] is None
+
+
+def test_size_category_boundaries():
+    m = size_category_masks([0.0, 0.00249, 0.0025, 0.02499, 0.025, 1.0])
+    assert m["small"].tolist() == [True, True, False, False, False, False]
+    assert m["medium"].tolist() == [False, False, True, True, False, False]
+    assert m["large"].tolist() == [False, False, False, False, True, True]
+
+
+def test_voc2012_interpolation_takes_max_precision_to_the_right():
+    # recall .25 .5 .5 .75 ; precision 1 .5 .33 .6 -> envelope 1, .6, .6, .6 -> .25 + .25*.6 + .25*.6
+    assert voc2012_ap([0.25, 0.5, 0.5, 0.75], [1.0, 0.5, 1 / 3, 0.6]) == pytest.approx(0.25 + 0.15 + 0.15)
+
+
+def test_detection_on_image_without_truth_is_a_false_positive():
+    truth = _truth({1: [LARGE], 2: []})
+    ap = evaluate_coco(truth, [_det(2, LARGE, 0.9), _det(1, LARGE, 0.5)])["vehicle"]
+    assert ap["all"] == pytest.approx(0.5)
+
+
+def test_best_truth_is_taken_even_if_already_matched():
+    # VOC: a detection looks only at its highest-IoU box; if that one is taken it is an FP even if
+    # another box would have matched
+    a, b = [0, 0, 10, 10], [4, 0, 10, 10]  # IoU 6/14
+    truth = _truth({1: [a, b]})
+    results = [_det(1, a, 0.9), _det(1, [1, 0, 10, 10], 0.8)]  # second: IoU with a .82, with b .56
+    c = pr_curves_coco(truth, results)["vehicle"]["all"]
+    assert (c.n_tp, c.n_fp) == (1, 1)
+
+
+def test_evaluate_class_arrays_match_the_coco_path():
+    ap = evaluate_class([0, 0], [[10, 10, 50, 30], [60, 60, 90, 90]], [0.8, 0.9], [0.08, 0.09],
+                        [0], [[10, 10, 50, 30]], [0.08], n_images=1)
+    assert ap["all"].ap == pytest.approx(0.5)
+
+
+def test_coco_errors_name_the_field():
+    with pytest.raises(DataError, match=r"annotations\[0\]\.bbox: width and height must be > 0"):
+        parse_truth(_truth({1: [[0, 0, 0, 5]]}))
+    bad = _truth({1: [LARGE]})
+    del bad["images"][0]["height"]
+    with pytest.raises(DataError, match=r"images\[0\]\.height: missing"):
+        parse_truth(bad)
+    with pytest.raises(DataError, match=r"results\[1\]\.score: missing"):
+        parse_results([_det(1, LARGE, 0.5), {"image_id": 1, "category_id": 1, "bbox": LARGE}])
+    with pytest.raises(DataError, match=r"results\[0\]\.bbox: expected 4 number"):
+        parse_results([_det(1, [1, 2, 3], 0.5)])
+    with pytest.raises(DataError, match="not among the truth's images"):
+        evaluate_coco(_truth({1: [LARGE]}), [_det(7, LARGE, 0.5)])
+
+
+def test_evaluate_command_prints_and_writes_the_table(tmp_path, capsys):
+    gt = tmp_path / "gt.json"
+    res = tmp_path / "res.json"
+    out = tmp_path / "ap.json"
+    gt.write_text(json.dumps(_truth({1: [LARGE, SMALL]})))
+    res.write_text(json.dumps([_det(1, [60, 60, 30, 30], 0.9), _det(1, LARGE, 0.8)]))
+    assert main(["evaluate", "--labels", str(gt), "--detections", str(res), "--json", str(out),
+                 "--plot", str(tmp_path / "pr.png")]) == 0
+    table = json.loads(out.read_text())
+    assert table["vehicle"] == {"all": pytest.approx(0.25), "small": 0.0, "medium": None, "large": 0.5}
+    assert table["pedestrian_cyclist"]["all"] is None
+    printed = capsys.readouterr().out
+    assert "vehicle" in printed and "0.250" in printed
+    assert (tmp_path / "pr_vehicle.png").stat().st_size > 1000
+    res.write_text("[{")
+    assert main(["evaluate", "--labels", str(gt), "--detections", str(res)]) == 1
+    assert "res.json: not valid JSON" in capsys.readouterr().err

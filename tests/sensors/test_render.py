@@ -1,0 +1,319 @@
+"""The camera renderer: geometry against the pinhole model, the A/B transfer, occlusion,
+truncation, determinism (issue 4). Small images (rig scale 0.25) on a synthetic road."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rvd import geometry
+from rvd.errors import ConfigError
+from rvd.typed_config import from_dict
+from sensors.render.config import CameraSettings
+from sensors.render.meshes import actor_mesh, triangulate_polygon
+from sensors.rig import RigConfig, build_rig
+from sim.state import ACTOR_CLASSES, CLASS_INDEX, ROADSIDE_KINDS, LaneMarking, StaticWorld, WorldState
+
+CAR = CLASS_INDEX["car"]
+TRUCK = CLASS_INDEX["truck"]
+CAR_SIZE = (4.5, 1.8, 1.5)
+CLEAN = CameraSettings(noise_sigma=(0.0, 0.0), blur_sigma_px=0.0, haze_visibility_m=(1e6, 1e6))
+
+
+def road_world(length_m: float = 400.0, with_objects: bool = True) -> StaticWorld:
+    """A straight 3-lane road along world x, lanes 3.6 m, centre lane on y = 0."""
+    w = 3 * 3.6
+    road = np.array([[-50, -w / 2, 0], [length_m, -w / 2, 0], [length_m, w / 2, 0], [-50, w / 2, 0]], float)
+    marks = [LaneMarking(np.array([[-50, y, 0], [length_m, y, 0]]), 0.15, abs(y) < 5)
+             for y in (-w / 2, -w / 2 + 3.6, w / 2 - 3.6, w / 2)]
+    kinds, pose, size = [], [], []
+    if with_objects:
+        for x in (30.0, 70.0, 120.0):  # trees beside the road, clear of the lanes
+            kinds.append(ROADSIDE_KINDS.index("tree"))
+            pose.append([x, w / 2 + 8.0, 0.0, 0.0])
+            size.append([4.0, 4.0, 8.0])
+        kinds.append(ROADSIDE_KINDS.index("sign"))
+        pose.append([25.0, -(w / 2 + 2.0), 0.0, 0.0])
+        size.append([0.12, 1.0, 2.8])
+    return StaticWorld(road_polygons=[road], lane_markings=marks,
+                       object_kinds=np.array(kinds, dtype=np.int64), object_pose=np.array(pose, float).reshape(-1, 4),
+                       object_size_m=np.array(size, float).reshape(-1, 3), bounds_m=(-50.0, -20.0, length_m, 20.0))
+
+
+def state_of(actors: list[tuple[int, int, tuple[float, float, float], tuple[float, float, float]]],
+             t_ns: int = 0, ego_pose: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> WorldState:
+    """WorldState from (id, class, (x, y, yaw), (l, w, h)) tuples."""
+    n = len(actors)
+    return WorldState(
+        t_ns=t_ns, actor_ids=np.array([a[0] for a in actors], dtype=np.int64),
+        classes=np.array([a[1] for a in actors], dtype=np.int64),
+        size_m=np.array([a[3] for a in actors], float).reshape(-1, 3),
+        pose=np.array([[a[2][0], a[2][1], 0.0, a[2][2]] for a in actors], float).reshape(-1, 4),
+        velocity_mps=np.zeros((n, 3)), yaw_rate_rad_s=np.zeros(n), ego_size_m=np.array([4.6, 1.85, 1.5]),
+        ego_pose=np.array(ego_pose, float), ego_velocity_mps=np.zeros(3), ego_yaw_rate_rad_s=0.0)
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return build_rig(RigConfig(scale=0.25))
+
+
+@pytest.fixture(scope="module")
+def renderer(rig):
+    from sensors.render.renderer import CameraRenderer
+
+    r = CameraRenderer(rig, road_world(), CLEAN, seed=11)
+    yield r
+    r.close()
+
+
+def T_cam_from_world(rig, name: str, ego_pose=(0.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    x, y, z, yaw = ego_pose
+    T_world_from_ego = geometry.pose_2d(x, y, yaw, z)[0]
+    return geometry.invert_transform(T_world_from_ego @ rig.camera(name).T_ego_from_sensor_array)
+
+
+def projected_mesh_rect(renderer, rig, name: str, actor_id: int, pose_xyyaw) -> np.ndarray:
+    """Bounding rectangle (4,) of the actor mesh's projected vertices: where the pinhole says it is."""
+    mesh = renderer.actor_trimesh(actor_id)
+    x, y, yaw = pose_xyyaw
+    world = geometry.transform_points(geometry.pose_2d(x, y, yaw)[0], mesh.vertices)
+    uv, z = geometry.project_points(rig.camera(name).K, geometry.transform_points(T_cam_from_world(rig, name), world))
+    assert np.all(z > 0)
+    return np.concatenate([uv.min(axis=0), uv.max(axis=0)])
+
+
+def projected_box_rect(rig, name: str, pose_xyyaw, size) -> np.ndarray:
+    from sensors.render.truth import box_corners_world
+
+    x, y, yaw = pose_xyyaw
+    corners = box_corners_world(np.array([[x, y, 0.0, yaw]]), np.array([size]))[0]
+    uv, _ = geometry.project_points(rig.camera(name).K, geometry.transform_points(T_cam_from_world(rig, name),
+                                                                                  corners))
+    return np.concatenate([uv.min(axis=0), uv.max(axis=0)])
+
+
+# --------------------------------------------------------------------------- meshes and settings
+
+
+def test_actor_meshes_fill_their_boxes_exactly():
+    rng = np.random.default_rng(0)
+    sizes = {"car": (4.4, 1.8, 1.5), "van": (5.2, 2.0, 2.3), "truck": (12.0, 2.5, 3.8), "bus": (12.0, 2.5, 3.2),
+             "motorcycle": (2.1, 0.8, 1.4), "bicycle": (1.8, 0.6, 1.75), "pedestrian": (0.3, 0.5, 1.75)}
+    for name, size in sizes.items():
+        m = actor_mesh(CLASS_INDEX[name], np.array(size), rng)
+        ln, w, h = size
+        np.testing.assert_allclose(m.bounds, [[-ln / 2, -w / 2, 0.0], [ln / 2, w / 2, h]], atol=1e-9, err_msg=name)
+        assert len(m.visual.face_colors) == len(m.faces)
+    assert set(sizes) == set(ACTOR_CLASSES)
+
+
+def test_car_paints_vary_with_the_seed_and_include_hard_colours():
+    from sensors.render.meshes import paint
+
+    rng = np.random.default_rng(5)
+    paints = np.array([paint(rng) for _ in range(300)])
+    grey = np.ptp(paints, axis=1) < 0.08  # achromatic: white, black, greys, silver
+    assert 0.5 < grey.mean() < 0.9
+    assert paints.max(axis=1).max() > 0.85 and paints.max(axis=1).min() < 0.1  # white and black both occur
+
+
+def test_ear_clipping_covers_a_non_convex_polygon():
+    poly = np.array([[0, 0], [10, 0], [10, 10], [6, 10], [6, 4], [4, 4], [4, 10], [0, 10]], float)  # a "U"
+    tris = triangulate_polygon(poly)
+    a, b, c = poly[tris[:, 0]], poly[tris[:, 1]], poly[tris[:, 2]]
+    areas = 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    assert len(tris) == 6 and np.all(areas > 0)  # counter-clockwise: faces up
+    assert np.isclose(areas.sum(), 100 - 12)
+
+
+def test_camera_settings_validate_and_load_from_toml():
+    with pytest.raises(ValueError, match=r"^min_visibility:"):
+        CameraSettings(min_visibility=1.5)
+    with pytest.raises(ValueError, match=r"^haze_visibility_m:"):
+        CameraSettings(haze_visibility_m=(3000.0, 1000.0))
+    s = from_dict(CameraSettings, {"min_visibility": 0.25, "noise_sigma": [0.0, 1.0]}, file="x.toml", prefix="cameras")
+    assert s.min_visibility == 0.25 and s.noise_sigma == (0.0, 1.0)
+    with pytest.raises(ConfigError, match=r"x.toml: cameras.haze_m: unknown key"):
+        from_dict(CameraSettings, {"haze_m": 3.0}, file="x.toml", prefix="cameras")
+    from sensors.scenario import load_scenario
+
+    assert load_scenario("ci-tiny").cameras == CameraSettings()
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def test_vehicles_appear_where_the_pinhole_projection_says(renderer, rig):
+    """Truth boxes against the projected mesh and 3-D box; the colour image changes exactly there."""
+    poses = [(20.8, 0.0, 0.0), (30.8, 3.6, 0.0), (45.0, -3.6, 0.3), (60.0, 1.2, -0.2), (25.0, -2.0, 1.2)]
+    errors = []
+    for k, pose in enumerate(poses):
+        aid = 100 + k
+        state = state_of([(aid, CAR, pose, CAR_SIZE)])
+        frame = renderer.render("camera_a", state)
+        i = frame.truth.index_of(aid)
+        assert i is not None
+        box = frame.truth.boxes_xyxy_px[i]
+        mesh_rect = projected_mesh_rect(renderer, rig, "camera_a", aid, pose)
+        np.testing.assert_allclose(box, mesh_rect, atol=1.0)
+        errors.append(box - mesh_rect)
+        np.testing.assert_allclose(box, projected_box_rect(rig, "camera_a", pose, CAR_SIZE), atol=2.0)
+        assert frame.truth.visibility[i] == 1.0 and frame.truth.truncation[i] == 0.0
+        # The colour image: where the car is drawn differs from the empty road, nowhere else.
+        empty = renderer.render("camera_a", state_of([]))
+        diff = np.abs(frame.rgb.astype(int) - empty.rgb.astype(int)).max(axis=2) > 0
+        rows, cols = np.flatnonzero(diff.any(axis=1)), np.flatnonzero(diff.any(axis=0))
+        colour_box = np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], float)
+        np.testing.assert_allclose(colour_box, box, atol=1.0)
+        # 3-D truth: centre in the camera frame and its range.
+        centre = geometry.transform_points(T_cam_from_world(rig, "camera_a"), [[pose[0], pose[1], CAR_SIZE[2] / 2]])
+        np.testing.assert_allclose(frame.truth.box3d_centre_cam_m[i], centre[0], atol=1e-9)
+        assert np.isclose(frame.truth.range_m[i], np.linalg.norm(centre))
+        assert np.isclose(frame.truth.box3d_yaw_rad[i], pose[2])
+    # A half-pixel slip in the pixel-centre convention would move box centres by 0.5 px on average.
+    e = np.array(errors)
+    centre_shift = np.array([(e[:, 0] + e[:, 2]).mean() / 2, (e[:, 1] + e[:, 3]).mean() / 2])
+    print("mean centre shift u, v (px):", centre_shift)
+    assert np.all(np.abs(centre_shift) < 0.2)
+
+
+def test_long_camera_sees_the_centre_magnified_and_transfers_into_A(renderer, rig):
+    """B's box through H_AB lands on A's box within f_A d / Z plus pixelisation (paper eq. 3)."""
+    f_a = rig.camera_a.intrinsics.f_max_px
+    ratio = rig.camera_b.intrinsics.fx_px / rig.camera_a.intrinsics.fx_px
+    for k, pose in enumerate([(20.8, 0.0, 0.0), (40.8, 1.5, 0.0), (80.8, -2.0, 0.0)]):
+        aid = 200 + k
+        state = state_of([(aid, CAR, pose, CAR_SIZE)])
+        fa, fb = renderer.render("camera_a", state), renderer.render("camera_b", state)
+        ia, ib = fa.truth.index_of(aid), fb.truth.index_of(aid)
+        assert ia is not None and ib is not None
+        box_a, box_b = fa.truth.boxes_xyxy_px[ia], fb.truth.boxes_xyxy_px[ib]
+        width_a, width_b = box_a[2] - box_a[0], box_b[2] - box_b[0]
+        assert abs(width_b / width_a - ratio) < 0.15 * ratio + 2.0 / width_a  # magnified 3.5x
+        np.testing.assert_allclose(box_b, projected_mesh_rect(renderer, rig, "camera_b", aid, pose), atol=1.0)
+        transferred = geometry.transfer_boxes(rig.H_AB, box_b[None])[0]
+        Z = fa.truth.depth_m[ia]
+        bound = geometry.transfer_error_bound_px(f_a, rig.baseline_AB_m, Z)
+        assert np.all(np.abs(transferred - box_a) <= bound + 1.0 + 1.0 / ratio), (transferred, box_a)
+
+
+def test_occlusion_gives_partial_visibility_and_hidden_actors_no_box(renderer):
+    front = (1, CAR, (20.8, 0.0, 0.0), CAR_SIZE)
+    behind = (2, CAR, (35.0, 1.1, 0.0), CAR_SIZE)  # half behind the first car
+    truck = (3, TRUCK, (25.0, 3.6, 0.0), (12.0, 2.5, 3.8))
+    hidden = (4, CAR, (60.0, 0.0, 0.0), CAR_SIZE)  # right behind the first car, smaller in the image
+    frame = renderer.render("camera_a", state_of([front, behind, truck, hidden]))
+    t = frame.truth
+    assert t.index_of(4) is None
+    i1, i2 = t.index_of(1), t.index_of(2)
+    assert t.visibility[i1] == 1.0
+    assert 0.15 < t.visibility[i2] < 0.9
+    # Visibility is visible pixels over the pixels it covers alone.
+    alone = renderer.render("camera_a", state_of([behind]))
+    j = alone.truth.index_of(2)
+    assert alone.truth.visibility[j] == 1.0
+    assert np.isclose(t.visibility[i2], t.visible_px[i2] / alone.truth.visible_px[j], atol=1e-9)
+    # The tight box covers only the visible part.
+    assert t.boxes_xyxy_px[i2][0] >= alone.truth.boxes_xyxy_px[j][0]
+    assert (t.boxes_xyxy_px[i2][2] - t.boxes_xyxy_px[i2][0]) < (alone.truth.boxes_xyxy_px[j][2]
+                                                                 - alone.truth.boxes_xyxy_px[j][0])
+
+
+def test_scaled_solo_viewport_counts_large_actors_closely(rig):
+    """An actor larger than the solo viewport is counted scaled down: close to the full count."""
+    from sensors.render.renderer import CameraRenderer
+
+    with CameraRenderer(rig, road_world(with_objects=False), dataclasses.replace(CLEAN, solo_viewport_px=16),
+                        seed=11) as small:
+        near = (1, CAR, (9.0, 0.0, 0.0), CAR_SIZE)
+        other = (2, CAR, (30.0, 1.0, 0.0), CAR_SIZE)  # overlaps the near car's rectangle: forces a solo render
+        f = small.render("camera_a", state_of([near, other]))
+        i = f.truth.index_of(1)
+        assert f.truth.boxes_xyxy_px[i][2] - f.truth.boxes_xyxy_px[i][0] > 16
+        assert 0.93 <= f.truth.visibility[i] <= 1.0
+
+
+def test_truncation_at_the_image_border(renderer, rig):
+    W = rig.camera_a.image_size.width_px
+    # At 10 m ahead A sees +-10.2 m sideways at scale-free f = 625 and W = 1280; put the car across the edge.
+    half_fov = 10.0 * (W / 2) / rig.camera_a.intrinsics.fx_px
+    pose = (10.8, half_fov, 0.0)
+    frame = renderer.render("camera_a", state_of([(7, CAR, pose, CAR_SIZE), (8, CAR, (30.8, 0.0, 0.0), CAR_SIZE)]))
+    t = frame.truth
+    i = t.index_of(7)
+    assert t.boxes_xyxy_px[i][0] == 0.0
+    rect = projected_box_rect(rig, "camera_a", pose, CAR_SIZE)
+    expected = 1 - (rect[2] - 0) / (rect[2] - rect[0])
+    assert 0.2 < t.truncation[i] < 0.8
+    assert np.isclose(t.truncation[i], expected, atol=1e-6)
+    assert t.truncation[t.index_of(8)] == 0.0
+    # Behind the camera: nothing, and no error.
+    assert len(renderer.render("camera_a", state_of([(9, CAR, (-20.0, 0.0, 0.0), CAR_SIZE)])).truth) == 0
+
+
+def test_haze_lowers_contrast_with_range(rig):
+    from sensors.render.renderer import CameraRenderer
+
+    car = [(1, CAR, (80.8, 0.0, 0.0), CAR_SIZE)]
+    stds = []
+    for vis in (1e6, 150.0):
+        hazy = dataclasses.replace(CLEAN, haze_visibility_m=(vis, vis))
+        with CameraRenderer(rig, road_world(with_objects=False), hazy, seed=11) as r:
+            f = r.render("camera_b", state_of(car))
+            x1, y1, x2, y2 = f.truth.boxes_xyxy_px[0].astype(int)
+            stds.append(f.rgb[y1:y2, x1:x2].astype(float).std())
+            far_sky = f.rgb[2, 2].astype(float)
+    assert stds[1] < 0.5 * stds[0]
+    assert far_sky.max() > 150  # the sky stays sky
+
+
+def test_same_seed_same_images_and_noise_per_frame(rig):
+    from sensors.render.renderer import CameraRenderer
+
+    stereo = build_rig(RigConfig(scale=0.25, stereo=True))
+    state = state_of([(1, CAR, (20.8, 0.0, 0.0), CAR_SIZE), (2, TRUCK, (40.0, 3.6, 0.0), (12.0, 2.5, 3.8))],
+                     t_ns=33_000_000)
+    world = road_world()
+    with CameraRenderer(stereo, world, seed=5) as r1:
+        a1 = [r1.render(name, state).rgb for name in ("camera_a", "camera_b", "camera_right")]
+        later = r1.render("camera_a", dataclasses.replace(state, t_ns=66_000_000)).rgb
+    with CameraRenderer(stereo, world, seed=5) as r2:
+        a2 = [r2.render(name, state).rgb for name in ("camera_right", "camera_b", "camera_a")][::-1]
+    with CameraRenderer(stereo, world, seed=6) as r3:
+        a3 = r3.render("camera_a", state).rgb
+    for x, y in zip(a1, a2, strict=True):
+        assert x.dtype == np.uint8 and x.shape == (240, 320, 3)
+        assert np.array_equal(x, y)
+    assert not np.array_equal(a1[0], a3)
+    assert not np.array_equal(a1[0], later)  # fresh noise every frame
+    assert not np.array_equal(a1[0], a1[2])  # the right camera sees from elsewhere
+
+
+def test_png_round_trip_and_quicklook(renderer, tmp_path):
+    from sensors.render.renderer import read_png, write_png, write_quicklook
+
+    frame = renderer.render("camera_a", state_of([(1, CAR, (20.8, 0.0, 0.0), CAR_SIZE)]))
+    write_png(tmp_path / "a.png", frame.rgb)
+    assert np.array_equal(read_png(tmp_path / "a.png"), frame.rgb)
+    write_quicklook(tmp_path / "q.png", frame)
+    q = read_png(tmp_path / "q.png")
+    x1, y1, x2, _ = frame.truth.boxes_xyxy_px[0].astype(int)
+    assert tuple(q[y1, (x1 + x2) // 2]) == (255, 60, 60)  # the car's box is drawn in the car colour
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "q.png"]  # no temp files left
+
+
+def test_sensor_noise_has_the_drawn_sigma_in_every_channel(rig):
+    from sensors.render.renderer import CameraRenderer
+
+    state = state_of([(1, CAR, (20.8, 0.0, 0.0), CAR_SIZE)])
+    images = []
+    for sigma in (0.0, 2.5):
+        with CameraRenderer(rig, road_world(), dataclasses.replace(CLEAN, noise_sigma=(sigma, sigma)), seed=3) as r:
+            assert r.conditions.noise_sigma == sigma
+            images.append(r.render("camera_a", state).rgb.astype(float))
+    diff = (images[1] - images[0]).reshape(-1, 3)
+    assert np.all(np.abs(diff.mean(axis=0)) < 0.1)
+    np.testing.assert_allclose(diff.std(axis=0), 2.5, rtol=0.05)
