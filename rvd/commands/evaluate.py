@@ -6,8 +6,9 @@ Two forms:
   scores any detector's COCO results against COCO truth;
 * ``rvd evaluate RUN DATASET [--split test] [--against auto|truth] [--json OUT.json]`` runs a
   trained model over a split, writes its results and PR curves in the run folder
-  (``RUN/eval/<split>/detections.json``, ``RUN/eval/<split>-<against>/``) and scores them
-  against the split's automatic labels or its truth.
+  (``RUN/eval/<split>/detections.json``, ``RUN/eval/<split>-<against>/``, through
+  :mod:`rvd.evaluation.run_scoring`, which ``rvd run`` uses too) and scores them against the
+  split's automatic labels or its truth.
 
 Both print the table and write ``{"<category>": {"all", "small", "medium", "large"}}``.
 ``--compare RUN_OR_CURVES ...`` draws the PR curves of several runs in one plot (``--plot``).
@@ -44,7 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _write_outputs(table: dict, curves: dict, args: argparse.Namespace, out_dir: Path | None) -> None:
+def _write_outputs(table: dict, curves: dict, args: argparse.Namespace) -> None:
     from rvd.evaluation import format_table
     from rvd.evaluation.coco import write_json_atomic
     from rvd.evaluation.plots import plot_pr_curves
@@ -52,13 +53,6 @@ def _write_outputs(table: dict, curves: dict, args: argparse.Namespace, out_dir:
     print(format_table(table))
     if args.json:
         write_json_atomic(args.json, table, indent=2)
-    if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(out_dir / "ap.json", table, indent=2)
-        write_json_atomic(out_dir / "curves.json",
-                          {n: {s: c.to_json() for s, c in v.items()} for n, v in curves.items()})
-        for name, by_size in curves.items():
-            plot_pr_curves(by_size, out_dir / f"pr_{name}.png", title=f"{name} ({out_dir.name})")
     if args.plot:
         for name, by_size in curves.items():
             path = Path(args.plot)
@@ -80,38 +74,24 @@ def _files(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise DataError(f"{args.detections}: {exc}") from None
     curves = {truth.categories.get(c, str(c)): v for c, v in by_id.items()}
-    _write_outputs(ap_table(curves), curves, args, None)
+    _write_outputs(ap_table(curves), curves, args)
     return 0
 
 
 def _run(args: argparse.Namespace) -> int:
-    from rvd.dataset import open_dataset
-    from rvd.evaluation.ap import ap_table, evaluate_arrays
-    from rvd.evaluation.coco import load_truth, results_to_json, write_json_atomic
-    from rvd.evaluation.predict import predict_source
-    from rvd.training import FrameSource, load_trained_model, resolve_device
+    from rvd.evaluation import format_table
+    from rvd.evaluation.coco import write_json_atomic
+    from rvd.evaluation.run_scoring import predict_split, score_detections
 
     if not args.dataset:
         raise UserError("DATASET: missing (rvd evaluate RUN DATASET)")
-    device = resolve_device("auto")
-    model, info = load_trained_model(args.run, device=device)
-    ds = open_dataset(args.dataset)
-    split = ds.split(args.split)
-    source = FrameSource.from_split(split, info.category_ids)
-    dets = predict_source(model, source, info.normalisation, info.category_ids, batch_size=args.batch_size,
-                          num_workers=args.num_workers, device=device, progress=True)
-    eval_dir = Path(args.run) / "eval"
-    (eval_dir / args.split).mkdir(parents=True, exist_ok=True)
-    write_json_atomic(eval_dir / args.split / "detections.json",
-                      results_to_json(dets.image_ids, dets.category_ids, dets.boxes_xyxy_px, dets.scores))
-    truth_path = split.labels_path if args.against == "auto" else ds.truth_path(args.split)
-    truth = load_truth(truth_path)
-    try:
-        by_id = evaluate_arrays(truth, dets, category_ids=info.category_ids)
-    except ValueError as exc:
-        raise DataError(f"{truth_path}: {exc}") from None
-    curves = {truth.categories.get(c, str(c)): v for c, v in by_id.items()}
-    _write_outputs(ap_table(curves), curves, args, eval_dir / f"{args.split}-{args.against}")
+    dets, category_ids = predict_split(args.run, args.dataset, args.split, batch_size=args.batch_size,
+                                       num_workers=args.num_workers, progress=True)
+    score = score_detections(args.run, args.dataset, args.split, args.against, dets, category_ids)
+    print(format_table(score.table))
+    if args.json:
+        write_json_atomic(args.json, score.table, indent=2)
+    print(f"wrote {score.out_dir}")
     return 0
 
 

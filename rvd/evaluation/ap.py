@@ -92,7 +92,7 @@ def voc2012_ap(recall: ArrayLike, precision: ArrayLike) -> float:
 
 
 def _areas(b: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    return np.maximum(b[:, 2] - b[:, 0], 0.0) * np.maximum(b[:, 3] - b[:, 1], 0.0)
 
 
 def best_truth(det_image: NDArray[np.int64], det_boxes: NDArray[np.float64], gt_image: NDArray[np.int64],
@@ -119,14 +119,21 @@ def best_truth(det_image: NDArray[np.int64], det_boxes: NDArray[np.float64], gt_
     pair_start = np.cumsum(n_pairs) - n_pairs
     within = np.arange(total) - np.repeat(pair_start, n_pairs)
     gt_of_pair = gt_order[np.repeat(starts[det_image], n_pairs) + within]
-    a = det_boxes[det_of_pair]
-    b = gt_boxes[gt_of_pair]
-    iw = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
-    ih = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
-    inter = iw * ih
-    union = _areas(a) + _areas(b) - inter
-    with np.errstate(divide="ignore", invalid="ignore"):
-        iou = np.where(union > 0, inter / union, 0.0)
+    # the detection side repeats contiguously (np.repeat is a stream); the truth side is a small table
+    d = np.ascontiguousarray(det_boxes.T)
+    g = np.ascontiguousarray(gt_boxes.T)
+    iw = np.minimum(np.repeat(d[2], n_pairs), g[2][gt_of_pair])
+    iw -= np.maximum(np.repeat(d[0], n_pairs), g[0][gt_of_pair])
+    np.maximum(iw, 0.0, out=iw)
+    ih = np.minimum(np.repeat(d[3], n_pairs), g[3][gt_of_pair])
+    ih -= np.maximum(np.repeat(d[1], n_pairs), g[1][gt_of_pair])
+    np.maximum(ih, 0.0, out=ih)
+    inter = iw
+    inter *= ih
+    union = np.repeat(_areas(det_boxes), n_pairs)
+    union += _areas(gt_boxes)[gt_of_pair]
+    union -= inter
+    iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
     has = n_pairs > 0
     seg = pair_start[has]
     seg_max = np.maximum.reduceat(iou, seg)

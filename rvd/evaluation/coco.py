@@ -54,6 +54,8 @@ def _fail(source: str, where: str, reason: str) -> DataError:
 
 
 def _numbers(values: list[Any], source: str, where: str, width: int | None) -> NDArray[np.float64]:
+    if not values:  # an image set with no boxes, or a detector that found nothing
+        return np.zeros((0, width) if width is not None else (0,), dtype=np.float64)
     try:
         a = np.array(values, dtype=np.float64)
         if width is not None and a.shape != (len(values), width):
@@ -195,8 +197,9 @@ def results_to_json(image_ids: Any, category_ids: Any, boxes_xyxy_px: Any, score
 
 
 def write_json_atomic(path: str | Path, obj: Any, *, indent: int | None = None) -> Path:
-    """Write JSON via a temporary name in the same folder and ``os.replace``."""
+    """Write JSON via a temporary name in the same folder and ``os.replace`` (the folder is created)."""
     p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(p.name + ".tmp")
     with tmp.open("w", encoding="utf-8") as fh:
         json.dump(obj, fh, indent=indent)

@@ -60,7 +60,7 @@ class CameraSettings:
     blur_sigma_px: float = 0.5
     znear_m: float = 0.5
     zfar_m: float = 2000.0
-    solo_viewport_px: int = 256
+    solo_viewport_px: int = 160
 
     def __post_init__(self) -> None:
         check_range("min_visibility", self.min_visibility, 0.0, 1.0)

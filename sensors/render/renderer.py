@@ -22,7 +22,10 @@ How a frame is made
 -------------------
 1. Cull: the actors whose 3-D box (clipped to the near plane) projects into the image are
    drawn, the rest hidden.
-2. Colour render (pyrender, 4x MSAA, sun + ambient, flat-shaded face colours).
+2. Colour render (pyrender, 4x MSAA, sun + ambient, flat-shaded face colours). The static
+   world never moves, so its light is baked into its colours and it is drawn with pyrender's
+   unlit shader; the actors get pyrender's lit shader. The colour pass skips pyrender's depth
+   readback (the instance render supplies depth).
 3. Instance render (pyrender's SEG flag): each drawn actor gets a per-frame slot colour,
    the ground and the roadside objects one code each; its depth buffer gives the range of
    every pixel.
@@ -67,6 +70,10 @@ from sensors.render.truth import CameraTruth, box_corners_world, draw_truth, pro
 from sim.state import CLASS_INDEX, ROADSIDE_KINDS, StaticWorld, WorldState, wrap_angle
 
 _U64 = (1 << 64) - 1
+#: Colour of the sun (times its intensity).
+_SUN_RGB = (1.0, 0.98, 0.94)
+#: Margin of the per-camera noise bank: frames take windows at offsets in [0, pad).
+_NOISE_PAD = 256
 
 
 @dataclass(frozen=True)
@@ -81,18 +88,74 @@ class CameraFrame:
     depth_m: np.ndarray
 
 
-def _pyrender_mesh(mesh: trimesh.Trimesh, metallic: float, roughness: float) -> pyrender.Mesh:
-    """Flat-shaded, opaque pyrender mesh with the trimesh's face colours as vertex colours."""
+def _pyrender_mesh(mesh: trimesh.Trimesh, metallic: float, roughness: float,
+                   baked: CameraConditions | None = None) -> pyrender.Mesh:
+    """Flat-shaded, opaque pyrender mesh with the trimesh's face colours as vertex colours.
+
+    With ``baked``, the sun and ambient light of those conditions are baked into the colours
+    (the mesh must not move: its normals are world normals) and the mesh is meant for
+    pyrender's unlit FLAT shader, see :func:`_install_baked_shading`."""
     positions = mesh.vertices[mesh.faces].reshape(-1, 3).astype(np.float32)
     normals = np.repeat(mesh.face_normals, 3, axis=0).astype(np.float32)
     colours = np.repeat(mesh.visual.face_colors[:, :4].astype(np.float32) / 255.0, 3, axis=0)
     # Mesh colours are sRGB; pyrender shades vertex colours as linear and gamma-encodes the output.
     colours[:, :3] **= 2.2
+    if baked is not None:
+        # pyrender's lit shader for a rough dielectric: ambient + (1 - F)(1 - 0.04) I cos / pi, F ~ 0.04.
+        sun = np.asarray(baked.sun_direction_world, dtype=np.float32)
+        cos = np.clip(normals @ sun, 0.0, None)[:, None]
+        light = baked.ambient + 0.92 * baked.sun_intensity * cos / np.pi * np.array(_SUN_RGB, dtype=np.float32)
+        colours[:, :3] = np.clip(colours[:, :3] * light, 0.0, 1.0) ** (1.0 / 2.2)
     colours[:, 3] = 1.0  # opaque: pyrender would sort and blend anything with alpha < 1
     material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0], metallicFactor=metallic,
                                                   roughnessFactor=roughness, alphaMode="OPAQUE")
     return pyrender.Mesh([pyrender.Primitive(positions=positions, normals=normals, color_0=colours,
                                              material=material, mode=pyrender.constants.GLTF.TRIANGLES)])
+
+
+def _install_baked_shading(renderer: pyrender.OffscreenRenderer, meshes: list[pyrender.Mesh]) -> None:
+    """Draw ``meshes`` with pyrender's unlit FLAT shader in colour renders (their light is
+    baked in), everything else with its lit shader.
+
+    The static world covers most of the image and never moves, so its lighting is exact when
+    baked, and the per-pixel PBR shader (most of a colour render's cost on llvmpipe) runs
+    only on the actors. pyrender picks one shader per render call; this wraps its (private,
+    pinned: pyrender < 0.2) per-primitive program choice."""
+    inner = renderer._renderer
+    original = inner._get_primitive_program
+    baked = {id(p) for m in meshes for p in m.primitives}
+
+    def program(primitive: pyrender.Primitive, flags: int, program_flags: int) -> object:
+        if id(primitive) in baked and not flags & (pyrender.RenderFlags.SEG | pyrender.RenderFlags.DEPTH_ONLY):
+            flags |= pyrender.RenderFlags.FLAT
+        return original(primitive, flags, program_flags)
+
+    inner._get_primitive_program = program
+
+
+def _install_colour_only_readback(renderer: pyrender.OffscreenRenderer) -> None:
+    """Let colour renders skip pyrender's depth readback (and its per-pixel linearisation in
+    numpy) while ``renderer._renderer.colour_only`` is set: the frame's depth comes from the
+    instance render instead. Same blit and colour read as pyrender's own (pyrender < 0.2)."""
+    from OpenGL import GL
+
+    inner = renderer._renderer
+    original = inner._read_main_framebuffer
+    inner.colour_only = False
+
+    def read(scene: pyrender.Scene, flags: int) -> object:
+        if not inner.colour_only or flags & (pyrender.RenderFlags.DEPTH_ONLY | pyrender.RenderFlags.SEG):
+            return original(scene, flags)
+        width, height = inner._main_fb_dims[0], inner._main_fb_dims[1]
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb_ms)
+        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, inner._main_fb)
+        GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb)
+        buf = GL.glReadPixels(0, 0, width, height, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
+        colour = np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((height, width, 3)), axis=0)
+        return colour, None
+
+    inner._read_main_framebuffer = read
 
 
 def _slot_colours(slots: np.ndarray) -> np.ndarray:
@@ -108,7 +171,7 @@ class _CameraView:
     index: int
     sky_rgb: np.ndarray  # (H, W, 3) uint8
     ray_len: np.ndarray  # (H, W) float32: range / depth per pixel
-    noise: np.ndarray  # (H, W, 3) int16 buffer
+    noise: np.ndarray  # (H + pad, W + pad, 3) int16 noise bank
 
 
 class CameraRenderer:
@@ -133,15 +196,19 @@ class CameraRenderer:
 
         self._scene = pyrender.Scene(bg_color=[*c.sky_horizon_rgb, 1.0], ambient_light=[c.ambient] * 3)
         ground, objects = static_world_meshes(static_world, np.random.default_rng([self.seed, 2]), far_m=s.zfar_m)
-        self._ground_node = self._scene.add(_pyrender_mesh(ground, 0.0, 1.0))
-        self._objects_node = self._scene.add(_pyrender_mesh(objects, 0.1, 0.8)) if objects is not None else None
+        baked = [_pyrender_mesh(ground, 0.0, 1.0, baked=c)]
+        self._ground_node = self._scene.add(baked[0])
+        self._objects_node = None
+        if objects is not None:
+            baked.append(_pyrender_mesh(objects, 0.0, 1.0, baked=c))
+            self._objects_node = self._scene.add(baked[1])
 
         sun = np.asarray(c.sun_direction_world)
         # A directional light shines along its node's -z axis: point +z at the sun.
         z = sun / np.linalg.norm(sun)
         x = np.cross([0.0, 0.0, 1.0], z) if abs(z[2]) < 0.999 else np.array([1.0, 0.0, 0.0])
         x /= np.linalg.norm(x)
-        self._scene.add(pyrender.DirectionalLight(color=[1.0, 0.98, 0.94], intensity=c.sun_intensity),
+        self._scene.add(pyrender.DirectionalLight(color=list(_SUN_RGB), intensity=c.sun_intensity),
                         pose=geometry.make_transform(np.column_stack([x, np.cross(z, x), z]), [0, 0, 0]))
 
         self._views: dict[str, _CameraView] = {}
@@ -151,9 +218,11 @@ class CameraRenderer:
                                                              zfar=s.zfar_m), name=cam.name)
             sky, ray_len = self._sky(cam)
             h, w = cam.image_size.height_px, cam.image_size.width_px
-            self._views[cam.name] = _CameraView(cam, node, i, sky, ray_len, np.empty((h, w, 3), np.int16))
+            self._views[cam.name] = _CameraView(cam, node, i, sky, ray_len, self._noise_bank(i, h, w))
         first = rig.cameras[0].image_size
         self._renderer = pyrender.OffscreenRenderer(first.width_px, first.height_px)
+        _install_baked_shading(self._renderer, baked)
+        _install_colour_only_readback(self._renderer)
 
         # Unoccluded-pixel counts: a second, small renderer with its own copy of the actor meshes.
         n_solo = s.solo_viewport_px
@@ -164,6 +233,7 @@ class CameraRenderer:
 
         self._trimeshes: dict[int, trimesh.Trimesh] = {}
         self._nodes: dict[int, pyrender.Node] = {}
+        self._keys: dict[int, tuple[int, np.ndarray]] = {}
         self._solo_nodes: dict[int, pyrender.Node] = {}
         self._shown: set[int] = set()
         self._solo_shown: int | None = None
@@ -227,16 +297,38 @@ class CameraRenderer:
         sky_u8 = np.round(np.clip(sky, 0, 1) * 255).astype(np.uint8)
         return sky_u8, ray_len
 
+    def _noise_bank(self, camera_index: int, h: int, w: int) -> np.ndarray:
+        """Gaussian noise (H + 256, W + 256, 3) int16 with the run's sigma, drawn once per camera;
+        each frame adds the window at a seeded offset (drawing fresh noise for every pixel of
+        every frame would cost about as much as the instance render)."""
+        rng = np.random.default_rng([self.seed, 4, camera_index])
+        sigma = self.conditions.noise_sigma
+        return np.round(sigma * rng.standard_normal((h + _NOISE_PAD, w + _NOISE_PAD, 3),
+                                                    dtype=np.float32)).astype(np.int16)
+
     def actor_trimesh(self, actor_id: int) -> trimesh.Trimesh:
         """The mesh an actor is drawn with (body frame; see ``sensors.render.meshes``)."""
         return self._trimeshes[int(actor_id)]
 
     def _node(self, actor_id: int, class_index: int, size_m: np.ndarray) -> pyrender.Node:
+        """The actor's node, its mesh built on first sight. An id that comes back with another
+        class or size (ids reused by a caller) gets a new mesh; a real run never does that."""
+        size = np.asarray(size_m, dtype=np.float64)
         node = self._nodes.get(actor_id)
+        key = self._keys.get(actor_id)
+        if node is not None and key is not None and (key[0] != class_index or not np.allclose(key[1], size)):
+            self._scene.remove_node(node)
+            if actor_id in self._solo_nodes:
+                self._solo_scene.remove_node(self._solo_nodes.pop(actor_id))
+                if self._solo_shown == actor_id:
+                    self._solo_shown = None
+            self._shown.discard(actor_id)
+            node = None
         if node is None:
             rng = np.random.default_rng([self.seed, 1, actor_id & _U64])
-            mesh = actor_mesh(class_index, np.asarray(size_m, dtype=np.float64), rng)
+            mesh = actor_mesh(class_index, size, rng)
             self._trimeshes[actor_id] = mesh
+            self._keys[actor_id] = (class_index, size.copy())
             pm = _pyrender_mesh(mesh, 0.3, 0.55)
             pm.is_visible = False
             node = self._scene.add(pm)
@@ -303,7 +395,11 @@ class CameraRenderer:
         if (self._renderer.viewport_width, self._renderer.viewport_height) != (W, H):
             self._renderer.viewport_width, self._renderer.viewport_height = W, H
 
-        colour, _ = self._renderer.render(self._scene)
+        self._renderer._renderer.colour_only = True
+        try:
+            colour, _ = self._renderer.render(self._scene)
+        finally:
+            self._renderer._renderer.colour_only = False
         n = len(sel)
         slot_ground, slot_objects = n + 1, n + 2
         slot_rgb = _slot_colours(np.arange(1, n + 3))
@@ -316,7 +412,7 @@ class CameraRenderer:
         rgb = self._finish(view, colour, depth, state.t_ns)
         slots = seg[..., 0].astype(np.int32) | (seg[..., 1].astype(np.int32) << 8) | (
             seg[..., 2].astype(np.int32) << 16)
-        truth = self._truth(view, T_world_from_ego, T_cam_from_world, ego[3], slots, sel, ids, classes, sizes,
+        truth = self._truth(view, T_world_from_ego, T_cam_from_world, ego[3], slots, depth, sel, ids, classes, sizes,
                             poses, corners_c, rects, n)
         return CameraFrame(camera=camera_name, t_ns=int(state.t_ns), rgb=rgb, truth=truth, depth_m=depth)
 
@@ -330,16 +426,15 @@ class CameraRenderer:
         if c.blur_sigma_px > 0:
             out = cv2.GaussianBlur(out, (0, 0), c.blur_sigma_px)
         if c.noise_sigma > 0:
-            frame_seed = np.random.SeedSequence([self.seed, 3, view.index, int(t_ns) & _U64]).generate_state(1)[0]
-            cv2.setRNGSeed(int(frame_seed) & 0x7FFFFFFF)
-            # Per-channel mean and sigma: a scalar would only reach the first channel.
-            cv2.randn(view.noise, (0.0, 0.0, 0.0), (c.noise_sigma,) * 3)
-            out = cv2.add(out, view.noise, dtype=cv2.CV_8U)
+            h, w = out.shape[:2]
+            seq = np.random.SeedSequence([self.seed, 3, view.index, int(t_ns) & _U64])
+            dy, dx = (int(v) for v in np.random.default_rng(seq).integers(0, _NOISE_PAD, 2))
+            out = cv2.add(out, view.noise[dy:dy + h, dx:dx + w], dtype=cv2.CV_8U)  # saturating
         return out
 
     def _truth(self, view: _CameraView, T_world_from_ego: np.ndarray, T_cam_from_world: np.ndarray,
-               ego_yaw: float, slots: np.ndarray, sel: np.ndarray, ids: np.ndarray, classes: np.ndarray,
-               sizes: np.ndarray, poses: np.ndarray, corners_c: np.ndarray, rects: np.ndarray,
+               ego_yaw: float, slots: np.ndarray, depth: np.ndarray, sel: np.ndarray, ids: np.ndarray,
+               classes: np.ndarray, sizes: np.ndarray, poses: np.ndarray, corners_c: np.ndarray, rects: np.ndarray,
                n: int) -> CameraTruth:
         cam, s = view.calib, self.settings
         W, H = cam.image_size.width_px, cam.image_size.height_px
@@ -368,9 +463,16 @@ class CameraRenderer:
             suspect |= occ_px > 0
         unoccluded = visible.astype(np.float64)
         T_gl = geometry.opengl_pose_from_opencv(geometry.invert_transform(T_cam_from_world))
+        z_far_side = corners_c[sel, :, 2].max(axis=1)
         for j in np.flatnonzero(suspect & (visible > 0)):
-            unoccluded[j] = max(self._unoccluded_px(int(ids[sel[j]]), poses[sel[j]], cam, T_gl, roi[j]),
-                                float(visible[j]))
+            # Occluded only if some other actor or roadside object is drawn in its rectangle
+            # nearer than the far side of its box (the ground never occludes).
+            x0, y0, x1, y1 = roi[j]
+            sub, sub_depth = slots[y0:y1, x0:x1], depth[y0:y1, x0:x1]
+            nearer = (sub != j + 1) & (sub != n + 1) & (sub != 0) & (sub_depth < z_far_side[j])
+            if nearer.any():
+                unoccluded[j] = max(self._unoccluded_px(int(ids[sel[j]]), poses[sel[j]], cam, T_gl, roi[j]),
+                                    float(visible[j]))
         with np.errstate(divide="ignore", invalid="ignore"):
             visibility = np.where(unoccluded > 0, visible / unoccluded, 0.0)
 

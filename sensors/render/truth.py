@@ -132,7 +132,7 @@ _CLASS_RGB = {"car": (255, 60, 60), "van": (255, 160, 40), "truck": (255, 230, 4
 
 def draw_truth(rgb: np.ndarray, truth: CameraTruth, *, label: bool = True) -> np.ndarray:
     """A copy of ``rgb`` (H, W, 3) uint8 with each truth box drawn in its class colour and,
-    where ``label``, ``id class visibility`` above it."""
+    where ``label`` and the box is at least 10 px tall, ``id class visibility`` above it."""
     out = np.ascontiguousarray(rgb).copy()
     thick = 1 if out.shape[1] < 800 else 2
     for i in range(len(truth)):
@@ -141,7 +141,7 @@ def draw_truth(rgb: np.ndarray, truth: CameraTruth, *, label: bool = True) -> np
         colour = _CLASS_RGB[name]
         # Box edges lie on pixel edges; the outline goes through the outermost box pixels.
         cv2.rectangle(out, (int(x1), int(y1)), (int(x2) - 1, int(y2) - 1), colour, thick)
-        if label:
+        if label and y2 - y1 >= 10:  # tiny boxes stay unlabelled, or labels bury the horizon
             text = f"{int(truth.actor_ids[i])} {name} {truth.visibility[i]:.2f}"
             cv2.putText(out, text, (int(x1), max(int(y1) - 3, 8)), cv2.FONT_HERSHEY_SIMPLEX, 0.3 * thick,
                         colour, 1, cv2.LINE_AA)

@@ -1,16 +1,11 @@
-"""VOC2012 AP by object size: cases computed by hand, COCO parsing errors, the evaluate command."""
+"""VOC2012 AP by object size: cases computed by hand."""
 
 from __future__ import annotations
-
-import json
 
 import numpy as np
 import pytest
 
-from rvd.cli import main
-from rvd.errors import DataError
 from rvd.evaluation import evaluate_class, evaluate_coco, pr_curves_coco, size_category_masks, voc2012_ap
-from rvd.evaluation.coco import parse_results, parse_truth
 
 W, H = 100, 100  # image area 10000 px^2: small < 25 px^2, medium < 250 px^2, large >= 250 px^2
 
@@ -140,37 +135,3 @@ def test_evaluate_class_arrays_match_the_coco_path():
     ap = evaluate_class([0, 0], [[10, 10, 50, 30], [60, 60, 90, 90]], [0.8, 0.9], [0.08, 0.09],
                         [0], [[10, 10, 50, 30]], [0.08], n_images=1)
     assert ap["all"].ap == pytest.approx(0.5)
-
-
-def test_coco_errors_name_the_field():
-    with pytest.raises(DataError, match=r"annotations\[0\]\.bbox: width and height must be > 0"):
-        parse_truth(_truth({1: [[0, 0, 0, 5]]}))
-    bad = _truth({1: [LARGE]})
-    del bad["images"][0]["height"]
-    with pytest.raises(DataError, match=r"images\[0\]\.height: missing"):
-        parse_truth(bad)
-    with pytest.raises(DataError, match=r"results\[1\]\.score: missing"):
-        parse_results([_det(1, LARGE, 0.5), {"image_id": 1, "category_id": 1, "bbox": LARGE}])
-    with pytest.raises(DataError, match=r"results\[0\]\.bbox: expected 4 number"):
-        parse_results([_det(1, [1, 2, 3], 0.5)])
-    with pytest.raises(DataError, match="not among the truth's images"):
-        evaluate_coco(_truth({1: [LARGE]}), [_det(7, LARGE, 0.5)])
-
-
-def test_evaluate_command_prints_and_writes_the_table(tmp_path, capsys):
-    gt = tmp_path / "gt.json"
-    res = tmp_path / "res.json"
-    out = tmp_path / "ap.json"
-    gt.write_text(json.dumps(_truth({1: [LARGE, SMALL]})))
-    res.write_text(json.dumps([_det(1, [60, 60, 30, 30], 0.9), _det(1, LARGE, 0.8)]))
-    assert main(["evaluate", "--labels", str(gt), "--detections", str(res), "--json", str(out),
-                 "--plot", str(tmp_path / "pr.png")]) == 0
-    table = json.loads(out.read_text())
-    assert table["vehicle"] == {"all": pytest.approx(0.25), "small": 0.0, "medium": None, "large": 0.5}
-    assert table["pedestrian_cyclist"]["all"] is None
-    printed = capsys.readouterr().out
-    assert "vehicle" in printed and "0.250" in printed
-    assert (tmp_path / "pr_vehicle.png").stat().st_size > 1000
-    res.write_text("[{")
-    assert main(["evaluate", "--labels", str(gt), "--detections", str(res)]) == 1
-    assert "res.json: not valid JSON" in capsys.readouterr().err

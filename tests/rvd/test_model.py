@@ -21,7 +21,7 @@ from rvd.model import (
     nms,
 )
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # see test_train.py
 
 
 def test_default_boxes_golden():
@@ -106,7 +106,7 @@ def _priors_count(w, h):
 @pytest.mark.parametrize("fusion", ["none", "concat", "add"])
 @pytest.mark.parametrize(("w", "h"), [(640, 256), (320, 128)])
 def test_forward_shapes_of_each_variant(fusion, w, h):
-    cfg, sizes, n_priors = _priors_count(w, h)
+    _, sizes, n_priors = _priors_count(w, h)
     assert sizes[0] == (h // 8, w // 8)
     model = build_model(ModelConfig(fusion=fusion, input_width_px=w, input_height_px=h))
     model.eval()

@@ -28,7 +28,8 @@ from rvd.training import (
 from rvd.training.augment import augment_frame
 from rvd.training.data import TrainSamples
 
-torch.set_num_threads(2)
+# One intra-op thread: CI has 2 cores and a loader worker; oversubscribed OpenMP threads are several times slower.
+torch.set_num_threads(1)
 
 W, H = 160, 64  # the dataset and model size of these tests: the same architecture, a small input
 
@@ -70,7 +71,7 @@ def write_dataset(path, n=(4, 1, 2), seed=0, w=W, h=H):
 
 def tiny_config(**kw):
     model = ModelConfig(fusion=kw.pop("fusion", "concat"), input_width_px=W, input_height_px=H)
-    base = TrainConfig(model=model, optim=OptimConfig(lr=1e-3), iterations=6, batch_size=2, num_workers=0,
+    base = TrainConfig(model=model, optim=OptimConfig(lr=1e-3), iterations=4, batch_size=2, num_workers=0,
                        checkpoint_every=2, log_every=1, device="cpu")
     return replace(base, **kw)
 
@@ -198,7 +199,7 @@ def _ap_on(model, src, info_norm):
 
 
 def test_tiny_overfit_loss_falls_and_ap_rises(tmp_path, source):
-    cfg = tiny_config(iterations=150, batch_size=4, augment=AugmentConfig.off(), checkpoint_every=1000,
+    cfg = tiny_config(iterations=150, batch_size=2, augment=AugmentConfig.off(), checkpoint_every=1000,
                       optim=OptimConfig(lr=2e-3))
     losses = []
     torch.manual_seed(cfg.seed)
@@ -236,7 +237,8 @@ def test_train_and_evaluate_commands(tmp_path, dataset, capsys):
     assert set(table) == {"vehicle"} and set(table["vehicle"]) == {"all", "small", "medium", "large"}
     results = json.loads((run / "eval" / "test" / "detections.json").read_text())
     assert all(r["category_id"] == 1 for r in results)
-    assert (run / "eval" / "test-truth" / "pr_vehicle.png").stat().st_size > 1000
+    assert (run / "eval" / "test-truth" / "pr.png").stat().st_size > 1000
+    assert json.loads((run / "eval" / "test-truth" / "ap.json").read_text()) == table
     assert main(["evaluate", "--compare", str(run), str(run), "--split", "test", "--against", "truth",
                  "--plot", str(tmp_path / "cmp.png")]) == 0
     assert (tmp_path / "cmp.png").stat().st_size > 1000

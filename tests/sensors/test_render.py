@@ -222,18 +222,26 @@ def test_occlusion_gives_partial_visibility_and_hidden_actors_no_box(renderer):
                                                                  - alone.truth.boxes_xyxy_px[j][0])
 
 
-def test_scaled_solo_viewport_counts_large_actors_closely(rig):
-    """An actor larger than the solo viewport is counted scaled down: close to the full count."""
+def test_scaled_solo_viewport_counts_large_actors_closely(rig, renderer):
+    """An occluded actor larger than the solo viewport is counted scaled down: visibility stays
+    close to the exact ratio against the actor rendered alone at full resolution (and is that
+    ratio when it fits the viewport)."""
     from sensors.render.renderer import CameraRenderer
 
+    near = (1, CAR, (9.0, 0.0, 0.0), CAR_SIZE)
+    walker = (2, CLASS_INDEX["pedestrian"], (5.0, 0.3, 0.0), (0.3, 0.5, 1.75))  # in front of the car
+    f, alone = renderer.render("camera_a", state_of([near, walker])), renderer.render("camera_a", state_of([near]))
+    i, j = f.truth.index_of(1), alone.truth.index_of(1)
+    assert np.isclose(f.truth.visibility[i], f.truth.visible_px[i] / alone.truth.visible_px[j], atol=1e-12)
     with CameraRenderer(rig, road_world(with_objects=False), dataclasses.replace(CLEAN, solo_viewport_px=16),
                         seed=11) as small:
-        near = (1, CAR, (9.0, 0.0, 0.0), CAR_SIZE)
-        other = (2, CAR, (30.0, 1.0, 0.0), CAR_SIZE)  # overlaps the near car's rectangle: forces a solo render
-        f = small.render("camera_a", state_of([near, other]))
-        i = f.truth.index_of(1)
-        assert f.truth.boxes_xyxy_px[i][2] - f.truth.boxes_xyxy_px[i][0] > 16
-        assert 0.93 <= f.truth.visibility[i] <= 1.0
+        f = small.render("camera_a", state_of([near, walker]))
+        alone = small.render("camera_a", state_of([near]))
+        i, j = f.truth.index_of(1), alone.truth.index_of(1)
+        assert alone.truth.boxes_xyxy_px[j][2] - alone.truth.boxes_xyxy_px[j][0] > 2.5 * 16  # scaled by < 0.4
+        exact = f.truth.visible_px[i] / alone.truth.visible_px[j]
+        assert 0.3 < exact < 0.95
+        assert abs(f.truth.visibility[i] - exact) < 0.05 * exact
 
 
 def test_truncation_at_the_image_border(renderer, rig):
@@ -317,3 +325,19 @@ def test_sensor_noise_has_the_drawn_sigma_in_every_channel(rig):
     diff = (images[1] - images[0]).reshape(-1, 3)
     assert np.all(np.abs(diff.mean(axis=0)) < 0.1)
     np.testing.assert_allclose(diff.std(axis=0), 2.5, rtol=0.05)
+
+
+def test_parked_vehicles_are_drawn_as_actors_with_negative_ids(rig):
+    from sensors.render.renderer import CameraRenderer
+
+    world = road_world(with_objects=False)
+    parked = ROADSIDE_KINDS.index("parked_vehicle")
+    world = dataclasses.replace(world, object_kinds=np.array([ROADSIDE_KINDS.index("pole"), parked]),
+                                object_pose=np.array([[40.0, -8.0, 0.0, 0.0], [30.0, -7.5, 0.0, 0.0]]),
+                                object_size_m=np.array([[0.25, 0.25, 8.0], [4.4, 1.8, 1.5]]))
+    with CameraRenderer(rig, world, CLEAN, seed=2) as r:
+        t = r.render("camera_a", state_of([(5, CAR, (20.8, 0.0, 0.0), CAR_SIZE)])).truth
+    assert sorted(t.actor_ids.tolist()) == [-2, 5]  # object index 1 -> id -1 - 1
+    i = t.index_of(-2)
+    assert t.classes[i] == CAR and t.visibility[i] == 1.0
+    np.testing.assert_allclose(t.box3d_size_m[i], [4.4, 1.8, 1.5])

@@ -1,0 +1,83 @@
+"""Score a trained run on a dataset split: predict once, then score against labels or truth.
+
+``rvd evaluate RUN DATASET`` and the end-to-end study (``rvd run``) both use this, so a
+run's numbers are the same whichever way it is evaluated. Files written under the run::
+
+    RUN/eval/<split>/detections.json          COCO results of the model on the split
+    RUN/eval/<split>-<against>/ap.json        {"<class>": {"all", "small", "medium", "large"}}
+    RUN/eval/<split>-<against>/curves.json    the PR curves behind it
+    RUN/eval/<split>-<against>/pr.png         PR curves per size category
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from rvd.errors import DataError
+from rvd.evaluation.ap import PRCurve, ap_table, evaluate_arrays
+from rvd.evaluation.coco import CocoDetections, load_truth, results_to_json, write_json_atomic
+
+Against = Literal["auto", "truth"]
+
+
+@dataclass(frozen=True)
+class RunScore:
+    """The AP table and PR curves of one run against one reference, and where they were written."""
+
+    table: dict[str, dict[str, float | None]]
+    curves: dict[str, dict[str, PRCurve]]
+    out_dir: Path
+
+
+def predict_split(run_dir: str | Path, dataset_path: str | Path, split: str, *, batch_size: int = 16,
+                  num_workers: int = 0, progress: bool = False) -> tuple[CocoDetections, Sequence[int]]:
+    """Run the trained model over ``split``; write and return its detections (and its category ids)."""
+    from rvd.dataset import open_dataset
+    from rvd.evaluation.predict import predict_source
+    from rvd.training import FrameSource, load_trained_model, resolve_device
+
+    device = resolve_device("auto")
+    model, info = load_trained_model(run_dir, device=device)
+    source = FrameSource.from_split(open_dataset(dataset_path).split(split), info.category_ids)
+    dets = predict_source(model, source, info.normalisation, info.category_ids, batch_size=batch_size,
+                          num_workers=num_workers, device=device, progress=progress)
+    write_json_atomic(Path(run_dir) / "eval" / split / "detections.json",
+                      results_to_json(dets.image_ids, dets.category_ids, dets.boxes_xyxy_px, dets.scores))
+    return dets, info.category_ids
+
+
+def score_detections(run_dir: str | Path, dataset_path: str | Path, split: str, against: Against,
+                     detections: CocoDetections, category_ids: Sequence[int]) -> RunScore:
+    """Score ``detections`` against the split's automatic labels or its truth; write ap/curves/pr.png."""
+    from rvd.dataset import open_dataset
+    from rvd.evaluation.plots import plot_pr_curves
+
+    ds = open_dataset(dataset_path)
+    truth_path = ds.split(split).labels_path if against == "auto" else ds.truth_path(split)
+    truth = load_truth(truth_path)
+    try:
+        by_id = evaluate_arrays(truth, detections, category_ids=category_ids)
+    except ValueError as exc:
+        raise DataError(f"{truth_path}: {exc}") from None
+    curves = {truth.categories.get(c, str(c)): v for c, v in by_id.items()}
+    table = ap_table(curves)
+    out_dir = Path(run_dir) / "eval" / f"{split}-{against}"
+    write_json_atomic(out_dir / "ap.json", table, indent=2)
+    write_json_atomic(out_dir / "curves.json",
+                      {name: {size: c.to_json() for size, c in by_size.items()} for name, by_size in curves.items()})
+    for name, by_size in curves.items():
+        plot_pr_curves(by_size, out_dir / ("pr.png" if len(curves) == 1 else f"pr_{name}.png"),
+                       title=f"{Path(run_dir).name}: {name}, {split} vs {against}")
+    return RunScore(table, curves, out_dir)
+
+
+def load_detections_json(path: str | Path) -> list[dict[str, Any]]:
+    """A run's written detections (COCO results)."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"{path}: missing (evaluate the run first)") from None

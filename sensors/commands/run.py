@@ -1,0 +1,54 @@
+"""``rvd run [SCENARIO] [--out DIR]``: the main job, the whole study end to end (sensors.pipeline)."""
+
+from __future__ import annotations
+
+import argparse
+
+from rvd.errors import UserError
+from rvd.report import ap_markdown_table
+
+DEFAULT_SCENARIO = "ci-tiny"
+DEFAULT_OUT = "out/study"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "run", help="the whole study end to end: simulate, label, train three variants, evaluate, report",
+        description="Simulate a drive of SCENARIO, label it, train the RGB-only, concatenation and addition "
+                    "variants, evaluate them against the automatic labels and the truth, and write a report "
+                    "with the paper's Tables I-III. Rerunning the same command resumes an interrupted run.")
+    p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                   help=f"scenario file or shipped name (default {DEFAULT_SCENARIO})")
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    p.add_argument("--config", default="cpu", help="training config: a TOML file or 'cpu' / 'paper' (default cpu)")
+    p.add_argument("--variants", default="none,concat,add", help="fusion variants to train (default all three)")
+    p.add_argument("--iterations", type=int, help="override the config's training iterations")
+    p.add_argument("--seconds", type=float, help="override the scenario's duration")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--force", action="store_true", help="start again: delete OUT first")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sensors.pipeline import StudySettings, run_study, variants_from_text
+    from sensors.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario).with_overrides(seconds=args.seconds, seed=args.seed)
+    try:
+        settings = StudySettings(train_config=args.config, variants=variants_from_text(args.variants),
+                                 iterations=args.iterations)
+    except ValueError as exc:
+        key, _, reason = str(exc).partition(": ")
+        raise UserError(f"--{key}: {reason}") from None
+    result = run_study(scenario, args.out, settings, force=args.force, progress=not args.quiet)
+    print("\nTable I (label quality, vehicles):")
+    print(ap_markdown_table(result.table_i, first_column="comparison"))
+    for title, table in (("Table II (against the automatic labels)", result.table_ii),
+                         ("Table III (against the truth)", result.table_iii)):
+        print(f"\n{title}:")
+        print(ap_markdown_table({k: v.get("vehicle", {}) for k, v in table.items()}, first_column="variant"))
+    total = sum(result.seconds.values())
+    print("\n" + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items()) + f"; total {total:.0f} s")
+    print(f"report: {result.report}")
+    return 0

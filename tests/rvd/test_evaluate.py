@@ -1,0 +1,107 @@
+"""COCO input and output with clear errors, the file form of `rvd evaluate`, the plots."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rvd.cli import main
+from rvd.errors import DataError
+from rvd.evaluation import evaluate_coco, pr_curves_coco
+from rvd.evaluation.coco import load_results, parse_results, parse_truth, results_to_json, write_json_atomic
+from rvd.evaluation.plots import plot_compare_runs
+
+W, H = 100, 100  # image area 10000 px^2: small < 25 px^2, medium < 250 px^2, large >= 250 px^2
+
+
+def _truth(boxes_by_image, cats=None):
+    """COCO truth; ``boxes_by_image`` {image_id: [[x, y, w, h], ...]}, all category 1 unless ``cats``."""
+    images = [{"id": i, "width": W, "height": H} for i in sorted(boxes_by_image)]
+    anns = []
+    for i in sorted(boxes_by_image):
+        for b in boxes_by_image[i]:
+            anns.append({"id": len(anns) + 1, "image_id": i, "category_id": 1, "bbox": list(b)})
+    if cats:
+        for a, c in zip(anns, cats, strict=True):
+            a["category_id"] = c
+    return {"images": images, "annotations": anns,
+            "categories": [{"id": 1, "name": "vehicle"}, {"id": 2, "name": "pedestrian_cyclist"}]}
+
+
+def _det(image_id, bbox, score, cat=1):
+    return {"image_id": image_id, "category_id": cat, "bbox": list(bbox), "score": score}
+
+
+LARGE = [10, 10, 40, 20]   # 800 px^2 = 8 %
+MEDIUM = [60, 60, 10, 10]  # 100 px^2 = 1 %
+SMALL = [80, 10, 4, 4]     # 16 px^2 = 0.16 %
+
+
+def test_coco_errors_name_the_field():
+    with pytest.raises(DataError, match=r"annotations\[0\]\.bbox: width and height must be > 0"):
+        parse_truth(_truth({1: [[0, 0, 0, 5]]}))
+    bad = _truth({1: [LARGE]})
+    del bad["images"][0]["height"]
+    with pytest.raises(DataError, match=r"images\[0\]\.height: missing"):
+        parse_truth(bad)
+    with pytest.raises(DataError, match=r"results\[1\]\.score: missing"):
+        parse_results([_det(1, LARGE, 0.5), {"image_id": 1, "category_id": 1, "bbox": LARGE}])
+    with pytest.raises(DataError, match=r"results\[0\]\.bbox: expected 4 number"):
+        parse_results([_det(1, [1, 2, 3], 0.5)])
+    with pytest.raises(DataError, match="not among the truth's images"):
+        evaluate_coco(_truth({1: [LARGE]}), [_det(7, LARGE, 0.5)])
+
+
+def test_evaluate_command_prints_and_writes_the_table(tmp_path, capsys):
+    gt = tmp_path / "gt.json"
+    res = tmp_path / "res.json"
+    out = tmp_path / "ap.json"
+    gt.write_text(json.dumps(_truth({1: [LARGE, SMALL]})))
+    res.write_text(json.dumps([_det(1, [60, 60, 30, 30], 0.9), _det(1, LARGE, 0.8)]))
+    assert main(["evaluate", "--labels", str(gt), "--detections", str(res), "--json", str(out),
+                 "--plot", str(tmp_path / "pr.png")]) == 0
+    table = json.loads(out.read_text())
+    assert table["vehicle"] == {"all": pytest.approx(0.25), "small": 0.0, "medium": None, "large": 0.5}
+    assert table["pedestrian_cyclist"]["all"] is None
+    printed = capsys.readouterr().out
+    assert "vehicle" in printed and "0.250" in printed
+    assert (tmp_path / "pr_vehicle.png").stat().st_size > 1000
+    res.write_text("[{")
+    assert main(["evaluate", "--labels", str(gt), "--detections", str(res)]) == 1
+    assert "res.json: not valid JSON" in capsys.readouterr().err
+
+
+def test_results_round_trip_through_json(tmp_path):
+    boxes = np.array([[1.0, 2.0, 11.5, 7.25], [3.0, 3.0, 4.0, 9.0]])
+    results = results_to_json([5, 6], [1, 2], boxes, [0.75, 0.5])
+    assert results[0] == {"image_id": 5, "category_id": 1, "bbox": [1.0, 2.0, 10.5, 5.25], "score": 0.75}
+    path = write_json_atomic(tmp_path / "r.json", results)
+    parsed = load_results(path)
+    np.testing.assert_allclose(parsed.boxes_xyxy_px, boxes)
+    assert parsed.image_ids.tolist() == [5, 6] and parsed.scores.tolist() == [0.75, 0.5]
+    with pytest.raises(DataError, match=r"nope\.json: missing"):
+        load_results(tmp_path / "nope.json")
+
+
+def test_compare_plot_is_written(tmp_path):
+    truth = _truth({1: [LARGE, SMALL]})
+    a = pr_curves_coco(truth, [_det(1, LARGE, 0.9)])["vehicle"]
+    b = pr_curves_coco(truth, [_det(1, LARGE, 0.9), _det(1, SMALL, 0.8)])["vehicle"]
+    out = plot_compare_runs({"RGB": a, "RGB + radar": b}, tmp_path / "cmp.png", title="vehicle")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_empty_truth_and_results_parse_and_score_as_null() -> None:
+    from rvd.evaluation import evaluate_coco
+    from rvd.evaluation.coco import parse_results, parse_truth
+
+    truth = {"images": [{"id": 1, "width": 10, "height": 10}], "annotations": [],
+             "categories": [{"id": 1, "name": "vehicle"}]}
+    assert parse_truth(truth).ann_boxes_xyxy_px.shape == (0, 4)
+    assert parse_results([]).boxes_xyxy_px.shape == (0, 4)
+    # No truth in any category: AP is null, with or without detections.
+    assert evaluate_coco(truth, [])["vehicle"]["all"] is None
+    one = [{"image_id": 1, "category_id": 1, "bbox": [1, 1, 2, 2], "score": 0.5}]
+    assert evaluate_coco(truth, one)["vehicle"]["small"] is None
