@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rvd import __version__
+from rvd.atomic import write_json_atomic
 from rvd.boxes import as_boxes, xywh_to_xyxy, xyxy_to_xywh
 from rvd.errors import DataError, UserError
 
@@ -74,18 +75,6 @@ def _categories() -> list[dict[str, Any]]:
 
 def _tmp(path: Path) -> Path:
     return path.with_name(path.name + ".tmp")
-
-
-def write_json_atomic(path: str | Path, obj: Any, *, indent: int | None = None) -> Path:
-    """Write ``obj`` as JSON at ``path`` via a temporary name in the same folder and ``os.replace``."""
-    path = Path(path)
-    tmp = _tmp(path)
-    with tmp.open("w", encoding="utf-8") as fh:
-        json.dump(obj, fh, indent=indent, separators=None if indent else (",", ":"))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    return path
 
 
 def sha256_file(path: str | Path) -> str:

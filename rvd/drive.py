@@ -52,6 +52,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from rvd import __version__
+from rvd.atomic import write_bytes_atomic
 from rvd.calibration import Rig, rig_from_json, rig_to_json
 from rvd.errors import DataError, UserError
 
@@ -492,15 +493,6 @@ def png_bytes(rgb: np.ndarray, compression: int = _PNG_COMPRESSION) -> bytes:
     return enc.tobytes()
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary name in the same folder, then ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
-
-
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -574,7 +566,7 @@ class DriveWriter:
     def _put(self, relpath: str, data: bytes) -> None:
         if self._closed:
             raise RuntimeError("DriveWriter: already closed")
-        write_atomic(self.partial / relpath, data)
+        write_bytes_atomic(self.partial / relpath, data)
         self._files[relpath] = {"size": len(data), "sha256": _sha256(data)}
 
     def write_meta(self, meta: Mapping[str, Any]) -> None:
@@ -665,7 +657,7 @@ class DriveWriter:
             self._put(f"cameras/{name}/rendered.npy", npy_bytes(rendered))
         manifest = {"format": DRIVE_FORMAT, "version": DRIVE_VERSION,
                     "files": {k: self._files[k] for k in sorted(self._files)}}
-        write_atomic(self.partial / MANIFEST, json_bytes(manifest))
+        write_bytes_atomic(self.partial / MANIFEST, json_bytes(manifest))
         self._closed = True
         if self.path.exists():
             old = self.path.with_name(f".{self.path.name}.old-{os.getpid()}")

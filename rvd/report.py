@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from rvd.atomic import atomic_path, write_bytes_atomic, write_text_atomic
 from rvd.dataset import RANGE_RATE_ZERO_VALUE, Dataset
 
 APTable = Mapping[str, Mapping[str, float | None]]
@@ -121,11 +122,10 @@ def example_frames(dataset: Dataset, split: str, path: Path, *, n: int = 3, cate
         rng, rate = colour_radar_channels(np.asarray(s.radar[i]))
         tiles.append(np.concatenate([img, rng, rate], axis=0))
     sheet = np.concatenate([np.pad(t, ((0, 0), (2, 2), (0, 0)), constant_values=255) for t in tiles], axis=1)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    cv2.imwrite(str(tmp), sheet[..., ::-1])
-    os.replace(tmp, path)
-    return path
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(sheet[..., ::-1]))
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed")
+    return write_bytes_atomic(path, png.tobytes())
 
 
 def label_size_histogram(dataset: Dataset, splits: Sequence[str], path: Path, *, category_id: int = 1) -> Path:
@@ -151,11 +151,9 @@ def label_size_histogram(dataset: Dataset, splits: Sequence[str], path: Path, *,
     ax.set_title("Label sizes, automatic against true (cf. paper Fig. 9)")
     ax.legend()
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
     return path
 
 
@@ -193,8 +191,4 @@ def write_report(path: Path, *, title: str, settings: Mapping[str, Any], table_i
         parts += [f"### {caption}", "", f"![{caption}]({rel(Path(fig))})", ""]
     parts += ["## Settings and seeds", "", "```json", json.dumps(settings, indent=2, sort_keys=True, default=str),
               "```", ""]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(parts))
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, "\n".join(parts))

@@ -97,7 +97,7 @@ def run_study(scenario: Any, out: str | Path, settings: StudySettings | None = N
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     seconds: dict[str, float] = {}
-    n_stages = 4 + len(settings.variants)
+    n_stages = 3 + len(settings.variants)
     stage = 0
 
     def begin(name: str) -> float:

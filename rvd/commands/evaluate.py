@@ -46,8 +46,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _write_outputs(table: dict, curves: dict, args: argparse.Namespace) -> None:
+    from rvd.atomic import write_json_atomic
     from rvd.evaluation import format_table
-    from rvd.evaluation.coco import write_json_atomic
     from rvd.evaluation.plots import plot_pr_curves
 
     print(format_table(table))
@@ -79,8 +79,8 @@ def _files(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from rvd.atomic import write_json_atomic
     from rvd.evaluation import format_table
-    from rvd.evaluation.coco import write_json_atomic
     from rvd.evaluation.run_scoring import predict_split, score_detections
 
     if not args.dataset:

@@ -11,7 +11,6 @@ fields out of the dicts, so a million results take about a second.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -196,12 +195,3 @@ def results_to_json(image_ids: Any, category_ids: Any, boxes_xyxy_px: Any, score
                                    np.asarray(scores, dtype=np.float64).tolist(), strict=True)]
 
 
-def write_json_atomic(path: str | Path, obj: Any, *, indent: int | None = None) -> Path:
-    """Write JSON via a temporary name in the same folder and ``os.replace`` (the folder is created)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    with tmp.open("w", encoding="utf-8") as fh:
-        json.dump(obj, fh, indent=indent)
-    os.replace(tmp, p)
-    return p

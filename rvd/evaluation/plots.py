@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
+from rvd.atomic import atomic_path
 from rvd.evaluation.ap import SIZE_CATEGORIES, PRCurve
 
 _COLOURS = {"all": "black", "small": "tab:red", "medium": "tab:orange", "large": "tab:blue"}
@@ -22,11 +22,9 @@ def _figure():
 
 
 def _save(fig, path: str | Path) -> Path:
-    p = Path(path)
-    tmp = p.with_name(p.stem + ".tmp" + p.suffix)
-    fig.savefig(tmp, dpi=120, format="png")
-    os.replace(tmp, p)
-    return p
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    return Path(path)
 
 
 def _label(name: str, curve: PRCurve) -> str:

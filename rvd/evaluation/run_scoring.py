@@ -17,9 +17,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from rvd.atomic import write_json_atomic
 from rvd.errors import DataError
 from rvd.evaluation.ap import PRCurve, ap_table, evaluate_arrays
-from rvd.evaluation.coco import CocoDetections, load_truth, results_to_json, write_json_atomic
+from rvd.evaluation.coco import CocoDetections, load_truth, results_to_json
 
 Against = Literal["auto", "truth"]
 

@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from rvd.dataset import SPLITS, Dataset, write_json_atomic
+from rvd.atomic import write_json_atomic
+from rvd.dataset import SPLITS, Dataset
 from rvd.errors import DataError
 from rvd.evaluation.ap import SIZE_CATEGORIES, PRCurve, pr_curves_coco
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import random
 from pathlib import Path
 from typing import Any
@@ -10,6 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from rvd.atomic import atomic_path
 from rvd.errors import DataError
 
 
@@ -28,9 +28,8 @@ def save_checkpoint(path: str | Path, *, iteration: int, model: torch.nn.Module,
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None},
         "extra": extra or {},
     }
-    tmp = p.with_name(p.name + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, p)
+    with atomic_path(p) as tmp:
+        torch.save(state, tmp)
     return p
 
 

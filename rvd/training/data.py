@@ -271,6 +271,9 @@ def make_loader(dataset: torch.utils.data.Dataset, batch_sampler: Any, *, num_wo
     g.manual_seed(seed)
     kwargs: dict[str, Any] = {}
     if num_workers > 0:
-        kwargs = {"prefetch_factor": 4, "worker_init_fn": worker_init, "persistent_workers": False}
+        # forkserver, not fork: a caller that already holds threads or GL contexts (the harness's
+        # renderer in `rvd run`) can leave a forked child deadlocked on a lock copied mid-use.
+        kwargs = {"prefetch_factor": 4, "worker_init_fn": worker_init, "persistent_workers": False,
+                  "multiprocessing_context": "forkserver"}
     return torch.utils.data.DataLoader(dataset, batch_sampler=batch_sampler, num_workers=num_workers,
                                        collate_fn=collate, pin_memory=pin_memory, generator=g, **kwargs)

@@ -19,7 +19,6 @@ bit for bit; CUDA kernels are not all deterministic).
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from typing import Any
 import torch
 
 from rvd import __version__
+from rvd.atomic import atomic_path, write_json_atomic
 from rvd.errors import DataError, UserError
 from rvd.model import build_loss, build_model
 from rvd.model.ssd import SSD
@@ -65,12 +65,6 @@ def resolve_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise UserError("device: cuda asked for but no CUDA device is available")
     return torch.device(name)
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    from rvd.evaluation.coco import write_json_atomic
-
-    write_json_atomic(path, obj, indent=2)
 
 
 def read_run(run_dir: str | Path) -> RunInfo:
@@ -161,16 +155,16 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
         if info.config.iterations != config.iterations:  # a run may be extended
             data = json.loads(run_json.read_text(encoding="utf-8"))
             data["config"]["iterations"] = config.iterations
-            _write_json(run_json, data)
+            write_json_atomic(run_json, data, indent=2)
     else:
         run.mkdir(parents=True, exist_ok=True)
         norm = compute_normalisation(source.rgb, source.radar)
-        _write_json(run_json, {
+        write_json_atomic(run_json, {
             "format": RUN_FORMAT, "version": RUN_VERSION, "software_version": __version__,
             "config": to_dict(config), "category_ids": [int(c) for c in category_ids],
             "classes": list(config.model.classes), "normalisation": norm.to_json(),
             "dataset": dataset_info or {}, "train_frames": len(source),
-        })
+        }, indent=2)
 
     torch.manual_seed(config.seed)
     model = build_model(config.model)
@@ -237,9 +231,8 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
         if bar is not None:
             bar.close()
     final = run / "model.pt"
-    tmp = final.with_name("model.pt.tmp")
-    torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, tmp)
-    os.replace(tmp, final)
+    with atomic_path(final) as tmp:
+        torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, tmp)
     return final
 
 

@@ -63,6 +63,7 @@ import trimesh
 from scipy import ndimage
 
 from rvd import geometry
+from rvd.atomic import write_bytes_atomic
 from rvd.calibration import CameraCalibration, Rig
 from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
 from sensors.render.meshes import actor_mesh, static_world_meshes
@@ -546,9 +547,7 @@ def write_png(path: str | Path, rgb: np.ndarray, compression: int = 1) -> None:
                             [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
     if not ok:
         raise OSError(f"{path}: PNG encoding failed")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data.tobytes())
-    os.replace(tmp, path)
+    write_bytes_atomic(path, data.tobytes())
 
 
 def read_png(path: str | Path) -> np.ndarray:

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from rvd.boxes import iou
 from rvd.evaluation import SIZE_CATEGORIES, evaluate_class
 
 IMAGE_AREA = 64.0 * 64.0
@@ -81,6 +82,13 @@ def test_a_perfect_detection_of_a_missed_box_scored_above_all_never_lowers_ap(sc
     gt_img, gt, det_img, det, scores = scene
     if len(gt) == 0:
         return
+    # The property needs truth boxes that are told apart at IoU 0.5: with two truth boxes of one
+    # image overlapping at IoU >= 0.5, VOC's rule (compare with the single best box, first on ties)
+    # gives the "perfect" detection of the missed one to the other box, which may turn a later TP
+    # into a duplicate. Hypothesis found that case (three identical boxes); it is the rule's, not a bug.
+    same_image = gt_img[:, None] == gt_img[None, :]
+    overlap = iou(gt, gt) >= 0.5
+    assume(not (same_image & overlap & ~np.eye(len(gt), dtype=bool)).any())
     before = _ap(scene)
     # a truth box no detection matches (within its own image's truth, IoU >= 0.5 would have made it found)
     missed = [t for t in range(len(gt)) if not _found(t, scene)]

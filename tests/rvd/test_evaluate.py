@@ -7,10 +7,11 @@ import json
 import numpy as np
 import pytest
 
+from rvd.atomic import write_json_atomic
 from rvd.cli import main
 from rvd.errors import DataError
 from rvd.evaluation import evaluate_coco, pr_curves_coco
-from rvd.evaluation.coco import load_results, parse_results, parse_truth, results_to_json, write_json_atomic
+from rvd.evaluation.coco import load_results, parse_results, parse_truth, results_to_json
 from rvd.evaluation.plots import plot_compare_runs
 
 W, H = 100, 100  # image area 10000 px^2: small < 25 px^2, medium < 250 px^2, large >= 250 px^2

@@ -1,0 +1,78 @@
+"""The whole study on the tiny CI scenario, on the real code path, checked against the truth.
+
+simulate (sim + sensors) -> label (rvd) -> train the RGB + radar (concatenation) detector for a
+few hundred iterations -> evaluate against the automatic labels and the truth -> report.
+Nothing is mocked and nothing is skipped. It takes about three minutes on 2 cores.
+
+The floors are documented in docs/end-to-end.md: measured on this machine with the CPU
+setting (ci-tiny, seed 7, 200 iterations) the concatenation model scores AP 0.38 against the
+truth and 0.73 against the automatic labels; the floors sit at about half of that, so the
+test fails when the pipeline breaks, not when a number moves a little.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from sensors.pipeline import StudySettings, run_study
+from sensors.scenario import load_scenario
+
+ITERATIONS = 200
+#: AP (vehicles, all sizes, IoU 0.5, test split) the trained RGB + radar model must reach.
+FLOOR_AP_AGAINST_TRUTH = 0.20
+FLOOR_AP_AGAINST_AUTO_LABELS = 0.35
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    out = tmp_path_factory.mktemp("study")
+    scenario = load_scenario("ci-tiny")
+    result = run_study(scenario, out, StudySettings(variants=("concat",), iterations=ITERATIONS), progress=False,
+                       say=lambda _m: None)
+    return out, result
+
+
+def test_combined_labels_beat_wide_only_against_the_truth(study: tuple[Path, object]) -> None:
+    _, result = study
+    wide = result.table_i["(a) wide-angle detections vs truth"]
+    combined = result.table_i["(b) combined detections vs truth"]
+    assert combined["all"] > wide["all"] + 0.1
+    # Most of all on small objects, which the wide camera's detector misses (paper VI-A).
+    assert combined["small"] > wide["small"] + 0.1
+    assert combined["small"] - wide["small"] >= combined["all"] - wide["all"] - 0.05
+
+
+def test_trained_radar_model_is_above_its_floor(study: tuple[Path, object]) -> None:
+    _, result = study
+    variant = "RGB + radar, concatenation"
+    assert result.table_iii[variant]["vehicle"]["all"] >= FLOOR_AP_AGAINST_TRUTH
+    assert result.table_ii[variant]["vehicle"]["all"] >= FLOOR_AP_AGAINST_AUTO_LABELS
+
+
+def test_report_holds_the_tables_figures_and_settings(study: tuple[Path, object]) -> None:
+    out, result = study
+    text = result.report.read_text()
+    for heading in ("Table I", "Table II", "Table III", "Settings and seeds", "Example frames", "Label sizes"):
+        assert heading in text
+    assert f"{result.table_iii['RGB + radar, concatenation']['vehicle']['all']:.3f}" in text
+    assert '"seed": 7' in text
+    for line in text.splitlines():
+        if line.startswith("!["):
+            figure = (result.report.parent / line.split("](")[1].rstrip(")")).resolve()
+            assert figure.is_file() and figure.stat().st_size > 1000, figure
+    assert (out / "runs" / "concat" / "model.pt").is_file()
+
+
+def test_rerun_resumes_every_stage_and_gives_the_same_numbers(study: tuple[Path, object]) -> None:
+    out, first = study
+    messages: list[str] = []
+    again = run_study(load_scenario("ci-tiny"), out, StudySettings(variants=("concat",), iterations=ITERATIONS),
+                      progress=False, say=messages.append)
+    assert sum("complete, reused" in m for m in messages) == 2  # the drive and the dataset
+    assert again.table_i == first.table_i
+    assert again.table_ii == first.table_ii
+    assert again.table_iii == first.table_iii
