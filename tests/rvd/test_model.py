@@ -21,7 +21,7 @@ from rvd.model import (
     nms,
 )
 
-torch.set_num_threads(1)  # see test_train.py
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # see tests/rvd/conftest.py
 
 
 def test_default_boxes_golden():

@@ -28,8 +28,7 @@ from rvd.training import (
 from rvd.training.augment import augment_frame
 from rvd.training.data import TrainSamples
 
-# One intra-op thread: CI has 2 cores and a loader worker; oversubscribed OpenMP threads are several times slower.
-torch.set_num_threads(1)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # see tests/rvd/conftest.py
 
 W, H = 160, 64  # the dataset and model size of these tests: the same architecture, a small input
 
