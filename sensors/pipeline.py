@@ -92,6 +92,9 @@ def run_study(scenario: Any, out: str | Path, settings: StudySettings | None = N
     from sensors.recorder import record_drive
 
     settings = settings or StudySettings()
+    # Every training config is read before anything runs, so a bad one fails in a second, not after simulating.
+    train_configs = {f: load_train_config(settings.train_config, fusion=f, iterations=settings.iterations)
+                     for f in settings.variants}
     out = Path(out)
     if force and out.exists():
         shutil.rmtree(out)
@@ -140,7 +143,7 @@ def run_study(scenario: Any, out: str | Path, settings: StudySettings | None = N
     detections_for_examples: list[dict[str, Any]] = []
     for fusion in settings.variants:
         t0 = begin(f"train and evaluate: {VARIANT_TITLES[fusion]}")
-        config = load_train_config(settings.train_config, fusion=fusion, iterations=settings.iterations)
+        config = train_configs[fusion]
         configs[fusion] = dataclasses.asdict(config)
         run_dir = out / "runs" / fusion
         train(dataset_dir, run_dir, config, progress=progress)

@@ -4,38 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from coco_cases import LARGE, MEDIUM, SMALL, coco_det, coco_truth
 
 from rvd.evaluation import evaluate_class, evaluate_coco, pr_curves_coco, size_category_masks, voc2012_ap
 
-W, H = 100, 100  # image area 10000 px^2: small < 25 px^2, medium < 250 px^2, large >= 250 px^2
-
-
-def _truth(boxes_by_image, cats=None):
-    """COCO truth; ``boxes_by_image`` {image_id: [[x, y, w, h], ...]}, all category 1 unless ``cats``."""
-    images = [{"id": i, "width": W, "height": H} for i in sorted(boxes_by_image)]
-    anns = []
-    for i in sorted(boxes_by_image):
-        for b in boxes_by_image[i]:
-            anns.append({"id": len(anns) + 1, "image_id": i, "category_id": 1, "bbox": list(b)})
-    if cats:
-        for a, c in zip(anns, cats, strict=True):
-            a["category_id"] = c
-    return {"images": images, "annotations": anns,
-            "categories": [{"id": 1, "name": "vehicle"}, {"id": 2, "name": "pedestrian_cyclist"}]}
-
-
-def _det(image_id, bbox, score, cat=1):
-    return {"image_id": image_id, "category_id": cat, "bbox": list(bbox), "score": score}
-
-
-LARGE = [10, 10, 40, 20]   # 800 px^2 = 8 %
-MEDIUM = [60, 60, 10, 10]  # 100 px^2 = 1 %
-SMALL = [80, 10, 4, 4]     # 16 px^2 = 0.16 %
-
 
 def test_perfect_detections_give_one_in_every_category():
-    truth = _truth({1: [LARGE, MEDIUM, SMALL], 2: [SMALL]})
-    results = [_det(1, LARGE, 0.9), _det(1, MEDIUM, 0.8), _det(1, SMALL, 0.7), _det(2, SMALL, 0.6)]
+    truth = coco_truth({1: [LARGE, MEDIUM, SMALL], 2: [SMALL]})
+    results = [coco_det(1, LARGE, 0.9), coco_det(1, MEDIUM, 0.8), coco_det(1, SMALL, 0.7), coco_det(2, SMALL, 0.6)]
     ap = evaluate_coco(truth, results)
     assert ap["vehicle"] == {"all": 1.0, "small": 1.0, "medium": 1.0, "large": 1.0}
     # no pedestrian truth: null everywhere
@@ -43,8 +19,8 @@ def test_perfect_detections_give_one_in_every_category():
 
 
 def test_one_false_positive_ranked_above_the_true_positive():
-    truth = _truth({1: [LARGE]})
-    results = [_det(1, [60, 60, 30, 30], 0.9), _det(1, LARGE, 0.8)]
+    truth = coco_truth({1: [LARGE]})
+    results = [coco_det(1, [60, 60, 30, 30], 0.9), coco_det(1, LARGE, 0.8)]
     curves = pr_curves_coco(truth, results)["vehicle"]
     # points: (r 0, p 0), (r 1, p 1/2) -> AP = 1 * 1/2
     assert curves["all"].ap == pytest.approx(0.5)
@@ -55,8 +31,8 @@ def test_one_false_positive_ranked_above_the_true_positive():
 
 
 def test_false_positive_of_another_size_does_not_count_in_that_category():
-    truth = _truth({1: [LARGE]})
-    results = [_det(1, [60, 60, 5, 5], 0.9), _det(1, LARGE, 0.8)]  # a small FP above the large TP
+    truth = coco_truth({1: [LARGE]})
+    results = [coco_det(1, [60, 60, 5, 5], 0.9), coco_det(1, LARGE, 0.8)]  # a small FP above the large TP
     ap = evaluate_coco(truth, results)["vehicle"]
     assert ap["all"] == pytest.approx(0.5)
     assert ap["large"] == pytest.approx(1.0)  # the FP's own area is small: not an FP for "large"
@@ -64,8 +40,8 @@ def test_false_positive_of_another_size_does_not_count_in_that_category():
 
 
 def test_duplicates_are_false_positives():
-    truth = _truth({1: [LARGE, MEDIUM]})
-    results = [_det(1, LARGE, 0.9), _det(1, [10, 11, 40, 20], 0.8), _det(1, MEDIUM, 0.7)]
+    truth = coco_truth({1: [LARGE, MEDIUM]})
+    results = [coco_det(1, LARGE, 0.9), coco_det(1, [10, 11, 40, 20], 0.8), coco_det(1, MEDIUM, 0.7)]
     curves = pr_curves_coco(truth, results)["vehicle"]["all"]
     # TP (r .5 p 1), dup FP (r .5 p .5), TP (r 1, p 2/3): AP = .5 * 1 + .5 * 2/3
     assert curves.ap == pytest.approx(0.5 + 0.5 * 2 / 3)
@@ -73,9 +49,9 @@ def test_duplicates_are_false_positives():
 
 
 def test_truth_outside_the_category_is_ignored_not_missed():
-    truth = _truth({1: [LARGE, SMALL]})
+    truth = coco_truth({1: [LARGE, SMALL]})
     # detects the large box only, plus a duplicate of it
-    results = [_det(1, LARGE, 0.9), _det(1, [10, 10, 40, 21], 0.5)]
+    results = [coco_det(1, LARGE, 0.9), coco_det(1, [10, 10, 40, 21], 0.5)]
     curves = pr_curves_coco(truth, results)["vehicle"]
     assert curves["large"].ap == pytest.approx(1.0)  # the duplicate is an FP below the TP
     assert curves["large"].n_fp == 1
@@ -87,8 +63,8 @@ def test_truth_outside_the_category_is_ignored_not_missed():
 
 def test_detection_matching_out_of_category_truth_is_ignored():
     # a medium-sized detection over a large truth box: for "medium" it is ignored, not an FP
-    truth = _truth({1: [LARGE, MEDIUM]})
-    results = [_det(1, [10, 10, 40, 14], 0.95), _det(1, MEDIUM, 0.9)]  # IoU with LARGE = 560/800 = 0.7
+    truth = coco_truth({1: [LARGE, MEDIUM]})
+    results = [coco_det(1, [10, 10, 40, 14], 0.95), coco_det(1, MEDIUM, 0.9)]  # IoU with LARGE = 560/800 = 0.7
     curves = pr_curves_coco(truth, results)["vehicle"]
     assert curves["medium"].ap == pytest.approx(1.0)
     assert curves["medium"].n_fp == 0
@@ -96,9 +72,9 @@ def test_detection_matching_out_of_category_truth_is_ignored():
 
 
 def test_category_without_truth_is_null_and_iou_threshold_is_inclusive():
-    truth = _truth({1: [[0, 0, 10, 10]]})
+    truth = coco_truth({1: [[0, 0, 10, 10]]})
     # IoU exactly 0.5: [0, 0, 10, 5] against [0, 0, 10, 10] = 50 / 100
-    ap = evaluate_coco(truth, [_det(1, [0, 0, 10, 5], 0.9)])["vehicle"]
+    ap = evaluate_coco(truth, [coco_det(1, [0, 0, 10, 5], 0.9)])["vehicle"]
     assert ap["all"] == 1.0 and ap["medium"] == 1.0
     assert ap["small"] is None and ap["large"] is None
 
@@ -116,8 +92,8 @@ def test_voc2012_interpolation_takes_max_precision_to_the_right():
 
 
 def test_detection_on_image_without_truth_is_a_false_positive():
-    truth = _truth({1: [LARGE], 2: []})
-    ap = evaluate_coco(truth, [_det(2, LARGE, 0.9), _det(1, LARGE, 0.5)])["vehicle"]
+    truth = coco_truth({1: [LARGE], 2: []})
+    ap = evaluate_coco(truth, [coco_det(2, LARGE, 0.9), coco_det(1, LARGE, 0.5)])["vehicle"]
     assert ap["all"] == pytest.approx(0.5)
 
 
@@ -125,8 +101,8 @@ def test_best_truth_is_taken_even_if_already_matched():
     # VOC: a detection looks only at its highest-IoU box; if that one is taken it is an FP even if
     # another box would have matched
     a, b = [0, 0, 10, 10], [4, 0, 10, 10]  # IoU 6/14
-    truth = _truth({1: [a, b]})
-    results = [_det(1, a, 0.9), _det(1, [1, 0, 10, 10], 0.8)]  # second: IoU with a .82, with b .56
+    truth = coco_truth({1: [a, b]})
+    results = [coco_det(1, a, 0.9), coco_det(1, [1, 0, 10, 10], 0.8)]  # second: IoU with a .82, with b .56
     c = pr_curves_coco(truth, results)["vehicle"]["all"]
     assert (c.n_tp, c.n_fp) == (1, 1)
 

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from coco_cases import LARGE, SMALL, coco_det, coco_truth
 
 from rvd.atomic import write_json_atomic
 from rvd.cli import main
@@ -14,53 +15,28 @@ from rvd.evaluation import evaluate_coco, pr_curves_coco
 from rvd.evaluation.coco import load_results, parse_results, parse_truth, results_to_json
 from rvd.evaluation.plots import plot_compare_runs
 
-W, H = 100, 100  # image area 10000 px^2: small < 25 px^2, medium < 250 px^2, large >= 250 px^2
-
-
-def _truth(boxes_by_image, cats=None):
-    """COCO truth; ``boxes_by_image`` {image_id: [[x, y, w, h], ...]}, all category 1 unless ``cats``."""
-    images = [{"id": i, "width": W, "height": H} for i in sorted(boxes_by_image)]
-    anns = []
-    for i in sorted(boxes_by_image):
-        for b in boxes_by_image[i]:
-            anns.append({"id": len(anns) + 1, "image_id": i, "category_id": 1, "bbox": list(b)})
-    if cats:
-        for a, c in zip(anns, cats, strict=True):
-            a["category_id"] = c
-    return {"images": images, "annotations": anns,
-            "categories": [{"id": 1, "name": "vehicle"}, {"id": 2, "name": "pedestrian_cyclist"}]}
-
-
-def _det(image_id, bbox, score, cat=1):
-    return {"image_id": image_id, "category_id": cat, "bbox": list(bbox), "score": score}
-
-
-LARGE = [10, 10, 40, 20]   # 800 px^2 = 8 %
-MEDIUM = [60, 60, 10, 10]  # 100 px^2 = 1 %
-SMALL = [80, 10, 4, 4]     # 16 px^2 = 0.16 %
-
 
 def test_coco_errors_name_the_field():
     with pytest.raises(DataError, match=r"annotations\[0\]\.bbox: width and height must be > 0"):
-        parse_truth(_truth({1: [[0, 0, 0, 5]]}))
-    bad = _truth({1: [LARGE]})
+        parse_truth(coco_truth({1: [[0, 0, 0, 5]]}))
+    bad = coco_truth({1: [LARGE]})
     del bad["images"][0]["height"]
     with pytest.raises(DataError, match=r"images\[0\]\.height: missing"):
         parse_truth(bad)
     with pytest.raises(DataError, match=r"results\[1\]\.score: missing"):
-        parse_results([_det(1, LARGE, 0.5), {"image_id": 1, "category_id": 1, "bbox": LARGE}])
+        parse_results([coco_det(1, LARGE, 0.5), {"image_id": 1, "category_id": 1, "bbox": LARGE}])
     with pytest.raises(DataError, match=r"results\[0\]\.bbox: expected 4 number"):
-        parse_results([_det(1, [1, 2, 3], 0.5)])
+        parse_results([coco_det(1, [1, 2, 3], 0.5)])
     with pytest.raises(DataError, match="not among the truth's images"):
-        evaluate_coco(_truth({1: [LARGE]}), [_det(7, LARGE, 0.5)])
+        evaluate_coco(coco_truth({1: [LARGE]}), [coco_det(7, LARGE, 0.5)])
 
 
 def test_evaluate_command_prints_and_writes_the_table(tmp_path, capsys):
     gt = tmp_path / "gt.json"
     res = tmp_path / "res.json"
     out = tmp_path / "ap.json"
-    gt.write_text(json.dumps(_truth({1: [LARGE, SMALL]})))
-    res.write_text(json.dumps([_det(1, [60, 60, 30, 30], 0.9), _det(1, LARGE, 0.8)]))
+    gt.write_text(json.dumps(coco_truth({1: [LARGE, SMALL]})))
+    res.write_text(json.dumps([coco_det(1, [60, 60, 30, 30], 0.9), coco_det(1, LARGE, 0.8)]))
     assert main(["evaluate", "--labels", str(gt), "--detections", str(res), "--json", str(out),
                  "--plot", str(tmp_path / "pr.png")]) == 0
     table = json.loads(out.read_text())
@@ -87,9 +63,9 @@ def test_results_round_trip_through_json(tmp_path):
 
 
 def test_compare_plot_is_written(tmp_path):
-    truth = _truth({1: [LARGE, SMALL]})
-    a = pr_curves_coco(truth, [_det(1, LARGE, 0.9)])["vehicle"]
-    b = pr_curves_coco(truth, [_det(1, LARGE, 0.9), _det(1, SMALL, 0.8)])["vehicle"]
+    truth = coco_truth({1: [LARGE, SMALL]})
+    a = pr_curves_coco(truth, [coco_det(1, LARGE, 0.9)])["vehicle"]
+    b = pr_curves_coco(truth, [coco_det(1, LARGE, 0.9), coco_det(1, SMALL, 0.8)])["vehicle"]
     out = plot_compare_runs({"RGB": a, "RGB + radar": b}, tmp_path / "cmp.png", title="vehicle")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
