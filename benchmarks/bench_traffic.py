@@ -22,7 +22,6 @@ import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
 
-from sensors.commands.traffic import traffic_config_for
 from sensors.scenario import load_scenario, shipped_scenarios
 from sim import run_traffic
 from sim.backend import record_run
@@ -30,7 +29,7 @@ from sim.backend import record_run
 
 def _backend(name: str, seconds: float):
     s = load_scenario(name)
-    traffic = traffic_config_for(s)
+    traffic = s.traffic
     if traffic.backend == "sumo":
         from sim.sumo_backend import SumoBackend as Backend
     else:
@@ -87,7 +86,7 @@ def main() -> None:
         bare_s, _ = _in_child(name, args.seconds, "bare") if sumo else measure(name, args.seconds, "bare")
         ad_s, world_s = _in_child(name, args.seconds, "adapter") if sumo else measure(name, args.seconds, "adapter")
         t0 = time.perf_counter()
-        run = run_traffic(traffic_config_for(s), s.ego, s.world, args.seconds, s.seed)
+        run = run_traffic(s.traffic, s.ego, s.world, args.seconds, s.seed)
         e2e_s = time.perf_counter() - t0
         sec = args.seconds
         step_s = ad_s - world_s

@@ -1,0 +1,25 @@
+"""Every benchmark still imports and parses its arguments (they are not run here: not timed tests)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = sorted((Path(__file__).resolve().parents[1] / "benchmarks").glob("bench_*.py"))
+
+
+def test_every_stage_has_a_benchmark() -> None:
+    names = {p.stem for p in BENCHMARKS}
+    assert {"bench_traffic", "bench_render", "bench_radar", "bench_simulate", "bench_label", "bench_train",
+            "bench_eval", "bench_reproduction"} <= names
+
+
+@pytest.mark.parametrize("path", BENCHMARKS, ids=[p.stem for p in BENCHMARKS])
+def test_benchmark_help_runs(path: Path) -> None:
+    proc = subprocess.run([sys.executable, str(path), "--help"], capture_output=True, text=True, check=False,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("usage:")
