@@ -141,6 +141,7 @@ def run_study(scenario: Any, out: str | Path, settings: StudySettings | None = N
     figures: dict[str, Path] = {}
     configs: dict[str, Any] = {}
     detections_for_examples: list[dict[str, Any]] = []
+    compare: dict[str, dict[str, dict[str, Any]]] = {"auto": {}, "truth": {}}
     for fusion in settings.variants:
         t0 = begin(f"train and evaluate: {VARIANT_TITLES[fusion]}")
         config = train_configs[fusion]
@@ -150,6 +151,8 @@ def run_study(scenario: Any, out: str | Path, settings: StudySettings | None = N
         dets, cats = predict_split(run_dir, dataset_dir, settings.split)
         auto = score_detections(run_dir, dataset_dir, settings.split, "auto", dets, cats)
         truth = score_detections(run_dir, dataset_dir, settings.split, "truth", dets, cats)
+        compare["auto"][VARIANT_TITLES[fusion]] = auto.curves["vehicle"]
+        compare["truth"][VARIANT_TITLES[fusion]] = truth.curves["vehicle"]
         table_ii[VARIANT_TITLES[fusion]] = auto.table
         table_iii[VARIANT_TITLES[fusion]] = truth.table
         figures[f"PR curves, {VARIANT_TITLES[fusion]}, against the automatic labels"] = auto.out_dir / "pr.png"
@@ -166,6 +169,11 @@ def run_study(scenario: Any, out: str | Path, settings: StudySettings | None = N
     report_dir = out / "report"
     if "vehicle" in quality_files:
         figures = {"Label quality PR curves (Table I)": quality_files["vehicle"], **figures}
+    from rvd.evaluation.plots import plot_compare_runs
+
+    for against, words in (("auto", "the automatic labels"), ("truth", "the truth")):
+        figures[f"The variants compared against {words} (cf. paper Figs. 7-8)"] = plot_compare_runs(
+            compare[against], report_dir / f"compare_{against}.png", title=f"vehicles, test split vs {words}")
     figures["Example frames: image with labels (red), truth (blue) and detections (yellow); range; range rate"] = \
         example_frames(dataset, settings.split, report_dir / "examples.png", detections=detections_for_examples)
     figures["Label sizes, automatic against true (paper Fig. 9)"] = label_size_histogram(

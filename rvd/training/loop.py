@@ -187,8 +187,10 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
     use_radar = model.uses_radar
     size = (config.model.input_width_px, config.model.input_height_px)
     samples = TrainSamples(source, config.augment, size, seed=config.seed, batch_size=config.batch_size)
+    # A finished run resumed (rvd run again) starts no loader workers at all.
+    workers = config.num_workers if start < config.iterations else 0
     loader = make_loader(samples, IterationBatches(start, config.iterations, config.batch_size),
-                         num_workers=config.num_workers, pin_memory=device.type == "cuda", seed=config.seed)
+                         num_workers=workers, pin_memory=device.type == "cuda", seed=config.seed)
     bar = None
     if progress:
         from tqdm import tqdm
