@@ -11,11 +11,10 @@ run's numbers are the same whichever way it is evaluated. Files written under th
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 from rvd.atomic import write_json_atomic
 from rvd.errors import DataError
@@ -75,10 +74,3 @@ def score_detections(run_dir: str | Path, dataset_path: str | Path, split: str, 
                        title=f"{Path(run_dir).name}: {name}, {split} vs {against}")
     return RunScore(table, curves, out_dir)
 
-
-def load_detections_json(path: str | Path) -> list[dict[str, Any]]:
-    """A run's written detections (COCO results)."""
-    try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError(f"{path}: missing (evaluate the run first)") from None
