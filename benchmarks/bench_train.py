@@ -1,7 +1,7 @@
 """Training throughput (images/s) against a bare ResNet-18 forward + backward at the same input and batch.
 
     python benchmarks/bench_train.py [--sizes 640x256 320x128] [--fusion none concat add] [--batch 4]
-                                     [--steps 3] [--threads N] [--device auto|cpu|cuda]
+                                     [--rounds 5] [--threads N] [--device auto|cpu|cuda]
 
 A training step here is what ``rvd train``'s process does per iteration: normalisation, the
 SSD forward (backbone, radar branch, heads), matching and the loss, backward and the Adam
@@ -9,19 +9,24 @@ step. Making the batch (keyed augmented samples, collation) happens in loader wo
 overlapped with the step; its time is printed beside, so one can check a worker keeps up.
 The baseline is a plain ResNet-18 classifier (torchvision's layout, written out here because
 torchvision is not available) doing forward and backward with a cross-entropy loss on the same batch. Issue 7 aims at a
-ratio (step time / baseline time) of at most 1.3. The paper's batch is 16; the default here
-is 4 so that a CPU run takes a minute.
+ratio (step time / baseline time) of at most 1.3. The baseline and the variants are timed
+in interleaved rounds and each ratio is taken within its round (medians printed), because a
+shared machine's speed drifts by tens of per cent from one minute to the next. The paper's
+batch is 16; the default here is 4 so that a CPU run takes a minute. Freed host memory is
+retained as ``rvd train`` does it, for the baseline too (``--system-malloc`` to compare).
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 import numpy as np
 import torch
 from torch import nn
 
+from rvd.host_memory import retain_freed_memory
 from rvd.model import ModelConfig, build_loss, build_model
 from rvd.training.config import AugmentConfig, TrainConfig
 from rvd.training.data import FrameSource, Normalisation, TrainSamples, collate
@@ -60,21 +65,23 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def time_baseline(w: int, h: int, batch: int, steps: int, device: torch.device) -> float:
-    model = bare_resnet18().to(device).train()
-    x = torch.randn(batch, 3, h, w, device=device)
-    y = torch.randint(0, 1000, (batch,), device=device)
-    loss_fn = nn.CrossEntropyLoss()
-    best = float("inf")
-    for k in range(steps + 1):
-        _sync(device)
+class BaselineStep:
+    """One bare ResNet-18 forward + backward on a fixed batch; ``__call__`` returns its wall time in s."""
+
+    def __init__(self, w: int, h: int, batch: int, device: torch.device) -> None:
+        self.device = device
+        self.model = bare_resnet18().to(device).train()
+        self.x = torch.randn(batch, 3, h, w, device=device)
+        self.y = torch.randint(0, 1000, (batch,), device=device)
+        self.loss_fn = nn.CrossEntropyLoss()
+
+    def __call__(self) -> float:
+        _sync(self.device)
         t = time.perf_counter()
-        model.zero_grad(set_to_none=True)
-        loss_fn(model(x), y).backward()
-        _sync(device)
-        if k:  # the first step warms up
-            best = min(best, time.perf_counter() - t)
-    return best
+        self.model.zero_grad(set_to_none=True)
+        self.loss_fn(self.model(self.x), self.y).backward()
+        _sync(self.device)
+        return time.perf_counter() - t
 
 
 def synthetic_source(w: int, h: int, n: int, seed: int = 0) -> FrameSource:
@@ -90,36 +97,68 @@ def synthetic_source(w: int, h: int, n: int, seed: int = 0) -> FrameSource:
     return FrameSource(rgb, radar, boxes, labels, np.arange(1, n + 1))
 
 
-def time_training(w: int, h: int, fusion: str, batch: int, steps: int, device: torch.device,
-                  ) -> tuple[float, float]:
-    """Best step time (device side: normalise, forward, loss, backward, Adam) and best batch-making time."""
-    cfg = ModelConfig(fusion=fusion, input_width_px=w, input_height_px=h)
-    torch.manual_seed(0)
-    model = build_model(cfg).to(device).train()
-    loss_fn = build_loss(cfg, model).to(device)
-    opt = make_optimizer(model, TrainConfig(model=cfg))
-    source = synthetic_source(w, h, 2 * batch)
-    norm = Normalisation((120.0,) * 3, (60.0,) * 3, (10.0, 127.0), (30.0, 5.0))
-    samples = TrainSamples(source, AugmentConfig(), (w, h), seed=0, batch_size=batch)
-    best_step, best_data = float("inf"), float("inf")
-    for k in range(steps + 1):
+class TrainingStep:
+    """One step of ``rvd train``'s process; ``__call__`` returns (step time, batch-making time) in s.
+
+    The step (device side) is: normalise, forward, loss, backward, Adam. The batch is made
+    beforehand as a loader worker makes it (keyed augmented samples, collation).
+    """
+
+    def __init__(self, w: int, h: int, fusion: str, batch: int, device: torch.device) -> None:
+        cfg = ModelConfig(fusion=fusion, input_width_px=w, input_height_px=h)
+        torch.manual_seed(0)
+        self.device = device
+        self.model = build_model(cfg).to(device).train()
+        self.loss_fn = build_loss(cfg, self.model).to(device)
+        self.opt = make_optimizer(self.model, TrainConfig(model=cfg))
+        self.norm = Normalisation((120.0,) * 3, (60.0,) * 3, (10.0, 127.0), (30.0, 5.0))
+        self.samples = TrainSamples(synthetic_source(w, h, 2 * batch), AugmentConfig(), (w, h), seed=0,
+                                    batch_size=batch)
+        self.batch = batch
+        self.k = 0
+
+    def __call__(self) -> tuple[float, float]:
         t = time.perf_counter()
-        host = collate([samples[(k, s)] for s in range(batch)])  # what a loader worker does
+        host = collate([self.samples[(self.k, s)] for s in range(self.batch)])  # what a loader worker does
         t_data = time.perf_counter() - t
-        _sync(device)
+        self.k += 1
+        _sync(self.device)
         t = time.perf_counter()
-        b = host.to(device)
-        rgb, radar = norm.apply(b.rgb, b.radar if model.uses_radar else None)
-        cls, box = model(rgb, radar)
-        loss = loss_fn(cls, box, b.boxes, b.labels, b.mask)["loss"]
-        opt.zero_grad(set_to_none=True)
+        b = host.to(self.device)
+        rgb, radar = self.norm.apply(b.rgb, b.radar if self.model.uses_radar else None)
+        cls, box = self.model(rgb, radar)
+        loss = self.loss_fn(cls, box, b.boxes, b.labels, b.mask)["loss"]
+        self.opt.zero_grad(set_to_none=True)
         loss.backward()
-        opt.step()
-        _sync(device)
-        if k:
-            best_step = min(best_step, time.perf_counter() - t)
-            best_data = min(best_data, t_data)
-    return best_step, best_data
+        self.opt.step()
+        _sync(self.device)
+        return time.perf_counter() - t, t_data
+
+
+def measure(w: int, h: int, fusions: list[str], batch: int, rounds: int, device: torch.device,
+            ) -> tuple[float, dict[str, tuple[float, float, float]]]:
+    """Median baseline step time, and per fusion (median step time, median ratio, median batch time), in s.
+
+    The steps are interleaved: each round times the baseline and then every variant once, and a
+    variant's ratio is taken within its round. A shared or throttled machine then slows the
+    baseline and the variants alike, so the ratio stays put while the absolute times drift. One
+    warm-up round is not counted.
+    """
+    baseline = BaselineStep(w, h, batch, device)
+    steps = {f: TrainingStep(w, h, f, batch, device) for f in fusions}
+    base_t: list[float] = []
+    times: dict[str, list[tuple[float, float, float]]] = {f: [] for f in fusions}
+    for r in range(rounds + 1):
+        t_base = baseline()
+        for f, step in steps.items():
+            t, t_data = step()
+            if r:
+                times[f].append((t, t / t_base, t_data))
+        if r:
+            base_t.append(t_base)
+    med = statistics.median
+    return med(base_t), {f: (med(v[0] for v in ts), med(v[1] for v in ts), med(v[2] for v in ts))
+                         for f, ts in times.items()}
 
 
 def main() -> None:
@@ -127,26 +166,29 @@ def main() -> None:
     ap.add_argument("--sizes", nargs="+", default=["640x256", "320x128"], help="WxH input sizes")
     ap.add_argument("--fusion", nargs="+", default=["none", "concat", "add"], choices=["none", "concat", "add"])
     ap.add_argument("--batch", type=int, default=4)
-    ap.add_argument("--steps", type=int, default=3, help="timed steps (best of) after one warm-up")
+    ap.add_argument("--rounds", type=int, default=5, help="timed rounds (median of) after one warm-up round")
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: default)")
     ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    ap.add_argument("--system-malloc", action="store_true",
+                    help="leave glibc's allocator as it is (rvd train retains freed memory; see rvd/host_memory.py)")
     args = ap.parse_args()
+    # as rvd train does (TrainConfig.retain_host_memory); process-wide, so the baseline gets it too
+    retained = not args.system_malloc and retain_freed_memory()
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available() else
                           ("cpu" if args.device == "auto" else args.device))
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
-    print(f"device {device}, threads {torch.get_num_threads()}, batch {args.batch}")
+    print(f"device {device}, threads {torch.get_num_threads()}, batch {args.batch}, "
+          f"freed host memory {'retained' if retained else 'returned to the system'}")
     for size in args.sizes:
         w, h = (int(v) for v in size.lower().split("x"))
-        base = time_baseline(w, h, args.batch, args.steps, device)
+        base, per_fusion = measure(w, h, args.fusion, args.batch, args.rounds, device)
         print(f"{w}x{h}  bare ResNet-18 fwd+bwd: {args.batch / base:7.1f} img/s ({base * 1e3:.0f} ms/step)")
-        for fusion in args.fusion:
-            t, data = time_training(w, h, fusion, args.batch, args.steps, device)
+        for fusion, (t, ratio, data) in per_fusion.items():
             print(f"{w}x{h}  train step {fusion:<6}: {args.batch / t:7.1f} img/s ({t * 1e3:.0f} ms/step)  "
-                  f"ratio {t / base:.2f}  (batch making in a worker: {data * 1e3:.0f} ms)")
-
+                  f"ratio {ratio:.2f}  (batch making in a worker: {data * 1e3:.0f} ms)")
 
 if __name__ == "__main__":
     main()

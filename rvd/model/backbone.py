@@ -4,7 +4,8 @@ The image branch is ResNet-18 (He et al. 2016) built from pre-activation basic b
 (He et al. 2016, "Identity mappings", the paper's [he2016identity]): a 7x7 stride-2 stem
 with max-pool, then four stages of two blocks (64, 128, 256, 512 channels, strides 1, 2, 2,
 2), then extra stride-2 blocks for SSD's coarser maps. The radar branch has its own stem
-(7x7 stride 2) and one stride-2 basic block:
+(7x7 stride 2) and one stride-2 basic block. The first block after each stem uses the stem's
+BN-ReLU as its pre-activation (``input_activated``):
 
 * ``concat``: stem, max-pool, block -> stride 8, concatenated with the output of the second
   image stage (stride 8) and fed to the third stage;
@@ -32,11 +33,17 @@ class BasicBlock(nn.Module):
 
     (B, c_in, H, W) -> (B, c_out, ceil(H / stride), ceil(W / stride)); the shortcut is a
     1x1 strided conv of the pre-activated input when the shape changes.
+
+    ``input_activated``: the input already went through BN-ReLU (a block right after a stem),
+    so the block's own pre-activation is left out and the shortcut takes the input as it is.
+    This is how the reference pre-activation ResNet treats the first block after the stem
+    (fb.resnet.torch, ``preresnet.lua``, "both_preact"); normalising the stem's output twice
+    would cost a BN-ReLU over the largest map of the network for nothing.
     """
 
-    def __init__(self, c_in: int, c_out: int, stride: int = 1) -> None:
+    def __init__(self, c_in: int, c_out: int, stride: int = 1, *, input_activated: bool = False) -> None:
         super().__init__()
-        self.bn1 = nn.BatchNorm2d(c_in)
+        self.bn1 = None if input_activated else nn.BatchNorm2d(c_in)
         self.conv1 = _conv3x3(c_in, c_out, stride)
         self.bn2 = nn.BatchNorm2d(c_out)
         self.conv2 = _conv3x3(c_out, c_out)
@@ -44,16 +51,17 @@ class BasicBlock(nn.Module):
                          if stride != 1 or c_in != c_out else None)
 
     def forward(self, x: Tensor) -> Tensor:
-        out = torch.relu(self.bn1(x))
+        out = x if self.bn1 is None else torch.relu(self.bn1(x))
         skip = self.shortcut(out) if self.shortcut is not None else x
         out = self.conv1(out)
         out = self.conv2(torch.relu(self.bn2(out)))
         return out + skip
 
 
-def make_stage(c_in: int, c_out: int, blocks: int, stride: int) -> nn.Sequential:
-    """``blocks`` basic blocks, the first with ``stride``."""
-    layers = [BasicBlock(c_in, c_out, stride)]
+def make_stage(c_in: int, c_out: int, blocks: int, stride: int, *, input_activated: bool = False,
+               ) -> nn.Sequential:
+    """``blocks`` basic blocks, the first with ``stride`` (and ``input_activated``, see :class:`BasicBlock`)."""
+    layers = [BasicBlock(c_in, c_out, stride, input_activated=input_activated)]
     layers += [BasicBlock(c_out, c_out) for _ in range(blocks - 1)]
     return nn.Sequential(*layers)
 
@@ -76,7 +84,8 @@ class RadarBranch(nn.Sequential):
     """
 
     def __init__(self, c_in: int, channels: int, *, max_pool: bool) -> None:
-        super().__init__(Stem(c_in, channels, max_pool=max_pool), BasicBlock(channels, channels, stride=2))
+        super().__init__(Stem(c_in, channels, max_pool=max_pool),
+                         BasicBlock(channels, channels, stride=2, input_activated=True))
 
 
 class FusionBackbone(nn.Module):
@@ -93,7 +102,7 @@ class FusionBackbone(nn.Module):
             raise ValueError(f"fusion: must be none, concat or add, got {fusion!r}")
         self.fusion = fusion
         self.stem = Stem(rgb_channels, 64, max_pool=True)
-        self.layer1 = make_stage(64, 64, 2, 1)
+        self.layer1 = make_stage(64, 64, 2, 1, input_activated=True)
         self.layer2 = make_stage(64, 128, 2, 2)
         c8 = 128
         self.radar: RadarBranch | None = None

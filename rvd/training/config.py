@@ -73,7 +73,9 @@ class TrainConfig:
     ``num_workers`` data-loading processes (0 loads in the training process);
     ``checkpoint_every`` iterations between checkpoints (and one at the end); ``log_every``
     iterations between log lines; ``device`` "auto" takes CUDA when present;
-    ``torch_threads`` intra-op threads of the training process (0: torch's default).
+    ``torch_threads`` intra-op threads of the training process (0: torch's default);
+    ``retain_host_memory`` keeps freed host memory in the training process for reuse instead
+    of faulting it in again every step (:mod:`rvd.host_memory`; glibc only, process-wide).
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -87,6 +89,7 @@ class TrainConfig:
     log_every: int = 50
     device: Literal["auto", "cpu", "cuda"] = "auto"
     torch_threads: int = 0
+    retain_host_memory: bool = True
 
     def __post_init__(self) -> None:
         check_range("iterations", self.iterations, 1)

@@ -30,6 +30,7 @@ import torch
 from rvd import __version__
 from rvd.atomic import atomic_path, write_json_atomic
 from rvd.errors import DataError, UserError
+from rvd.host_memory import retain_freed_memory
 from rvd.model import build_loss, build_model
 from rvd.model.ssd import SSD
 from rvd.training.checkpoint import load_checkpoint, save_checkpoint
@@ -105,7 +106,8 @@ def load_trained_model(run_dir: str | Path, *, device: torch.device | None = Non
 
 def _comparable(config: TrainConfig) -> dict[str, Any]:
     d = to_dict(config)
-    for key in ("iterations", "num_workers", "checkpoint_every", "log_every", "device", "torch_threads"):
+    for key in ("iterations", "num_workers", "checkpoint_every", "log_every", "device", "torch_threads",
+                "retain_host_memory"):
         d.pop(key, None)
     return d
 
@@ -144,6 +146,8 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
         raise UserError(f"{run}: the training split is empty")
     if config.torch_threads:
         torch.set_num_threads(config.torch_threads)
+    if config.retain_host_memory:
+        retain_freed_memory()
     device = resolve_device(config.device)
     run_json = run / "run.json"
     if run_json.is_file():

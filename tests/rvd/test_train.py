@@ -23,6 +23,7 @@ from rvd.training import (
     compute_normalisation,
     load_train_config,
     load_trained_model,
+    resolve_device,
     train_source,
 )
 from rvd.training.augment import augment_frame
@@ -255,3 +256,31 @@ def test_shipped_configs_are_one_code_path():
     assert paper.model.postprocess.nms_iou == 0.45 and paper.model.postprocess.max_detections == 200
     assert replace(cpu.model, input_width_px=640, input_height_px=256) == paper.model
     assert load_train_config("cpu", fusion="add", iterations=7).model.fusion == "add"
+
+
+def test_device_auto_takes_cuda_only_where_present_and_cuda_without_it_is_a_clear_error():
+    if torch.cuda.is_available():
+        assert resolve_device("auto").type == "cuda"
+    else:
+        assert resolve_device("auto").type == "cpu"
+        with pytest.raises(UserError, match="device: cuda asked for but no CUDA device is available"):
+            resolve_device("cuda")
+    assert resolve_device("cpu").type == "cpu"
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (the GPU path of the same code)")
+def test_training_on_cuda_follows_the_cpu_run_and_its_model_loads_anywhere(tmp_path, source):
+    cfg = tiny_config(iterations=6, augment=AugmentConfig.off())
+    losses = {"cpu": [], "cuda": []}
+    for dev in losses:
+        train_source(source, tmp_path / dev, replace(cfg, device=dev), category_ids=[1], progress=False,
+                     callback=lambda it, v, d=dev: losses[d].append(v["loss"]))
+    # the same batches and initial weights: the loss curves agree up to float (TF32) differences
+    np.testing.assert_allclose(losses["cuda"], losses["cpu"], rtol=0.02)
+    model, _ = load_trained_model(tmp_path / "cuda")
+    assert all(p.device.type == "cpu" and torch.isfinite(p).all() for p in model.parameters())
+    on_gpu, info = load_trained_model(tmp_path / "cuda", device=torch.device("cuda"))
+    cpu_dets = predict_source(model, source, info.normalisation, [1], batch_size=2)
+    gpu_dets = predict_source(on_gpu, source, info.normalisation, [1], batch_size=2)
+    assert len(gpu_dets.scores) > 0
+    np.testing.assert_allclose(np.sort(gpu_dets.scores)[-5:], np.sort(cpu_dets.scores)[-5:], rtol=1e-2)

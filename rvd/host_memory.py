@@ -1,0 +1,43 @@
+"""Keep freed host memory inside the process (glibc's allocator on Linux) for training.
+
+A training step at 640x256 and batch 16 allocates and frees several GB of activations. glibc
+serves every block above its mmap threshold (128 KiB to 32 MiB, adaptive) with a fresh
+``mmap`` and unmaps it on ``free``, so each step faults all those pages in again and has the
+kernel zero them: measured 0.5 to 1 million minor page faults and 1 to 3.5 s of kernel time
+per step on this project's 2-core machine, a third of the step for the radar variants.
+Serving large blocks from the heap instead (``M_MMAP_MAX`` 0) and never trimming it
+(``M_TRIM_THRESHOLD``) lets the next step reuse the same pages: after one warm-up step the
+faults drop to zero. The cost is that the process keeps its peak host memory until it
+exits, which a training process does anyway. This is the same remedy as running PyTorch on
+the CPU under jemalloc or tcmalloc, without a library to preload.
+
+The setting is process-wide and cannot be undone by the program; loader worker processes
+are not affected. Where the C library is not glibc nothing is changed.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import platform
+
+_M_TRIM_THRESHOLD = -1  # glibc malloc.h
+_M_MMAP_MAX = -4
+_TRIM_NEVER = 2**31 - 1  # the largest value mallopt takes (an int)
+
+
+def retain_freed_memory() -> bool:
+    """Make glibc keep freed blocks for reuse instead of returning them to the kernel.
+
+    Returns True where it took effect (glibc), False where nothing was changed.
+    """
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    libc = ctypes.CDLL(name)
+    return bool(libc.mallopt(_M_MMAP_MAX, 0)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_NEVER))
+
+
+__all__ = ["retain_freed_memory"]
