@@ -1,7 +1,7 @@
 """Training throughput (images/s) against a bare ResNet-18 forward + backward at the same input and batch.
 
-    python benchmarks/bench_train.py [--sizes 640x256 320x128] [--fusion none concat add] [--batch 4]
-                                     [--rounds 5] [--threads N] [--device auto|cpu|cuda]
+    python benchmarks/bench_train.py [--sizes 640x256 320x128] [--fusion none concat add] [--batch 16]
+                                     [--rounds 4] [--threads N] [--device auto|cpu|cuda]
 
 A training step here is what ``rvd train``'s process does per iteration: normalisation, the
 SSD forward (backbone, radar branch, heads), matching and the loss, backward and the Adam
@@ -11,8 +11,8 @@ The baseline is a plain ResNet-18 classifier (torchvision's layout, written out 
 torchvision is not available) doing forward and backward with a cross-entropy loss on the same batch. Issue 7 aims at a
 ratio (step time / baseline time) of at most 1.3. The baseline and the variants are timed
 in interleaved rounds and each ratio is taken within its round (medians printed), because a
-shared machine's speed drifts by tens of per cent from one minute to the next. The paper's
-batch is 16; the default here is 4 so that a CPU run takes a minute. Freed host memory is
+shared machine's speed drifts by tens of per cent from one minute to the next. The batch is
+16 by default, the paper's and both shipped configs'; a CPU run takes about 2 minutes. Freed host memory is
 retained as ``rvd train`` does it, for the baseline too (``--system-malloc`` to compare).
 """
 
@@ -165,8 +165,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", nargs="+", default=["640x256", "320x128"], help="WxH input sizes")
     ap.add_argument("--fusion", nargs="+", default=["none", "concat", "add"], choices=["none", "concat", "add"])
-    ap.add_argument("--batch", type=int, default=4)
-    ap.add_argument("--rounds", type=int, default=5, help="timed rounds (median of) after one warm-up round")
+    ap.add_argument("--batch", type=int, default=16, help="frames per step (16: paper.toml and cpu.toml)")
+    ap.add_argument("--rounds", type=int, default=4, help="timed rounds (median of) after one warm-up round")
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: default)")
     ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     ap.add_argument("--system-malloc", action="store_true",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import torch
+
 from rvd.model.backbone import FusionBackbone
 from rvd.model.config import ModelConfig
 from rvd.model.head import SSDHead
@@ -10,7 +12,12 @@ from rvd.model.ssd import SSD
 
 
 def build_model(config: ModelConfig) -> SSD:
-    """The SSD of ``config``: backbone for its fusion, default boxes for its input size, head."""
+    """The SSD of ``config``: backbone for its fusion, default boxes for its input size, head.
+
+    Its convolution weights are in channels-last layout, as are the activations (:meth:`SSD.forward`
+    makes its inputs so): oneDNN and cuDNN run NHWC convolutions fastest, and with both in one
+    layout no weight is reordered per call (measured 4-5 % of a CPU training step at 320x128).
+    """
     backbone = FusionBackbone(config.fusion, radar_channels=config.radar_channels,
                               extra_channels=config.extra_channels)
     pc = config.priors
@@ -19,9 +26,10 @@ def build_model(config: ModelConfig) -> SSD:
     head = SSDHead(backbone.out_channels, boxes_per_cell(pc.boxes_per_position, pc.subdivisions),
                    num_classes=len(config.classes))
     pp = config.postprocess
-    return SSD(backbone, priors, head, image_size_px=(config.input_width_px, config.input_height_px),
-               variances=config.loss.variances, score_threshold=pp.score_threshold, nms_iou=pp.nms_iou,
-               max_detections=pp.max_detections, candidates=pp.candidates)
+    model = SSD(backbone, priors, head, image_size_px=(config.input_width_px, config.input_height_px),
+                variances=config.loss.variances, score_threshold=pp.score_threshold, nms_iou=pp.nms_iou,
+                max_detections=pp.max_detections, candidates=pp.candidates)
+    return model.to(memory_format=torch.channels_last)
 
 
 def build_loss(config: ModelConfig, model: SSD):

@@ -25,8 +25,8 @@ class SSD(nn.Module):
     """SSD over a multi-scale ``backbone``, default boxes ``priors_cxcywh`` and a ``head``.
 
     ``forward(rgb (B, 3, H, W), radar (B, 2, H, W) | None)`` -> (cls_logits (B, P, K + 1),
-    box_offsets (B, P, 4)) for training; :meth:`detect` decodes, thresholds and applies
-    NMS (paper IV: IoU 0.45, at most 200 detections per image).
+    box_offsets (B, P, 4)) for training, computed in channels-last layout; :meth:`detect` decodes,
+    thresholds and applies NMS (paper IV: IoU 0.45, at most 200 detections per image).
     """
 
     def __init__(self, backbone: nn.Module, priors_cxcywh: Tensor, head: nn.Module, *,
@@ -52,6 +52,9 @@ class SSD(nn.Module):
         w, h = self.image_size_px
         if rgb.shape[-2:] != (h, w):
             raise ValueError(f"rgb: expected input {w}x{h}, got {rgb.shape[-1]}x{rgb.shape[-2]}")
+        cl = torch.channels_last  # the layout of the weights (build_model); a no-op for normalised frames
+        rgb = rgb.contiguous(memory_format=cl)
+        radar = None if radar is None else radar.contiguous(memory_format=cl)
         cls, box = self.head(self.backbone(rgb, radar))
         if cls.shape[1] != self.priors.shape[0]:
             raise RuntimeError(f"head gives {cls.shape[1]} predictions for {self.priors.shape[0]} default boxes")
