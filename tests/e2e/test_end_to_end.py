@@ -6,7 +6,7 @@ Nothing is mocked and nothing is skipped. It takes about three minutes on 2 core
 
 The floors are documented in docs/end-to-end.md: measured on this machine with the CPU
 setting (ci-tiny, seed 7, 200 iterations) the concatenation model scores AP 0.38 against the
-truth and 0.73 against the automatic labels; the floors sit at about half of that, so the
+truth and 0.77 against the automatic labels; the floors sit at about half of that, so the
 test fails when the pipeline breaks, not when a number moves a little.
 """
 
