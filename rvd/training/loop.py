@@ -3,7 +3,7 @@
 A run folder::
 
     RUN/
-      run.json             format "rvd-run", the config as trained, dataset, classes and their
+      run.json             format "rvd-run", version (RUN_VERSION), the config as trained, dataset, classes and their
                            dataset category ids, normalisation statistics, software version
       checkpoints/last.pt  model, optimiser, RNG states, iteration (every checkpoint_every and at the end)
       model.pt             final weights (state_dict), written when training completes
@@ -46,7 +46,9 @@ from rvd.training.data import (
 from rvd.typed_config import from_dict, to_dict
 
 RUN_FORMAT = "rvd-run"
-RUN_VERSION = 1
+# 2: the first block after a stem reuses the stem's BN-ReLU (no bn1), weights channels-last.
+# A run of another version has weights this code's model does not take.
+RUN_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,9 @@ def read_run(run_dir: str | Path) -> RunInfo:
         raise DataError(f"{p}: not valid JSON: {exc}") from None
     if data.get("format") != RUN_FORMAT:
         raise DataError(f"{p}: format: expected {RUN_FORMAT!r}, got {data.get('format')!r}")
+    if data.get("version") != RUN_VERSION:
+        raise DataError(f"{p}: version: {data.get('version')!r}, this rvd reads runs of version {RUN_VERSION} "
+                        "(the model's layout changed): train again into a new folder (rvd run: --force)")
     try:
         config = from_dict(TrainConfig, data["config"], file=str(p), prefix="config")
         norm = Normalisation.from_json(data["normalisation"])

@@ -11,7 +11,7 @@ import torch
 
 from rvd.cli import main
 from rvd.dataset import DatasetWriter, FrameBoxes, open_dataset
-from rvd.errors import UserError
+from rvd.errors import DataError, UserError
 from rvd.evaluation.ap import evaluate_class
 from rvd.evaluation.predict import predict_source
 from rvd.model import ModelConfig
@@ -284,3 +284,17 @@ def test_training_on_cuda_follows_the_cpu_run_and_its_model_loads_anywhere(tmp_p
     gpu_dets = predict_source(on_gpu, source, info.normalisation, [1], batch_size=2)
     assert len(gpu_dets.scores) > 0
     np.testing.assert_allclose(np.sort(gpu_dets.scores)[-5:], np.sort(cpu_dets.scores)[-5:], rtol=1e-2)
+
+
+def test_a_run_of_another_layout_version_is_refused_in_one_line(tmp_path, dataset, source, capsys):
+    run = tmp_path / "old"
+    train_source(source, run, tiny_config(iterations=1), category_ids=[1], progress=False)
+    info = json.loads((run / "run.json").read_text())
+    info["version"] = 1  # a run of the layout before the first block after a stem lost its bn1
+    (run / "run.json").write_text(json.dumps(info))
+    assert main(["evaluate", str(run), str(dataset), "--split", "test"]) == DataError.exit_code
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "run.json: version: 1" in err and "train again" in err
+    with pytest.raises(DataError, match="version: 1"):  # resuming it is refused the same way
+        train_source(source, run, tiny_config(iterations=2), category_ids=[1], progress=False)
