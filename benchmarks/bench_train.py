@@ -30,7 +30,7 @@ from rvd.host_memory import retain_freed_memory
 from rvd.model import ModelConfig, build_loss, build_model
 from rvd.training.config import AugmentConfig, TrainConfig
 from rvd.training.data import FrameSource, Normalisation, TrainSamples, collate
-from rvd.training.loop import make_optimizer
+from rvd.training.loop import make_optimizer, training_step
 
 
 class _Block(nn.Module):
@@ -124,13 +124,7 @@ class TrainingStep:
         self.k += 1
         _sync(self.device)
         t = time.perf_counter()
-        b = host.to(self.device)
-        rgb, radar = self.norm.apply(b.rgb, b.radar if self.model.uses_radar else None)
-        cls, box = self.model(rgb, radar)
-        loss = self.loss_fn(cls, box, b.boxes, b.labels, b.mask)["loss"]
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.opt.step()
+        training_step(self.model, self.loss_fn, self.opt, self.norm, host.to(self.device))  # rvd train's step
         _sync(self.device)
         return time.perf_counter() - t, t_data
 

@@ -36,6 +36,7 @@ from rvd.model.ssd import SSD
 from rvd.training.checkpoint import load_checkpoint, save_checkpoint
 from rvd.training.config import TrainConfig
 from rvd.training.data import (
+    Batch,
     FrameSource,
     IterationBatches,
     Normalisation,
@@ -138,6 +139,21 @@ def make_optimizer(model: torch.nn.Module, config: TrainConfig) -> torch.optim.O
         return torch.optim.Adam(params, **kwargs)
 
 
+def training_step(model: SSD, loss_fn: torch.nn.Module, optimizer: torch.optim.Optimizer, norm: Normalisation,
+                  batch: Batch) -> dict[str, torch.Tensor]:
+    """One optimiser step on a batch already on the model's device: normalise, forward, loss, backward, Adam.
+
+    Returns the loss terms (``loss``, ``cls``, ``box``, ``positives``) as tensors on the device.
+    """
+    rgb, radar = norm.apply(batch.rgb, batch.radar if model.uses_radar else None)
+    cls, box = model(rgb, radar)
+    losses = loss_fn(cls, box, batch.boxes, batch.labels, batch.mask)
+    optimizer.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    optimizer.step()
+    return losses
+
+
 def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, *, category_ids: Sequence[int],
                  dataset_info: dict[str, Any] | None = None, progress: bool = True,
                  callback: Callable[[int, dict[str, float]], None] | None = None) -> Path:
@@ -193,7 +209,6 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
                 st[k] = v.to(device)
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
-    use_radar = model.uses_radar
     size = (config.model.input_width_px, config.model.input_height_px)
     samples = TrainSamples(source, config.augment, size, seed=config.seed, batch_size=config.batch_size)
     # A finished run resumed (rvd run again) starts no loader workers at all.
@@ -213,12 +228,7 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
     try:
         for host_batch in loader:
             batch = host_batch.to(device)
-            rgb, radar = norm.apply(batch.rgb, batch.radar if use_radar else None)
-            cls, box = model(rgb, radar)
-            losses = loss_fn(cls, box, batch.boxes, batch.labels, batch.mask)
-            optimizer.zero_grad(set_to_none=True)
-            losses["loss"].backward()
-            optimizer.step()
+            losses = training_step(model, loss_fn, optimizer, norm, batch)
             it += 1
             n_last += batch.rgb.shape[0]
             values = {k: float(v.detach()) for k, v in losses.items()}
@@ -270,4 +280,4 @@ def train(dataset_path: str | Path, run_dir: str | Path, config: TrainConfig, *,
 
 
 __all__ = ["RunInfo", "class_category_ids", "load_trained_model", "read_run", "resolve_device", "train",
-           "train_source"]
+           "train_source", "training_step"]
