@@ -196,7 +196,8 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
     with rd.DriveWriter(out, force=force) as writer:
         writer.write_calibration(rig)
         with times.stage("traffic"):
-            traffic = sim.run_traffic(scenario.traffic, scenario.ego, scenario.world, scenario.duration_s, seed)
+            traffic = sim.run_traffic(scenario.traffic, scenario.ego, scenario.world, scenario.duration_s, seed,
+                                      horizon_s=scenario.horizon_s)
         duration_ns = traffic.duration_ns
         clock = sensor_timestamps_ns(scenario.clocks, duration_ns, seed)
         cam_t, radar_t = clock["camera"], clock["radar"]

@@ -40,6 +40,10 @@ class Scenario:
     seed: int
     duration_s: float
     traffic: TrafficConfig
+    #: The world (network, demand, the ego's route, static world) is built for this many seconds;
+    #: default: the scenario file's ``duration_s``. ``--seconds`` changes only how much of it is
+    #: recorded, so runs no longer than the horizon are prefixes of one another (docs/scenarios.md).
+    world_horizon_s: float | None = None
     ego: EgoConfig = field(default_factory=EgoConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
     rig: RigConfig = field(default_factory=RigConfig)
@@ -58,6 +62,15 @@ class Scenario:
             raise ValueError(f"seed: must be in [0, 2**63), got {self.seed}")
         if not 0.1 <= self.duration_s <= 36_000.0:
             raise ValueError(f"duration_s: must be in [0.1, 36000], got {self.duration_s}")
+        if self.world_horizon_s is None:
+            object.__setattr__(self, "world_horizon_s", float(self.duration_s))
+        if not 0.1 <= self.world_horizon_s <= 36_000.0:
+            raise ValueError(f"world_horizon_s: must be in [0.1, 36000], got {self.world_horizon_s}")
+
+    @property
+    def horizon_s(self) -> float:
+        """Seconds the world is built for: ``world_horizon_s``, or the duration when that is longer."""
+        return max(float(self.duration_s), float(self.world_horizon_s or 0.0))
 
     def with_overrides(self, *, seconds: float | None = None, seed: int | None = None) -> Scenario:
         """The scenario with the command line's ``--seconds`` / ``--seed`` applied (validated)."""

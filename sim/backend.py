@@ -39,7 +39,12 @@ class Tick:
 
 
 class TrafficBackend(Protocol):
-    """A traffic simulator seen through the adapter. Construction starts it (seeded)."""
+    """A traffic simulator seen through the adapter. Construction starts it (seeded).
+
+    Constructors take ``(traffic, ego, world, seed, horizon_s)``: the world is built for
+    ``horizon_s`` seconds, and nothing a backend builds or draws may depend on how many ticks
+    are then stepped (a shorter run is a prefix of a longer one with the same horizon).
+    """
 
     #: Backend name as in ``TrafficConfig.backend``.
     name: str

@@ -64,8 +64,8 @@ class HighwayEnvBackend:
     name = "highway-env"
 
     def __init__(self, traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, seed: int,
-                 duration_s: float = 0.0) -> None:
-        # duration_s is part of the backends' common constructor; the highway is 10 km long either way
+                 horizon_s: float = 0.0) -> None:
+        # The highway is 10 km long either way; horizon_s bounds the static world's extent.
         from highway_env.vehicle.behavior import IDMVehicle
 
         self.tick_s = float(traffic.tick_s)

@@ -20,7 +20,7 @@ from sim.state import TrafficRun
 
 
 def _run_here(traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, duration_s: float,
-              seed: int) -> TrafficRun:
+              seed: int, horizon_s: float) -> TrafficRun:
     """Run in this process (for SUMO: only in a process that runs nothing else)."""
     if traffic.backend == "highway-env":
         from sim.highway_env_backend import HighwayEnvBackend as Backend
@@ -28,7 +28,7 @@ def _run_here(traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, durati
         from sim.sumo_backend import SumoBackend as Backend
     else:  # pragma: no cover - TrafficConfig's Literal and the loader stop this earlier
         raise TrafficError(f"traffic.backend: unknown backend {traffic.backend!r}")
-    backend = Backend(traffic, ego, world, seed, duration_s)
+    backend = Backend(traffic, ego, world, seed, horizon_s)
     try:
         return record_run(backend, duration_s, seed)
     finally:
@@ -36,8 +36,13 @@ def _run_here(traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, durati
 
 
 def run_traffic(traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, duration_s: float,
-                seed: int) -> TrafficRun:
+                seed: int, *, horizon_s: float | None = None) -> TrafficRun:
     """The traffic of a scenario for ``duration_s`` seconds with ``seed``.
+
+    The world (network, demand, the ego's route, the static world) is built for
+    ``max(duration_s, horizon_s)`` seconds (``horizon_s`` None: ``duration_s``), and nothing in it
+    depends on ``duration_s`` itself: two runs with the same horizon and seed agree tick for tick
+    on their common prefix, and have the same static world.
 
     Returns a :class:`TrafficRun` with round(duration_s / tick_s) + 1 ticks (t = 0 first).
     Same arguments give identical arrays. Raises :class:`TrafficError` (one line) when the
@@ -45,11 +50,12 @@ def run_traffic(traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, dura
     """
     if duration_s <= 0:
         raise TrafficError(f"duration_s: must be > 0, got {duration_s}")
+    horizon = max(float(duration_s), float(horizon_s if horizon_s is not None else duration_s))
     if traffic.backend != "sumo":
-        return _run_here(traffic, ego, world, duration_s, seed)
+        return _run_here(traffic, ego, world, duration_s, seed, horizon)
     context = multiprocessing.get_context("spawn")
     try:
         with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-            return pool.submit(_run_here, traffic, ego, world, duration_s, seed).result()
+            return pool.submit(_run_here, traffic, ego, world, duration_s, seed, horizon).result()
     except BrokenProcessPool:
         raise TrafficError("sumo: the SUMO process died without an answer (see its output above)") from None

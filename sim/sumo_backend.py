@@ -406,7 +406,7 @@ class SumoBackend:
     name = "sumo"
 
     def __init__(self, traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, seed: int,
-                 duration_s: float = 3600.0) -> None:
+                 horizon_s: float = 3600.0) -> None:
         try:
             import libsumo
         except ImportError:
@@ -421,11 +421,11 @@ class SumoBackend:
         self._tmp = tempfile.TemporaryDirectory(prefix="rvd-sumo-")
         folder = Path(self._tmp.name)
         rng = np.random.default_rng([self._seed, 3])
-        need_m = ego.start_offset_m + ego.target_speed_mps * duration_s * 1.2 + 500.0
+        need_m = ego.start_offset_m + ego.target_speed_mps * horizon_s * 1.2 + 500.0
         net_path = build_network(cfg, folder, need_m)
         self._net = _read_net(net_path)
         routes = folder / "demand.rou.xml"
-        self._types = write_demand(self._net, traffic, ego, duration_s, rng, routes)
+        self._types = write_demand(self._net, traffic, ego, horizon_s, rng, routes)
         errlog = folder / "sumo.err"
         cmd = ["sumo", "-n", str(net_path), "-r", str(routes), "--step-length", f"{self.tick_s}",
                "--seed", str(self._seed % 2**31), "--begin", "0", "--no-step-log", "true",

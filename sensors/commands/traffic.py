@@ -56,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
           f"at a {traffic.tick_s:g} s tick")
     start = time.perf_counter()
     try:
-        result = run_traffic(traffic, scenario.ego, scenario.world, scenario.duration_s, scenario.seed)
+        result = run_traffic(traffic, scenario.ego, scenario.world, scenario.duration_s, scenario.seed,
+                             horizon_s=scenario.horizon_s)
     except TrafficError as exc:
         raise UserError(f"{scenario.source}: traffic: {exc}") from None
     wall_s = time.perf_counter() - start
