@@ -91,10 +91,12 @@ def main() -> int:
         model.scan(world, scan_rng(args.seed, i))
         baseline(model, world, static_xyz)
 
-    targets = 0
+    targets = merged = 0
     t0 = time.perf_counter()
     for i in range(args.scans):
-        targets += model.scan(world, scan_rng(args.seed, i)).n_targets
+        scan = model.scan(world, scan_rng(args.seed, i))
+        targets += scan.n_targets
+        merged += scan.n_merged
     t_model = time.perf_counter() - t0
     t0 = time.perf_counter()
     for _ in range(args.scans):
@@ -104,7 +106,7 @@ def main() -> int:
     print(f"actors {args.actors}, static scatterers {static_xyz.shape[0]} "
           f"({args.road_km} km of road), {args.scans} scans, 1 thread")
     print(f"radar model: {args.scans / t_model:8.0f} scans/s  ({1e6 * t_model / args.scans:7.1f} us/scan, "
-          f"{targets / args.scans:.1f} targets/scan)")
+          f"{targets / args.scans:.1f} targets/scan, {merged / args.scans:.2f} returns merged into them)")
     print(f"baseline   : {args.scans / t_base:8.0f} scans/s  ({1e6 * t_base / args.scans:7.1f} us/scan)")
     print(f"ratio model/baseline time: {t_model / t_base:.1f}x")
     return 0

@@ -14,7 +14,10 @@ A drive is one directory, documented field by field in docs/drive-format.md::
       detections/<name>.npz         Detections of a 2D detector on camera <name>
       truth/ego_poses.npz           EgoPoses: true ego trajectory, world frame
       truth/cameras/<name>.npz      CameraTruth: per frame and visible actor, box, class, visibility, 3D box
-      truth/radar.npz               RadarTruth: per radar target (same rows as radar/scans.npz) its source
+      truth/radar.npz               RadarTruth: per radar target (same rows as radar/scans.npz) its source,
+                                    its noise-free range, azimuth and range rate, and the returns merged into it
+      truth/actors.npz              ActorTruth: every actor of the world at every traffic tick
+      truth/static_world.npz        StaticWorldTruth: roadside objects (kind, pose, size, RCS), road, markings
       manifest.json                 written LAST: every other file with its size and sha256
 
 Writing: :class:`DriveWriter` writes into ``DRIVE.partial/`` (each file to a temporary name, then
@@ -57,7 +60,13 @@ from rvd.calibration import Rig, rig_from_json, rig_to_json
 from rvd.errors import DataError, UserError
 
 DRIVE_FORMAT = "rvd-drive"
-DRIVE_VERSION = 1
+DRIVE_VERSION = 2
+#: What changed in each version, for the message that refuses a drive of another version.
+VERSION_HISTORY: dict[int, str] = {
+    1: "the first layout",
+    2: "truth/ gained every actor at every tick, the static world, the radar's noise-free values and merges, "
+       "and the cameras' contrast and perceivable flags",
+}
 MANIFEST = "manifest.json"
 PARTIAL_SUFFIX = ".partial"
 
@@ -76,6 +85,9 @@ BEAM_MEDIUM_RANGE, BEAM_LONG_RANGE = 0, 1
 SOURCE_ACTOR, SOURCE_CLUTTER, SOURCE_GHOST, SOURCE_FALSE_ALARM = 0, 1, 2, 3
 RADAR_SOURCES: dict[int, str] = {SOURCE_ACTOR: "actor", SOURCE_CLUTTER: "clutter", SOURCE_GHOST: "ghost",
                                  SOURCE_FALSE_ALARM: "false_alarm"}
+
+#: ``contrast`` and ``background_luma`` of a camera truth row whose box has no background beside it.
+NOT_MEASURED = -1.0
 
 # Zip entries get this date so that .npz bytes do not depend on when they were written.
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -333,7 +345,12 @@ class CameraTruth(_Table):
     (OpenCV: x right, y down, z forward); ``size_m`` (M, 3) float64 length, width, height;
     ``yaw_ego_rad`` (M,) float64 the actor's heading in the ego frame (counter-clockwise seen from
     above, 0 = the ego's heading; the box's up axis is world z); ``range_m`` (M,) float64, distance
-    from the camera centre to the box centre.
+    from the camera centre to the box centre; ``contrast`` (M,) float32 >= 0, the actor's contrast
+    against its local background in the recorded image (after haze, light and noise; docs/cameras.md),
+    and ``background_luma`` (M,) float32 in [0, 1] that background's luma, both :data:`NOT_MEASURED`
+    (-1) where no background pixel lies beside the box; ``perceivable`` (M,) bool, whether a person
+    could see it there (the documented rule on contrast, size and noise). Objects that are not
+    perceivable stay in the truth, marked.
     """
 
     frames: np.ndarray
@@ -349,6 +366,9 @@ class CameraTruth(_Table):
     size_m: np.ndarray
     yaw_ego_rad: np.ndarray
     range_m: np.ndarray
+    contrast: np.ndarray
+    background_luma: np.ndarray
+    perceivable: np.ndarray
 
     _COLUMNS: ClassVar = {
         "frames": (np.int64, (), "frames"),
@@ -364,6 +384,9 @@ class CameraTruth(_Table):
         "size_m": (np.float64, (3,), "rows"),
         "yaw_ego_rad": (np.float64, (), "rows"),
         "range_m": (np.float64, (), "rows"),
+        "contrast": (np.float32, (), "rows"),
+        "background_luma": (np.float32, (), "rows"),
+        "perceivable": (np.bool_, (), "rows"),
     }
 
     def _check(self) -> None:
@@ -375,6 +398,12 @@ class CameraTruth(_Table):
             p = getattr(self, name)
             if p.size and (p.min() < 0 or p.max() > 1):
                 raise ValueError(f"{name}: must lie in [0, 1]")
+        for name in ("contrast", "background_luma"):
+            v = getattr(self, name)
+            if v.size and np.any((v < 0) & (v != NOT_MEASURED)):
+                raise ValueError(f"{name}: must be >= 0, or {NOT_MEASURED:g} (not measured)")
+        if self.background_luma.size and self.background_luma.max() > 1:
+            raise ValueError("background_luma: must lie in [0, 1]")
 
     def rows_of_frame(self, i: int) -> slice:
         return _rows(self.frame_index, i)
@@ -387,26 +416,220 @@ class CameraTruth(_Table):
 
 @dataclass(frozen=True, eq=False)
 class RadarTruth(_Table):
-    """The source of every radar target (truth/): rows align with :class:`RadarScans`' rows.
+    """The truth of every radar target (truth/): rows align with :class:`RadarScans`' rows (M targets).
 
-    ``source`` (M,) int64: 0 actor, 1 clutter (a static roadside object), 2 multipath ghost, 3 false
-    alarm (RADAR_SOURCES); ``source_actor_id`` (M,) int64, the actor a target came from (for a ghost:
-    the actor whose reflection it is), -1 when none.
+    Per target: ``source`` (M,) int64: 0 actor, 1 clutter (a static roadside object), 2 multipath
+    ghost, 3 false alarm (RADAR_SOURCES); ``source_actor_id`` (M,) int64, the actor a target came
+    from (for a ghost: the actor whose reflection it is), -1 when none; ``source_object`` (M,) int64,
+    for clutter the row of the static object in :class:`StaticWorldTruth`, else -1;
+    ``true_range_m``, ``true_azimuth_rad``, ``true_range_rate_mps`` (M,) float64: the noise-free
+    values of the target's own return, radar frame, before merging and noise (a false alarm's are
+    what it reports).
+
+    Returns merged into a reported target (J of them, the radar could not resolve them from it):
+    ``merged_row`` (J,) int64, sorted, the target row (into the M rows) each merged into;
+    ``merged_source`` (J,) int64, ``merged_actor_id`` (J,) int64 and ``merged_object`` (J,) int64
+    coded as the per-target columns; ``merged_true_range_m``, ``merged_true_azimuth_rad``,
+    ``merged_true_range_rate_mps`` (J,) float64, their own noise-free values.
     """
 
     source: np.ndarray
     source_actor_id: np.ndarray
+    source_object: np.ndarray
+    true_range_m: np.ndarray
+    true_azimuth_rad: np.ndarray
+    true_range_rate_mps: np.ndarray
+    merged_row: np.ndarray
+    merged_source: np.ndarray
+    merged_actor_id: np.ndarray
+    merged_object: np.ndarray
+    merged_true_range_m: np.ndarray
+    merged_true_azimuth_rad: np.ndarray
+    merged_true_range_rate_mps: np.ndarray
 
     _COLUMNS: ClassVar = {
         "source": (np.int64, (), "targets"),
         "source_actor_id": (np.int64, (), "targets"),
+        "source_object": (np.int64, (), "targets"),
+        "true_range_m": (np.float64, (), "targets"),
+        "true_azimuth_rad": (np.float64, (), "targets"),
+        "true_range_rate_mps": (np.float64, (), "targets"),
+        "merged_row": (np.int64, (), "merged"),
+        "merged_source": (np.int64, (), "merged"),
+        "merged_actor_id": (np.int64, (), "merged"),
+        "merged_object": (np.int64, (), "merged"),
+        "merged_true_range_m": (np.float64, (), "merged"),
+        "merged_true_azimuth_rad": (np.float64, (), "merged"),
+        "merged_true_range_rate_mps": (np.float64, (), "merged"),
     }
 
     def _check(self) -> None:
-        if self.source.size and not np.all(np.isin(self.source, tuple(RADAR_SOURCES))):
-            raise ValueError("source: must be one of 0 actor, 1 clutter, 2 ghost, 3 false alarm")
-        if np.any((self.source == SOURCE_ACTOR) & (self.source_actor_id < 0)):
-            raise ValueError("source_actor_id: a target from an actor needs its actor id (>= 0)")
+        for names in (("source", "source_actor_id", "source_object"),
+                      ("merged_source", "merged_actor_id", "merged_object")):
+            source, actor, obj = (getattr(self, n) for n in names)
+            if source.size and not np.all(np.isin(source, tuple(RADAR_SOURCES))):
+                raise ValueError(f"{names[0]}: must be one of 0 actor, 1 clutter, 2 ghost, 3 false alarm")
+            if np.any((source == SOURCE_ACTOR) & (actor < 0)):
+                raise ValueError(f"{names[1]}: a target from an actor needs its actor id (>= 0)")
+            if np.any((source == SOURCE_CLUTTER) & (obj < 0)):
+                raise ValueError(f"{names[2]}: clutter needs the row of its static object (>= 0)")
+        n = self.source.shape[0]
+        _check_sorted_index(self.merged_row, n, "merged_row", "source")
+        if self.true_range_m.size and self.true_range_m.min() < 0:
+            raise ValueError("true_range_m: must be >= 0")
+
+    @property
+    def n_targets(self) -> int:
+        return int(self.source.shape[0])
+
+    def merged_into(self, row: int) -> slice:
+        """The merged-return rows (a slice of the ``merged_*`` columns) of target ``row``."""
+        return _rows(self.merged_row, row)
+
+
+@dataclass(frozen=True, eq=False)
+class ActorTruth(_Table):
+    """Every actor of the world at every traffic tick (truth/actors.npz), world frame; the ego is in
+    :class:`EgoPoses`.
+
+    ``t_ns`` (T,) int64, strictly increasing: the traffic ticks. Per actor (N): ``actor_id`` (N,)
+    int64, increasing (the ids camera and radar truth use); ``actor_class`` (N,) int64 index into
+    meta's ``truth.actor_classes``; ``size_m`` (N, 3) float64 length, width, height. One row per tick
+    at which an actor is in the world (R rows, sorted by tick, then actor): ``tick_index`` (R,) int64
+    into ``t_ns``; ``actor_index`` (R,) int64 into the per-actor columns; ``pose`` (R, 4) float64
+    x_m, y_m, z_m, yaw_rad of the footprint centre (yaw counter-clockwise from world x);
+    ``velocity_mps`` (R, 3) float64; ``yaw_rate_rad_s`` (R,) float64.
+    """
+
+    t_ns: np.ndarray
+    actor_id: np.ndarray
+    actor_class: np.ndarray
+    size_m: np.ndarray
+    tick_index: np.ndarray
+    actor_index: np.ndarray
+    pose: np.ndarray
+    velocity_mps: np.ndarray
+    yaw_rate_rad_s: np.ndarray
+
+    _COLUMNS: ClassVar = {
+        "t_ns": (np.int64, (), "ticks"),
+        "actor_id": (np.int64, (), "actors"),
+        "actor_class": (np.int64, (), "actors"),
+        "size_m": (np.float64, (3,), "actors"),
+        "tick_index": (np.int64, (), "rows"),
+        "actor_index": (np.int64, (), "rows"),
+        "pose": (np.float64, (4,), "rows"),
+        "velocity_mps": (np.float64, (3,), "rows"),
+        "yaw_rate_rad_s": (np.float64, (), "rows"),
+    }
+
+    def _check(self) -> None:
+        _check_increasing(self.t_ns)
+        _check_increasing(self.actor_id, "actor_id")
+        _check_sorted_index(self.tick_index, self.t_ns.shape[0], "tick_index", "t_ns")
+        n = self.actor_id.shape[0]
+        if self.actor_index.size and (self.actor_index.min() < 0 or self.actor_index.max() >= n):
+            raise ValueError(f"actor_index: values must lie in [0, {n}) (actor_id has {n} entries)")
+        key = self.tick_index * max(n, 1) + self.actor_index
+        if key.size > 1 and np.any(np.diff(key) <= 0):
+            raise ValueError("actor_index: rows must be sorted by tick, then actor, each actor once per tick")
+        if np.any(self.size_m <= 0):
+            raise ValueError("size_m: must be > 0")
+
+    def at_tick(self, k: int) -> dict[str, np.ndarray]:
+        """The actors in the world at tick ``k``: ``actor_id``, ``actor_class``, ``size_m``, ``pose``,
+        ``velocity_mps``, ``yaw_rate_rad_s``, one row each."""
+        r = _rows(self.tick_index, k)
+        a = self.actor_index[r]
+        return {"actor_id": self.actor_id[a], "actor_class": self.actor_class[a], "size_m": self.size_m[a],
+                "pose": self.pose[r], "velocity_mps": self.velocity_mps[r], "yaw_rate_rad_s": self.yaw_rate_rad_s[r]}
+
+    def track(self, actor_id: int) -> dict[str, np.ndarray]:
+        """One actor over the drive: ``t_ns`` (the ticks it is in the world), ``pose``, ``velocity_mps``,
+        ``yaw_rate_rad_s``. A KeyError for an unknown id."""
+        j = int(np.searchsorted(self.actor_id, actor_id))
+        if j >= self.actor_id.shape[0] or self.actor_id[j] != actor_id:
+            raise KeyError(f"actor_id: no actor {actor_id} in the drive")
+        rows = np.flatnonzero(self.actor_index == j)
+        return {"t_ns": self.t_ns[self.tick_index[rows]], "pose": self.pose[rows],
+                "velocity_mps": self.velocity_mps[rows], "yaw_rate_rad_s": self.yaw_rate_rad_s[rows]}
+
+
+@dataclass(frozen=True, eq=False)
+class StaticWorldTruth(_Table):
+    """What does not move (truth/static_world.npz), world frame, metres.
+
+    Roadside objects (K; a clutter target's ``source_object`` is a row here): ``kind`` (K,) int64
+    index into meta's ``truth.roadside_kinds``; ``pose`` (K, 4) float64 x, y, z, yaw of the
+    footprint centre; ``size_m`` (K, 3) float64 length (along yaw), width, height; ``rcs_dbsm``
+    (K,) float64, the radar cross-section the radar model gives it (mean over its scatterers).
+    Road surface and sidewalks as polygons, lane markings as polylines, each a flat point table:
+    ``road_polygon`` (P,) int64 sorted polygon number of each point ``road_points_m`` (P, 3);
+    ``sidewalk_polygon`` (Q,), ``sidewalk_points_m`` (Q, 3); ``marking_line`` (L,), ``marking_points_m``
+    (L, 3), and per marking ``marking_width_m`` (B,) float64 and ``marking_dashed`` (B,) bool.
+    """
+
+    kind: np.ndarray
+    pose: np.ndarray
+    size_m: np.ndarray
+    rcs_dbsm: np.ndarray
+    road_polygon: np.ndarray
+    road_points_m: np.ndarray
+    sidewalk_polygon: np.ndarray
+    sidewalk_points_m: np.ndarray
+    marking_line: np.ndarray
+    marking_points_m: np.ndarray
+    marking_width_m: np.ndarray
+    marking_dashed: np.ndarray
+
+    _COLUMNS: ClassVar = {
+        "kind": (np.int64, (), "objects"),
+        "pose": (np.float64, (4,), "objects"),
+        "size_m": (np.float64, (3,), "objects"),
+        "rcs_dbsm": (np.float64, (), "objects"),
+        "road_polygon": (np.int64, (), "road"),
+        "road_points_m": (np.float64, (3,), "road"),
+        "sidewalk_polygon": (np.int64, (), "sidewalk"),
+        "sidewalk_points_m": (np.float64, (3,), "sidewalk"),
+        "marking_line": (np.int64, (), "marking_points"),
+        "marking_points_m": (np.float64, (3,), "marking_points"),
+        "marking_width_m": (np.float64, (), "markings"),
+        "marking_dashed": (np.bool_, (), "markings"),
+    }
+
+    def _check(self) -> None:
+        if self.kind.size and self.kind.min() < 0:
+            raise ValueError("kind: must be >= 0")
+        if np.any(self.size_m <= 0):
+            raise ValueError("size_m: must be > 0")
+        for index in ("road_polygon", "sidewalk_polygon", "marking_line"):
+            values = getattr(self, index)
+            if values.size > 1 and np.any(np.diff(values) < 0):
+                raise ValueError(f"{index}: rows must be sorted by {index}")
+        n = self.marking_width_m.shape[0]
+        if self.marking_line.size and self.marking_line.max() >= n:
+            raise ValueError(f"marking_line: values must lie in [0, {n}) (marking_width_m has {n} entries)")
+
+    @property
+    def n_objects(self) -> int:
+        return int(self.kind.shape[0])
+
+    def polygons(self, which: str = "road") -> list[np.ndarray]:
+        """The ``"road"`` or ``"sidewalk"`` polygons, each (M, 3)."""
+        index, points = getattr(self, f"{which}_polygon"), getattr(self, f"{which}_points_m")
+        return _split(index, points)
+
+    def markings(self) -> list[tuple[np.ndarray, float, bool]]:
+        """Each lane marking as (points (M, 3), width_m, dashed)."""
+        lines = _split(self.marking_line, self.marking_points_m, self.marking_width_m.shape[0])
+        return [(p, float(w), bool(dsh)) for p, w, dsh in zip(lines, self.marking_width_m, self.marking_dashed,
+                                                             strict=True)]
+
+
+def _split(index: np.ndarray, points: np.ndarray, n: int | None = None) -> list[np.ndarray]:
+    n = (int(index.max()) + 1 if index.size else 0) if n is None else n
+    bounds = np.searchsorted(index, np.arange(n + 1))
+    return [points[bounds[i]:bounds[i + 1]] for i in range(n)]
 
 
 def _check_rows_in_frames(frame_index: np.ndarray, frames: np.ndarray) -> None:
@@ -638,6 +861,12 @@ class DriveWriter:
     def write_truth_radar(self, truth: RadarTruth) -> None:
         self._put("truth/radar.npz", npz_bytes(truth.arrays()))
 
+    def write_truth_actors(self, actors: ActorTruth) -> None:
+        self._put("truth/actors.npz", npz_bytes(actors.arrays()))
+
+    def write_truth_static_world(self, world: StaticWorldTruth) -> None:
+        self._put("truth/static_world.npz", npz_bytes(world.arrays()))
+
     # -- finish -----------------------------------------------------------------------------------
     def close(self) -> Path:
         """Write the rendered-frame lists and the manifest, then move the drive into place."""
@@ -682,9 +911,10 @@ class Drive:
         self._files: dict[str, dict[str, Any]] = manifest["files"]
         self._cache: dict[str, Any] = {}
         self.meta: dict[str, Any] = json.loads(self._read("meta.json"))
-        if self.meta.get("format") != DRIVE_FORMAT or self.meta.get("version") != DRIVE_VERSION:
-            raise DataError(f"{path / 'meta.json'}: format: expected {DRIVE_FORMAT} version {DRIVE_VERSION}, "
-                            f"got {self.meta.get('format')!r} version {self.meta.get('version')!r}")
+        if self.meta.get("format") != DRIVE_FORMAT:
+            raise DataError(f"{path / 'meta.json'}: format: expected {DRIVE_FORMAT!r}, got {self.meta.get('format')!r}")
+        if self.meta.get("version") != DRIVE_VERSION:
+            raise DataError(_version_message(path / "meta.json", self.meta.get("version")))
         self.rig: Rig = rig_from_json(self._read("calibration.json").decode(),
                                       source=str(path / "calibration.json"))
 
@@ -804,12 +1034,34 @@ class Drive:
         if truth.source.shape[0] != n:
             raise DataError(f"{self.path / 'truth/radar.npz'}: {truth.source.shape[0]} rows but "
                             f"radar/scans.npz has {n} targets")
+        if self.has("truth/static_world.npz"):
+            k = self.truth_static_world().n_objects
+            if truth.source_object.size and truth.source_object.max() >= k:
+                raise DataError(f"{self.path / 'truth/radar.npz'}: source_object: refers to object "
+                                f"{int(truth.source_object.max())} but truth/static_world.npz has {k}")
         return truth
+
+    def truth_actors(self) -> ActorTruth:
+        """Every actor of the world at every traffic tick (:class:`ActorTruth`)."""
+        return self._table("truth/actors.npz", ActorTruth)
+
+    def truth_static_world(self) -> StaticWorldTruth:
+        """The static world: roadside objects with their RCS, road, sidewalks, markings."""
+        return self._table("truth/static_world.npz", StaticWorldTruth)
 
     @property
     def actor_classes(self) -> tuple[str, ...]:
         """Names of the ``actor_class`` indices in truth/ (from meta)."""
         return tuple(self.meta.get("truth", {}).get("actor_classes", ()))
+
+
+def _version_message(file: Path, version: Any) -> str:
+    """One line refusing a drive of another format version, naming both versions."""
+    newer = isinstance(version, int) and version > DRIVE_VERSION
+    what = VERSION_HISTORY.get(DRIVE_VERSION, "")
+    fix = "use the rvd that wrote it, or a newer one" if newer else "record it again with this rvd (rvd simulate)"
+    return (f"{file}: version: the drive is of format version {version!r}; this rvd reads version {DRIVE_VERSION}"
+            f" ({what}): {fix}")
 
 
 def open_drive(path: str | Path) -> Drive:
@@ -836,7 +1088,7 @@ def open_drive(path: str | Path) -> Drive:
     if not isinstance(manifest, dict) or manifest.get("format") != DRIVE_FORMAT:
         raise DataError(f"{mpath}: format: expected {DRIVE_FORMAT!r}")
     if manifest.get("version") != DRIVE_VERSION:
-        raise DataError(f"{mpath}: version: expected {DRIVE_VERSION}, got {manifest.get('version')!r}")
+        raise DataError(_version_message(mpath, manifest.get("version")))
     files = manifest.get("files")
     if not isinstance(files, dict):
         raise DataError(f"{mpath}: files: expected an object")

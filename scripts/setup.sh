@@ -25,8 +25,10 @@ pip_install() {
 # The CPU build first: the package's own requirement is a plain range (torch>=2.2,<3) that,
 # with no torch installed, would pull a CUDA build of several GB.
 if ! .venv/bin/python -c "import torch" 2>/dev/null; then
-    pip_install torch==2.13.0
+    pip_install -c constraints.txt torch==2.13.0
 fi
-pip_install -e '.[test]'
+# constraints.txt pins every package to the version the suite last passed with (bash scripts/lock.sh
+# refreshes it), so a fresh machine installs what was tested.
+pip_install -c constraints.txt -e '.[test]'
 .venv/bin/python -c "import rvd, sim, sensors, torch, pyrender, libsumo, highway_env" \
     || { echo "setup: the installed environment does not import" >&2; exit 1; }

@@ -40,6 +40,7 @@ Beta(2, 2) for false positives.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -216,6 +217,51 @@ def emulate_detections(frames: np.ndarray, frame_index: np.ndarray, boxes_xyxy_p
     return EmulatedDetections(detections=det, truth_row=truth_row.astype(np.int64))
 
 
+def emulate_frames(frames: np.ndarray, frame_index: np.ndarray, boxes_xyxy_px: np.ndarray, class_id: np.ndarray,
+                   visibility: np.ndarray, *, width_px: int, height_px: int, settings: DetectorSettings,
+                   frame_rng: Callable[[int], np.random.Generator],
+                   clutter_frame_index: np.ndarray | None = None,
+                   clutter_boxes_xyxy_px: np.ndarray | None = None) -> EmulatedDetections:
+    """:func:`emulate_detections` frame by frame, frame ``i`` drawing from ``frame_rng(i)`` alone.
+
+    Same arguments as :func:`emulate_detections` (rows sorted by frame or not); the detections of a
+    frame depend only on that frame's truth and Generator, never on which other frames are given,
+    so a drive that renders every frame and one that renders only the selected frames get the
+    same detections on the frames both have. ``truth_row`` indexes the given truth rows.
+    """
+    frames = np.asarray(frames, dtype=np.int64)
+    fi = np.asarray(frame_index, dtype=np.int64)
+    boxes = np.asarray(boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
+    cls, vis = np.asarray(class_id, dtype=np.int64), np.asarray(visibility, dtype=np.float64)
+    order = np.argsort(fi, kind="stable")
+    lo, hi = np.searchsorted(fi[order], frames, "left"), np.searchsorted(fi[order], frames, "right")
+    cfi = np.zeros(0, np.int64) if clutter_frame_index is None else np.asarray(clutter_frame_index, np.int64)
+    cbox = np.zeros((0, 4)) if clutter_boxes_xyxy_px is None else \
+        np.asarray(clutter_boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
+    c_order = np.argsort(cfi, kind="stable")
+    c_lo, c_hi = np.searchsorted(cfi[c_order], frames, "left"), np.searchsorted(cfi[c_order], frames, "right")
+    parts: list[Detections] = []
+    truth_rows: list[np.ndarray] = []
+    for k, f in enumerate(frames):
+        rows = order[lo[k]:hi[k]]
+        crow = c_order[c_lo[k]:c_hi[k]]
+        one = emulate_detections(frames[k:k + 1], fi[rows], boxes[rows], cls[rows], vis[rows], width_px=width_px,
+                                 height_px=height_px, settings=settings, rng=frame_rng(int(f)),
+                                 clutter_frame_index=cfi[crow], clutter_boxes_xyxy_px=cbox[crow])
+        parts.append(one.detections)
+        truth_rows.append(np.where(one.truth_row >= 0, rows[np.maximum(one.truth_row, 0)], -1) if rows.size
+                          else one.truth_row)
+    def cat(name: str, tail: tuple[int, ...] = ()) -> np.ndarray:
+        arrays = [getattr(d, name) for d in parts]
+        return np.concatenate(arrays) if arrays else np.zeros((0, *tail))
+
+    det = Detections(frames=frames, frame_index=cat("frame_index"), boxes_xyxy_px=cat("boxes_xyxy_px", (4,)),
+                     p_object=cat("p_object"), class_id=cat("class_id"),
+                     p_class_given_object=cat("p_class_given_object"))
+    return EmulatedDetections(detections=det, truth_row=np.concatenate(truth_rows).astype(np.int64)
+                              if truth_rows else np.zeros(0, np.int64))
+
+
 def emulate_image(boxes_xyxy_px: np.ndarray, class_id: np.ndarray, visibility: np.ndarray, *, width_px: int,
                   height_px: int, settings: DetectorSettings, rng: np.random.Generator,
                   clutter_boxes_xyxy_px: np.ndarray | None = None) -> EmulatedDetections:
@@ -228,4 +274,5 @@ def emulate_image(boxes_xyxy_px: np.ndarray, class_id: np.ndarray, visibility: n
                               clutter_boxes_xyxy_px=clutter)
 
 
-__all__ = ["LABEL_CLASSES", "DetectorSettings", "EmulatedDetections", "emulate_detections", "emulate_image"]
+__all__ = ["LABEL_CLASSES", "DetectorSettings", "EmulatedDetections", "emulate_detections", "emulate_frames",
+           "emulate_image"]

@@ -138,9 +138,12 @@ class SimulatedStereoVO:
             raise ValueError(f"sequence: {m} timestamps but {v.shape[0]} velocities and {w.shape[0]} yaw rates")
         if m > 1 and np.any(np.diff(t) <= 0):
             raise ValueError("sequence: t_ns must be strictly increasing")
-        # Draw everything up front, in a fixed order, so the output depends on (rng, m) only.
-        white = rng.standard_normal((m, 4))
-        innovations = rng.standard_normal((m, 4))
+        # White noise and drift innovations come from two children of ``rng`` (spawned, so they
+        # depend on its seed, not on m): the estimates of the first m frames are the same however
+        # many frames follow, and a shorter drive's ego-motion is a prefix of a longer one's.
+        white_rng, drift_rng = rng.spawn(2)
+        white = white_rng.standard_normal((m, 4))
+        innovations = drift_rng.standard_normal((m, 4))
         sigma = np.array([st.velocity_drift_mps] * 3 + [st.yaw_rate_drift_rad_s])
         dt_s = np.diff(t, prepend=t[:1]) * 1e-9
         a = np.exp(-dt_s / st.drift_time_constant_s)

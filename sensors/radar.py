@@ -30,10 +30,14 @@ One scan, all vectorised over candidate returns (the only Python loop is over th
    building) kept only with ``shadowed_detection_probability``; in a dropout burst every real
    return dropped with the burst's ``drop_probability``.
 5. **Merging**: among a beam's detections, a return with a stronger one closer than the range
-   and azimuth resolution (and, if ``merge_range_rate_resolution_mps`` > 0, the range-rate
-   resolution) is merged into its strongest such neighbour: the survivor reports the
-   power-weighted mean range, azimuth and range rate of itself and the returns merged into it,
-   the summed power as amplitude, and its own truth.
+   resolution, the azimuth resolution and the range-rate resolution
+   ``merge_range_rate_resolution_mps`` (default 0.25 m/s, the ESR 2.5's range-rate discrimination;
+   0 leaves range rate out) is merged into its strongest such neighbour: a pulse-Doppler radar
+   resolves targets in range, azimuth or Doppler, so two returns stay apart when any one of the
+   three differs by more than its resolution (a car passing a guard rail keeps its own range
+   rate). The survivor reports the power-weighted mean range, azimuth and range rate of itself
+   and the returns merged into it, the summed power as amplitude, and its own truth; the
+   returns merged into it are listed in the scan's ``merged_*`` arrays.
 6. **Noise**: N(0, range_noise_m), N(0, azimuth_noise_deg of the beam), N(0, range_rate_noise_mps).
    A target whose noisy range or azimuth leaves the beam's coverage is not reported.
 7. **False alarms**, per beam: Poisson(``false_alarms_per_scan``), uniform in range and azimuth
@@ -45,7 +49,9 @@ One scan, all vectorised over candidate returns (the only Python loop is over th
    are reported; ties go to the nearer. Reported targets are ordered by beam, then range.
 
 Truth per target (``truth_source``): the source actor's id (>= 0), or
-:data:`TRUTH_STATIC_CLUTTER`, :data:`TRUTH_GHOST`, :data:`TRUTH_FALSE_ALARM`.
+:data:`TRUTH_STATIC_CLUTTER`, :data:`TRUTH_GHOST`, :data:`TRUTH_FALSE_ALARM`; ``truth_object``
+(the actor, or the static object's index); the noise-free range, azimuth and range rate of the
+target's own return (``true_*``); and the returns merged into it (``merged_*``), see :class:`RadarScan`.
 Randomness: :meth:`RadarModel.scan` takes its Generator explicitly; :func:`scan_rng` gives the
 one for scan ``i`` of a drive from the seed alone, so a scan does not depend on evaluation order.
 """
@@ -89,14 +95,27 @@ def scan_rng(seed: int, scan_index: int) -> np.random.Generator:
 
 @dataclass(frozen=True)
 class RadarScan:
-    """One scan: K targets over both beams. Arrays are (K,).
+    """One scan: K targets over both beams, and the J returns merged into them.
 
-    ``t_ns`` the scan's timestamp (int64 ns from the drive's start). ``beam`` int64, 0 = medium
-    range, 1 = long range. ``range_m``, ``azimuth_rad`` (radar frame, positive left),
-    ``range_rate_mps`` (positive when the range grows, relative to the moving radar),
-    ``amplitude_db`` (the return's SNR), all float64. Truth: ``truth_source`` int64 (actor id, or
-    a ``TRUTH_*`` code); ``truth_object`` int64: the actor id for actor targets and for ghosts of
-    an actor, the index into the StaticWorld's objects for clutter, -1 for false alarms.
+    Per target, (K,): ``t_ns`` the scan's timestamp (int64 ns from the drive's start). ``beam``
+    int64, 0 = medium range, 1 = long range. ``range_m``, ``azimuth_rad`` (radar frame, positive
+    left), ``range_rate_mps`` (positive when the range grows, relative to the moving radar),
+    ``amplitude_db`` (the return's SNR), all float64: what the radar reports.
+
+    Truth per target: ``truth_source`` int64 (actor id, or a ``TRUTH_*`` code); ``truth_object``
+    int64: the actor id for actor targets and for ghosts of an actor, the index into the
+    StaticWorld's ``object_kinds`` / ``object_pose`` for clutter (a guard-rail point gives its
+    rail's index), -1 for false alarms. ``true_range_m``, ``true_azimuth_rad``,
+    ``true_range_rate_mps`` float64: the noise-free values of the target's own return, before
+    merging and before noise (a ghost's are its geometric values; a false alarm's are the values
+    drawn for it, which it reports).
+
+    The returns merged into a reported target (step 5; the target's own return is not among them,
+    and returns merged into a target that is not reported are not listed), (J,), sorted by
+    ``merged_target``: ``merged_target`` int64, the row of the target within this scan;
+    ``merged_truth_source``, ``merged_truth_object`` int64 (the codes of ``truth_source`` and
+    ``truth_object``); ``merged_true_range_m``, ``merged_true_azimuth_rad``,
+    ``merged_true_range_rate_mps`` float64, their noise-free values.
     """
 
     t_ns: int
@@ -107,27 +126,65 @@ class RadarScan:
     amplitude_db: np.ndarray
     truth_source: np.ndarray
     truth_object: np.ndarray
+    true_range_m: np.ndarray
+    true_azimuth_rad: np.ndarray
+    true_range_rate_mps: np.ndarray
+    merged_target: np.ndarray
+    merged_truth_source: np.ndarray
+    merged_truth_object: np.ndarray
+    merged_true_range_m: np.ndarray
+    merged_true_azimuth_rad: np.ndarray
+    merged_true_range_rate_mps: np.ndarray
 
     @property
     def n_targets(self) -> int:
         return int(self.beam.shape[0])
 
+    @property
+    def n_merged(self) -> int:
+        return int(self.merged_target.shape[0])
+
     def __len__(self) -> int:
         return self.n_targets
 
 
+#: Per-target fields of :class:`RadarScan` (K,) and their dtypes, as :func:`stack_scans` writes them.
+TARGET_FIELDS: dict[str, type] = {
+    "beam": np.int64, "range_m": np.float64, "azimuth_rad": np.float64, "range_rate_mps": np.float64,
+    "amplitude_db": np.float64, "truth_source": np.int64, "truth_object": np.int64,
+    "true_range_m": np.float64, "true_azimuth_rad": np.float64, "true_range_rate_mps": np.float64,
+}
+#: Per-merged-return fields of :class:`RadarScan` (J,) but ``merged_target``, as :func:`stack_scans` writes them.
+MERGED_FIELDS: dict[str, type] = {
+    "merged_truth_source": np.int64, "merged_truth_object": np.int64, "merged_true_range_m": np.float64,
+    "merged_true_azimuth_rad": np.float64, "merged_true_range_rate_mps": np.float64,
+}
+
+
 def stack_scans(scans: Sequence[RadarScan]) -> dict[str, np.ndarray]:
-    """Scans as flat arrays: ``t_ns`` (S,) int64 per scan; per target ``scan_index`` (K,) int64 and
-    every per-target field of :class:`RadarScan` concatenated (K,)."""
-    fields = ("beam", "range_m", "azimuth_rad", "range_rate_mps", "amplitude_db", "truth_source", "truth_object")
-    dtypes = (np.int64, np.float64, np.float64, np.float64, np.float64, np.int64, np.int64)
+    """Scans as flat arrays, for writing a drive.
+
+    ``t_ns`` (S,) int64 per scan; per target (K = all scans' targets, scan after scan)
+    ``scan_index`` (K,) int64 and every per-target field of :class:`RadarScan` (``TARGET_FIELDS``);
+    per merged return (J) ``merged_row`` (J,) int64, the row among the K stacked targets that it
+    was merged into, sorted ascending, and the ``MERGED_FIELDS`` (J,) in the same order.
+    """
+    counts = np.array([s.n_targets for s in scans], dtype=np.int64)
     out: dict[str, np.ndarray] = {
         "t_ns": np.array([s.t_ns for s in scans], dtype=np.int64),
-        "scan_index": np.repeat(np.arange(len(scans), dtype=np.int64), [s.n_targets for s in scans]),
+        "scan_index": np.repeat(np.arange(len(scans), dtype=np.int64), counts),
     }
-    for name, dtype in zip(fields, dtypes, strict=True):
+    for name, dtype in TARGET_FIELDS.items():
         parts = [getattr(s, name) for s in scans]
         out[name] = np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype=dtype)
+    first_row = np.cumsum(counts) - counts
+    parts = [np.asarray(s.merged_target, dtype=np.int64) + first_row[i] for i, s in enumerate(scans)]
+    merged_row = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+    order = np.argsort(merged_row, kind="stable")
+    out["merged_row"] = merged_row[order]
+    for name, dtype in MERGED_FIELDS.items():
+        parts = [getattr(s, name) for s in scans]
+        out[name] = (np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype=dtype))[order]
     return out
 
 
@@ -176,6 +233,7 @@ class RadarModel:
         rng = np.random.default_rng([self.seed, RNG_STREAM_STATIC])
 
         kinds = np.asarray(static_world.object_kinds, dtype=np.int64).reshape(-1)
+        self._object_kinds = kinds
         pose = np.asarray(static_world.object_pose, dtype=np.float64).reshape(-1, 4)
         size = np.asarray(static_world.object_size_m, dtype=np.float64).reshape(-1, 3)
         index = np.arange(kinds.shape[0], dtype=np.int64)
@@ -221,6 +279,19 @@ class RadarModel:
         self._cull_range_m = float(self._max_range.max()) + 1.0
 
     # ------------------------------------------------------------------ public
+
+    def object_rcs_dbsm(self) -> np.ndarray:
+        """(K,) float64 dBsm: each static object's radar cross-section as this model gives it, the mean
+        over its scatterers (a guard rail segment has several, a pole one); the kind's table value for
+        an object with no scatterer (road furniture the radar does not model is none)."""
+        rcs = np.asarray(self.settings.static_rcs_table_dbsm(), dtype=np.float64)[self._object_kinds].copy()
+        obj = np.concatenate([self._static_point_object, self._static_box_object])
+        val = np.concatenate([self._static_point_rcs, self._static_box_rcs])
+        count = np.bincount(obj, minlength=rcs.shape[0])
+        total = np.bincount(obj, weights=val, minlength=rcs.shape[0])
+        has = count > 0
+        rcs[has] = total[has] / count[has]
+        return rcs
 
     def scan_rng(self, scan_index: int) -> np.random.Generator:
         """:func:`scan_rng` for this model's seed."""
@@ -347,7 +418,10 @@ class RadarModel:
 
         burst = self.in_dropout_burst(world.t_ns)
         beams = st.beams
-        out: list[tuple[np.ndarray, ...]] = []
+        out: list[tuple[np.ndarray, ...]] = []  # per beam: the reported rows (range, az, rr, amp, candidate)
+        merged_row: list[np.ndarray] = []  # per beam: the returns merged into a reported row: its row ...
+        merged_cand: list[np.ndarray] = []  # ... and the merged return's candidate index
+        n_rows = 0
         for b, beam in enumerate(beams):
             half_fov, max_range = self._half_fov[b], self._max_range[b]
             in_cov = (np.abs(az) <= half_fov) & (rng_m <= max_range)
@@ -361,26 +435,57 @@ class RadarModel:
             if burst:
                 keep &= rng.random(n) >= st.dropout_bursts.drop_probability
             idx = np.flatnonzero(keep)
-            kept, t_rng, t_az, t_rr, t_amp = self._merge(rng_m[idx], az[idx], rr[idx], amp[idx],
-                                                         beam.range_resolution_m,
-                                                         np.deg2rad(beam.azimuth_resolution_deg))
-            survivors = idx[kept]
-            k = survivors.shape[0]
+            kept, owner, t_rng, t_az, t_rr, t_amp = self._merge(rng_m[idx], az[idx], rr[idx], amp[idx],
+                                                                beam.range_resolution_m,
+                                                                np.deg2rad(beam.azimuth_resolution_deg))
+            k = kept.shape[0]
             t_rng = t_rng + st.range_noise_m * rng.standard_normal(k)
             t_az = t_az + np.deg2rad(beam.azimuth_noise_deg) * rng.standard_normal(k)
             t_rr = t_rr + st.range_rate_noise_mps * rng.standard_normal(k)
             ok = (np.abs(t_az) <= half_fov) & (t_rng <= max_range) & (t_rng >= st.min_range_m)
             fa = self._false_alarms(beam.false_alarms_per_scan, half_fov, max_range, R_wr, s_vel, rng)
-            out.append((np.full(int(ok.sum()) + fa[0].shape[0], b, dtype=np.int64),
-                        np.concatenate([t_rng[ok], fa[0]]), np.concatenate([t_az[ok], fa[1]]),
-                        np.concatenate([t_rr[ok], fa[2]]), np.concatenate([t_amp[ok], fa[3]]),
-                        np.concatenate([source[survivors[ok]], np.full(fa[0].shape[0], TRUTH_FALSE_ALARM)]),
-                        np.concatenate([obj[survivors[ok]], np.full(fa[0].shape[0], -1, dtype=np.int64)])))
-            out[-1] = self._select(out[-1], beam.max_targets)
-        cols = [np.concatenate([o[i] for o in out]) for i in range(7)]
-        return RadarScan(t_ns=int(world.t_ns), beam=cols[0], range_m=cols[1], azimuth_rad=cols[2],
-                         range_rate_mps=cols[3], amplitude_db=cols[4], truth_source=cols[5].astype(np.int64),
-                         truth_object=cols[6].astype(np.int64))
+            # The last column: the row's position among this beam's detections (-1: a false alarm).
+            cols = self._select((np.concatenate([t_rng[ok], fa[0]]), np.concatenate([t_az[ok], fa[1]]),
+                                 np.concatenate([t_rr[ok], fa[2]]), np.concatenate([t_amp[ok], fa[3]]),
+                                 np.concatenate([kept[ok], np.full(fa[0].shape[0], -1, dtype=np.int64)])),
+                                beam.max_targets)
+            det = cols[4]
+            real = np.flatnonzero(det >= 0)
+            if k < idx.shape[0]:  # some returns were merged: those merged into a reported row
+                row_of_det = np.full(idx.shape[0], -1, dtype=np.int64)
+                row_of_det[det[real]] = n_rows + real
+                j = np.flatnonzero((owner != np.arange(owner.shape[0])) & (owner >= 0))  # not lost in a chain
+                target = row_of_det[owner[j]]
+                reported = target >= 0
+                merged_row.append(target[reported])
+                merged_cand.append(idx[j[reported]])
+            cand = np.full(det.shape[0], -1, dtype=np.int64)
+            cand[real] = idx[det[real]]
+            out.append((*cols[:4], cand))
+            n_rows += det.shape[0]
+        r_out, az_out, rr_out, amp_out, cand = (np.concatenate([o[i] for o in out]) for i in range(5))
+        beam_out = np.repeat(np.arange(len(beams), dtype=np.int64), [o[0].shape[0] for o in out])
+        # Truth of each row: its own return's noise-free values; a false alarm's are what it reports.
+        real = np.flatnonzero(cand >= 0)
+        c_real = cand[real]
+        true_r, true_az, true_rr = r_out.copy(), az_out.copy(), rr_out.copy()
+        true_r[real], true_az[real], true_rr[real] = rng_m[c_real], az[c_real], rr[c_real]
+        truth_source = np.full(cand.shape[0], TRUTH_FALSE_ALARM, dtype=np.int64)
+        truth_source[real] = source[c_real]
+        truth_object = np.full(cand.shape[0], -1, dtype=np.int64)
+        truth_object[real] = obj[c_real]
+        m_row = np.concatenate(merged_row) if merged_row else np.zeros(0, dtype=np.int64)
+        m_cand = np.concatenate(merged_cand) if merged_cand else np.zeros(0, dtype=np.int64)
+        if m_row.shape[0] > 1:
+            order = np.argsort(m_row, kind="stable")
+            m_row, m_cand = m_row[order], m_cand[order]
+        return RadarScan(t_ns=int(world.t_ns), beam=beam_out, range_m=r_out, azimuth_rad=az_out,
+                         range_rate_mps=rr_out, amplitude_db=amp_out, truth_source=truth_source,
+                         truth_object=truth_object, true_range_m=true_r, true_azimuth_rad=true_az,
+                         true_range_rate_mps=true_rr, merged_target=m_row,
+                         merged_truth_source=source[m_cand].astype(np.int64),
+                         merged_truth_object=obj[m_cand].astype(np.int64), merged_true_range_m=rng_m[m_cand],
+                         merged_true_azimuth_rad=az[m_cand], merged_true_range_rate_mps=rr[m_cand])
 
     # ------------------------------------------------------------------ steps
 
@@ -421,20 +526,28 @@ class RadarModel:
         return cand, pos, v
 
     def _merge(self, r: np.ndarray, az: np.ndarray, rr: np.ndarray, amp: np.ndarray, res_r: float, res_az: float
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Merge unresolved returns (module docstring, step 5).
 
-        Returns (survivors (S,) int64 positions into the inputs, and their merged range, azimuth,
-        range rate and amplitude, each (S,)).
+        Two returns are unresolved when they are closer than ``res_r`` in range, ``res_az`` in
+        azimuth and (when ``merge_range_rate_resolution_mps`` > 0) that in range rate: differing by
+        more than its resolution in any one of the three separates them.
+        Returns (survivors (S,) int64 positions into the inputs; owner (N,) int64, for each input the
+        position of the survivor it is reported in (a survivor's own), -1 when lost in a chain; and
+        the survivors' merged range, azimuth, range rate and amplitude, each (S,)).
         """
         n = r.shape[0]
         if n == 0:
             z = np.zeros(0)
-            return np.zeros(0, dtype=np.int64), z, z, z, z
+            e = np.zeros(0, dtype=np.int64)
+            return e, e, z, z, z, z
         close = (np.abs(r[:, None] - r[None, :]) < res_r) & (np.abs(az[:, None] - az[None, :]) < res_az)
         res_rr = self.settings.merge_range_rate_resolution_mps
         if res_rr > 0.0:
             close &= np.abs(rr[:, None] - rr[None, :]) < res_rr
+        if np.count_nonzero(close) <= n:  # every return resolved from every other (at most i ~ i is close)
+            every = np.arange(n)
+            return every, every, r, az, rr, amp
         order = np.lexsort((np.arange(n), -amp))  # strongest first, ties to the lower index
         rank = np.empty(n, dtype=np.int64)
         rank[order] = np.arange(n)
@@ -454,7 +567,7 @@ class RadarModel:
         def mean(x: np.ndarray) -> np.ndarray:
             return np.bincount(own, weights=weight * x, minlength=n + 1)[:n][survivors] / ws
 
-        return survivors, mean(r), mean(az), mean(rr), 10.0 * np.log10(ws)
+        return survivors, np.where(owner_ok, owner, -1), mean(r), mean(az), mean(rr), 10.0 * np.log10(ws)
 
     def _false_alarms(self, rate: float, half_fov: float, max_range: float, R_wr: np.ndarray, s_vel: np.ndarray,
                       rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -475,8 +588,10 @@ class RadarModel:
 
     @staticmethod
     def _select(cols: tuple[np.ndarray, ...], max_targets: int) -> tuple[np.ndarray, ...]:
-        """At most ``max_targets``: the strongest, ties to the nearer; then ordered by range."""
-        r, amp = cols[1], cols[4]
+        """At most ``max_targets``: the strongest, ties to the nearer; then ordered by range.
+
+        ``cols`` (range, azimuth, range rate, amplitude, ...), each (N,)."""
+        r, amp = cols[0], cols[3]
         n = r.shape[0]
         chosen = np.lexsort((r, -amp))[:max_targets] if n > max_targets else np.arange(n)
         chosen = chosen[np.lexsort((chosen, r[chosen]))]

@@ -3,9 +3,9 @@
 Every field has a default near the ESR 2.5's published figures (paper III: 20 Hz, two beams
 scanned together, at most 64 targets per beam; the data sheet: medium range +-45 deg to 60 m,
 long range +-10 deg to 174 m, range accuracy 0.5 m, range-rate accuracy 0.12 m/s, azimuth
-accuracy 0.5 deg long / 1 deg medium). The scan *rate* and timing live in ``[clocks]``
-(:mod:`sensors.clocks`), because every sensor's clock is configured there. The model that uses
-these settings is :mod:`sensors.radar`; docs/radar.md explains each one.
+accuracy 0.5 deg long / 1 deg medium, range-rate discrimination 0.25 m/s). The scan *rate* and
+timing live in ``[clocks]`` (:mod:`sensors.clocks`), because every sensor's clock is configured
+there. The model that uses these settings is :mod:`sensors.radar`; docs/radar.md explains each one.
 """
 
 from __future__ import annotations
@@ -43,7 +43,8 @@ class BeamSettings:
     the beam's axis has a signal-to-noise ratio equal to the threshold (probability of detection
     50 %); the radar equation makes SNR fall as 40 log10(R). ``edge_loss_db``: two-way antenna
     gain loss at the edge of the field of view (quadratic in azimuth). ``range_resolution_m`` /
-    ``azimuth_resolution_deg``: returns closer than both merge into one target.
+    ``azimuth_resolution_deg``: returns closer than both (and closer than the radar's
+    ``merge_range_rate_resolution_mps`` in range rate) merge into one target.
     ``azimuth_noise_deg``: 1-sigma azimuth noise. ``max_targets``: at most this many per scan.
     ``false_alarms_per_scan``: mean of the Poisson number of false alarms per scan in this beam.
     """
@@ -147,8 +148,16 @@ class RadarSettings:
     dropout_probability: float = 0.1
     moving_speed_mps: float = 0.5
     shadowed_detection_probability: float = 0.1
-    #: Merging also needs range rates closer than this (0: merging looks at range and azimuth only).
-    merge_range_rate_resolution_mps: float = 0.0
+    #: Range-rate (Doppler) resolution, m/s: two returns merge only when they are closer than this in
+    #: range rate *and* closer than the beam's resolution in range *and* in azimuth (a pulse-Doppler
+    #: radar resolves targets in range, azimuth or Doppler, so they separate when any one of the three
+    #: differs by more than its resolution). 0.25 m/s is the ESR 2.5's range-rate discrimination for
+    #: two targets at the same range and angle (data sheet, both beams), about twice its 0.12 m/s
+    #: range-rate accuracy as a resolution cell must be (the companion Delphi MRR sheet: 0.5 m/s
+    #: against 0.3 m/s accuracy); above the coherent-dwell limit lambda / (2 T) = 0.08 m/s of a
+    #: 76.5 GHz radar dwelling 25 ms per mode. 0 turns it off: merging then looks at range and
+    #: azimuth only, and a car beside a guard rail reports a range rate mixed from both.
+    merge_range_rate_resolution_mps: float = 0.25
     #: Shadowing needs the occluder to be at least this much nearer, metres.
     shadow_margin_m: float = 1.0
     #: Per detected-or-not actor return: chance of a ghost mirrored through the nearest guard rail.

@@ -38,18 +38,33 @@ from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 
+import sim
 from rvd import drive as rd
+from rvd import geometry
 from rvd.calibration import Rig
 from rvd.frame_selection import select_frames
-from rvd.typed_config import check_range
-from sim.state import TrafficRun, WorldState
+from rvd.typed_config import check_range, to_dict
+from sensors import radar as rm
+from sensors.clocks import sensor_timestamps_ns
+from sensors.detector_emulation import emulate_frames
+from sensors.egomotion import build_estimator, egomotion_rng, true_motion_sequence
+from sensors.render.truth import box_corners_world, projected_rects
+from sensors.rig import build_rig
+from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS, StaticWorld, TrafficRun, WorldState
 
 if TYPE_CHECKING:
     from sensors.scenario import Scenario
 
-#: Stream id for the detector emulation's Generators: ``[seed, stream, camera number]``.
+#: Stream id for the detector emulation's Generators: ``[seed, stream, camera number, frame index]``.
 RNG_STREAM_DETECTOR = 0x44_45_54_01
 _CAMERA_NUMBER = {"camera_a": 0, "camera_b": 1, "camera_right": 2}
+
+
+def detector_rng(seed: int, camera: str) -> Callable[[int], np.random.Generator]:
+    """The emulated detector's Generator for each frame of ``camera``: ``[seed, stream, camera, frame]``,
+    so a frame's detections do not depend on which other frames were rendered."""
+    number = _CAMERA_NUMBER[camera]
+    return lambda frame: np.random.default_rng([int(seed), RNG_STREAM_DETECTOR, number, int(frame)])
 
 
 @dataclass(frozen=True)
@@ -140,18 +155,58 @@ def radar_tables(stacked: dict[str, np.ndarray]) -> tuple[rd.RadarScans, rd.Rada
     """The drive's radar tables from :func:`sensors.radar.stack_scans`' flat arrays.
 
     ``truth_source`` (actor id >= 0, or -1 clutter, -2 ghost, -3 false alarm) becomes the drive's
-    ``source`` code and ``source_actor_id`` (a ghost keeps the actor it mirrors: ``truth_object``).
+    ``source`` code, ``source_actor_id`` (a ghost keeps the actor it mirrors: ``truth_object``) and
+    ``source_object`` (clutter: the static object's row); the merged returns likewise.
     """
-    from sensors import radar as rm
+    def codes(src: np.ndarray, obj: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        source = np.select([src >= 0, src == rm.TRUTH_STATIC_CLUTTER, src == rm.TRUTH_GHOST],
+                           [rd.SOURCE_ACTOR, rd.SOURCE_CLUTTER, rd.SOURCE_GHOST], rd.SOURCE_FALSE_ALARM)
+        actor = np.where(src >= 0, src, np.where(src == rm.TRUTH_GHOST, obj, -1))
+        static = np.where(src == rm.TRUTH_STATIC_CLUTTER, obj, -1)
+        return source, actor, static
 
-    src = stacked["truth_source"]
-    source = np.select([src >= 0, src == rm.TRUTH_STATIC_CLUTTER, src == rm.TRUTH_GHOST],
-                       [rd.SOURCE_ACTOR, rd.SOURCE_CLUTTER, rd.SOURCE_GHOST], rd.SOURCE_FALSE_ALARM)
-    actor = np.where(src >= 0, src, np.where(src == rm.TRUTH_GHOST, stacked["truth_object"], -1))
     scans = rd.RadarScans(t_ns=stacked["t_ns"], scan_index=stacked["scan_index"], beam=stacked["beam"],
                           range_m=stacked["range_m"], azimuth_rad=stacked["azimuth_rad"],
                           range_rate_mps=stacked["range_rate_mps"], amplitude_db=stacked["amplitude_db"])
-    return scans, rd.RadarTruth(source=source, source_actor_id=actor)
+    source, actor, static = codes(stacked["truth_source"], stacked["truth_object"])
+    m_source, m_actor, m_static = codes(stacked["merged_truth_source"], stacked["merged_truth_object"])
+    truth = rd.RadarTruth(
+        source=source, source_actor_id=actor, source_object=static, true_range_m=stacked["true_range_m"],
+        true_azimuth_rad=stacked["true_azimuth_rad"], true_range_rate_mps=stacked["true_range_rate_mps"],
+        merged_row=stacked["merged_row"], merged_source=m_source, merged_actor_id=m_actor, merged_object=m_static,
+        merged_true_range_m=stacked["merged_true_range_m"], merged_true_azimuth_rad=stacked["merged_true_azimuth_rad"],
+        merged_true_range_rate_mps=stacked["merged_true_range_rate_mps"])
+    return scans, truth
+
+
+def actor_truth_table(traffic: TrafficRun) -> rd.ActorTruth:
+    """Every actor of the traffic run at every tick it is present, as the drive's flat table."""
+    tick, actor = np.nonzero(traffic.present)  # row-major: sorted by tick, then actor
+    return rd.ActorTruth(t_ns=traffic.times_ns, actor_id=traffic.actor_ids, actor_class=traffic.classes,
+                         size_m=traffic.size_m, tick_index=tick, actor_index=actor,
+                         pose=traffic.pose[tick, actor], velocity_mps=traffic.velocity_mps[tick, actor],
+                         yaw_rate_rad_s=traffic.yaw_rate_rad_s[tick, actor])
+
+
+def static_world_table(world: StaticWorld, rcs_dbsm: np.ndarray) -> rd.StaticWorldTruth:
+    """The static world as the drive's table; ``rcs_dbsm`` (K,) the radar's RCS of each object."""
+    def flat(polylines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        pts = [np.asarray(p, dtype=np.float64).reshape(-1, np.asarray(p).shape[-1]) for p in polylines]
+        pts = [np.column_stack([p[:, :2], p[:, 2] if p.shape[1] > 2 else np.zeros(len(p))]) for p in pts]
+        index = np.repeat(np.arange(len(pts), dtype=np.int64), [len(p) for p in pts])
+        return index, (np.concatenate(pts) if pts else np.zeros((0, 3)))
+
+    road_i, road_p = flat(world.road_polygons)
+    side_i, side_p = flat(world.sidewalk_polygons)
+    mark_i, mark_p = flat([m.points_m for m in world.lane_markings])
+    return rd.StaticWorldTruth(
+        kind=np.asarray(world.object_kinds, dtype=np.int64).reshape(-1),
+        pose=np.asarray(world.object_pose, dtype=np.float64).reshape(-1, 4),
+        size_m=np.asarray(world.object_size_m, dtype=np.float64).reshape(-1, 3), rcs_dbsm=rcs_dbsm,
+        road_polygon=road_i, road_points_m=road_p, sidewalk_polygon=side_i, sidewalk_points_m=side_p,
+        marking_line=mark_i, marking_points_m=mark_p,
+        marking_width_m=np.array([m.width_m for m in world.lane_markings], dtype=np.float64),
+        marking_dashed=np.array([m.dashed for m in world.lane_markings], dtype=bool))
 
 
 def ego_pose_table(traffic: Any) -> rd.EgoPoses:
@@ -177,14 +232,6 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
     rendered frame set (tests use it to interrupt a run). ``camera_factory(scenario, rig, traffic)``
     builds the camera stage (default: :func:`default_cameras`, the pyrender renderer).
     """
-    import sim
-    from sensors import radar as rm
-    from sensors.clocks import sensor_timestamps_ns
-    from sensors.detector_emulation import emulate_detections
-    from sensors.egomotion import build_estimator, egomotion_rng, true_motion_sequence
-    from sensors.rig import build_rig
-    from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS
-
     times = times if times is not None else StageTimes()
     seed = scenario.seed
     rig = build_rig(scenario.rig)
@@ -265,11 +312,11 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
                 size = rig.camera(name).image_size
                 t = camera_truth[name]
                 cfi, cbox = _stack_clutter(clutter_rows[name])
-                detections[name] = emulate_detections(
+                detections[name] = emulate_frames(
                     render_idx, t.frame_index, t.boxes_xyxy_px, t.class_id, t.visibility,
                     width_px=size.width_px, height_px=size.height_px, settings=scenario.detector,
-                    rng=np.random.default_rng([seed, RNG_STREAM_DETECTOR, _CAMERA_NUMBER[name]]),
-                    clutter_frame_index=cfi, clutter_boxes_xyxy_px=cbox).detections
+                    frame_rng=detector_rng(seed, name), clutter_frame_index=cfi,
+                    clutter_boxes_xyxy_px=cbox).detections
 
         with times.stage("write"):
             writer.write_meta(_meta(scenario, traffic, rig, cam_t, radar_t, render_idx, detections, conditions,
@@ -283,6 +330,8 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
             writer.write_truth_radar(radar_truth)
             writer.write_egomotion(egomotion)
             writer.write_truth_ego_poses(ego_pose_table(traffic))
+            writer.write_truth_actors(actor_truth_table(traffic))
+            writer.write_truth_static_world(static_world_table(traffic.static_world, model.object_rcs_dbsm()))
             writer.close()
     return out
 
@@ -304,7 +353,8 @@ def _progress(total: int, enabled: bool, desc: str) -> Any:
 
 
 _TRUTH_COLUMNS = ("actor_id", "actor_class", "class_id", "boxes_xyxy_px", "visibility", "visible_px", "truncation",
-                  "center_cam_m", "size_m", "yaw_ego_rad", "range_m")
+                  "center_cam_m", "size_m", "yaw_ego_rad", "range_m", "contrast", "background_luma",
+                  "perceivable")
 _TRUTH_TAILS = {"boxes_xyxy_px": (4,), "center_cam_m": (3,), "size_m": (3,)}
 
 
@@ -328,8 +378,6 @@ def _stack_clutter(rows: list[tuple[int, np.ndarray]]) -> tuple[np.ndarray, np.n
 def _meta(scenario: Scenario, traffic: Any, rig: Any, cam_t: np.ndarray, radar_t: np.ndarray,
           render_idx: np.ndarray, detections: dict[str, rd.Detections], conditions: dict[str, Any],
           actor_classes: tuple[str, ...], roadside_kinds: tuple[str, ...]) -> dict[str, Any]:
-    from rvd.typed_config import to_dict
-
     rec: RecordingSettings = scenario.recording
     return {
         "scenario": scenario.to_dict(),
@@ -337,7 +385,7 @@ def _meta(scenario: Scenario, traffic: Any, rig: Any, cam_t: np.ndarray, radar_t
         "seed": scenario.seed,
         "duration_ns": int(traffic.duration_ns),
         "traffic": {"backend": traffic.backend, "tick_ns": int(traffic.tick_ns),
-                    "n_actors": len(traffic.actor_ids)},
+                    "n_actors": len(traffic.actor_ids), "horizon_s": scenario.horizon_s},
         "sensors": {
             "cameras": {c.name: {"n_frames": len(cam_t), "rate_hz": scenario.clocks.camera.rate_hz,
                                  "width_px": c.image_size.width_px, "height_px": c.image_size.height_px}
@@ -365,6 +413,7 @@ def _meta(scenario: Scenario, traffic: Any, rig: Any, cam_t: np.ndarray, radar_t
             "roadside_kinds": list(roadside_kinds),
             "label_classes": {str(k): v for k, v in rd.LABEL_CLASSES.items()},
             "radar_sources": {str(k): v for k, v in rd.RADAR_SOURCES.items()},
+            "ego_size_m": [float(v) for v in traffic.ego_size_m],
         },
     }
 
@@ -385,9 +434,8 @@ class PyrenderCameras:
     """
 
     def __init__(self, scenario: Scenario, rig: Rig, traffic: TrafficRun) -> None:
+        # pyrender and its EGL context load only when a drive is rendered (tests use stand-in cameras).
         from sensors.render.renderer import CameraRenderer
-        from sensors.render.truth import box_corners_world
-        from sim.state import ROADSIDE_KINDS
 
         self.rig = rig
         self._renderer = CameraRenderer(rig, traffic.static_world, scenario.cameras,
@@ -415,9 +463,6 @@ class PyrenderCameras:
             warnings.warn(f"camera renderer: closing the GL contexts failed: {exc!r}", RuntimeWarning, stacklevel=2)
 
     def render(self, world: WorldState) -> dict[str, Shot]:
-        from rvd import geometry
-        from sim.state import ACTOR_CLASSES
-
         label = np.array([rd.LABEL_CLASS_OF_ACTOR[c] for c in ACTOR_CLASSES], dtype=np.int64)
         T_world_from_ego = geometry.pose_2d(world.ego_pose[0], world.ego_pose[1], world.ego_pose[3],
                                             world.ego_pose[2])[0]
@@ -428,15 +473,17 @@ class PyrenderCameras:
             truth = {"actor_id": t.actor_ids, "actor_class": t.classes, "class_id": label[t.classes],
                      "boxes_xyxy_px": t.boxes_xyxy_px, "visibility": t.visibility, "visible_px": t.visible_px,
                      "truncation": t.truncation, "center_cam_m": t.box3d_centre_cam_m, "size_m": t.box3d_size_m,
-                     "yaw_ego_rad": t.box3d_yaw_rad, "range_m": t.range_m}
+                     "yaw_ego_rad": t.box3d_yaw_rad, "range_m": t.range_m,
+                     # No background beside the box (NaN in the renderer's truth) is stored as -1.
+                     "contrast": np.nan_to_num(t.contrast, nan=rd.NOT_MEASURED),
+                     "background_luma": np.nan_to_num(t.background_luma, nan=rd.NOT_MEASURED),
+                     "perceivable": t.perceivable}
             T_cam_from_world = cam.T_sensor_from_ego @ geometry.invert_transform(T_world_from_ego)
             shots[cam.name] = Shot(rgb=frame.rgb, truth=truth,
                                    clutter_boxes_xyxy_px=self._clutter_boxes(cam, T_cam_from_world, world))
         return shots
 
     def _clutter_boxes(self, cam: Any, T_cam_from_world: np.ndarray, world: WorldState) -> np.ndarray:
-        from sensors.render.truth import projected_rects
-
         if not len(self._clutter_corners_world):
             return np.zeros((0, 4))
         near = np.linalg.norm(self._clutter_centre_world[:, :2] - np.asarray(world.ego_pose[:2]), axis=1) \

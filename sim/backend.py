@@ -110,9 +110,14 @@ def yaw_rates(yaw_rad: np.ndarray, present: np.ndarray, tick_s: float) -> np.nda
 def record_run(backend: TrafficBackend, duration_s: float, seed: int) -> TrafficRun:
     """Step ``backend`` for ``duration_s`` (round(duration_s / tick) + 1 ticks, t = 0
     first) and gather a :class:`TrafficRun`. Actor ids are 1..N in order of first
-    appearance (ties broken by the backend's name), so equal runs give equal arrays."""
+    appearance (ties broken by the backend's name), so equal runs give equal arrays.
+
+    The backend is stepped one tick further than recorded, so that the yaw rate of the last
+    recorded tick is a central difference like every other: a shorter run is then exactly the
+    first ticks of a longer one, yaw rates included."""
     tick_ns = round(backend.tick_s * 1e9)
-    n_ticks = round(duration_s / backend.tick_s) + 1
+    n_keep = round(duration_s / backend.tick_s) + 1
+    n_ticks = n_keep + 1
     index: dict[str, int] = {}
     classes: list[int] = []
     sizes: list[np.ndarray] = []
@@ -145,7 +150,13 @@ def record_run(backend: TrafficBackend, duration_s: float, seed: int) -> Traffic
     ego_pose[:, 3] = wrap_angle(ego_pose[:, 3])
     yaw_rate = yaw_rates(pose[..., 3], present, backend.tick_s)
     ego_yaw_rate = yaw_rates(ego_pose[:, 3:4], np.ones((n_ticks, 1), dtype=bool), backend.tick_s)[:, 0]
-    xy = [ego_pose[:, :2]] + [pose[k, cols, :2] for k, (cols, _) in enumerate(rows) if len(cols)]
+    # Drop the look-ahead tick, and the actors that appeared only then (they have the last ids).
+    n = int(present[:n_keep].any(axis=0).sum()) if n else 0
+    present, pose, vel, yaw_rate = present[:n_keep, :n], pose[:n_keep, :n], vel[:n_keep, :n], yaw_rate[:n_keep, :n]
+    ego_pose, ego_vel, ego_yaw_rate = ego_pose[:n_keep], ego_vel[:n_keep], ego_yaw_rate[:n_keep]
+    classes, sizes = classes[:n], sizes[:n]
+    rows, n_ticks = rows[:n_keep], n_keep
+    xy = [ego_pose[:, :2]] + [pose[k, cols[cols < n], :2] for k, (cols, _) in enumerate(rows) if len(cols)]
     allxy = np.concatenate(xy, axis=0)
     extent = (float(allxy[:, 0].min()), float(allxy[:, 1].min()), float(allxy[:, 0].max()), float(allxy[:, 1].max()))
     return TrafficRun(

@@ -39,6 +39,9 @@ How a frame is made
    ``solo_viewport_px`` viewport with an off-centre camera over their rectangle (at the
    camera's own scale when the rectangle fits, else scaled down and counted back up), so
    visibility costs a fraction of a millisecond per occluded actor, not a full render.
+   Last, from the finished image, each kept actor's contrast against the background beside
+   its box and whether a person could see it (``sensors.render.truth.object_contrast``,
+   ``perceivable``).
 
 Pixel convention: pyrender's ``IntrinsicsCamera(fx, fy, cx, cy)`` maps a camera-frame point
 to window coordinates ``u = fx X/Z + cx``, ``v = fy Y/Z + cy`` (after its y flip) with pixel
@@ -67,7 +70,15 @@ from rvd.atomic import write_bytes_atomic
 from rvd.calibration import CameraCalibration, Rig
 from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
 from sensors.render.meshes import actor_mesh, static_world_meshes
-from sensors.render.truth import CameraTruth, box_corners_world, draw_truth, projected_rects, truncation
+from sensors.render.truth import (
+    CameraTruth,
+    box_corners_world,
+    draw_truth,
+    object_contrast,
+    perceivable,
+    projected_rects,
+    truncation,
+)
 from sim.state import CLASS_INDEX, ROADSIDE_KINDS, StaticWorld, WorldState, wrap_angle
 
 _U64 = (1 << 64) - 1
@@ -414,7 +425,7 @@ class CameraRenderer:
         slots = seg[..., 0].astype(np.int32) | (seg[..., 1].astype(np.int32) << 8) | (
             seg[..., 2].astype(np.int32) << 16)
         truth = self._truth(view, T_world_from_ego, T_cam_from_world, ego[3], slots, depth, sel, ids, classes, sizes,
-                            poses, corners_c, rects, n)
+                            poses, corners_c, rects, n, rgb)
         return CameraFrame(camera=camera_name, t_ns=int(state.t_ns), rgb=rgb, truth=truth, depth_m=depth)
 
     def _finish(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, t_ns: int) -> np.ndarray:
@@ -436,7 +447,7 @@ class CameraRenderer:
     def _truth(self, view: _CameraView, T_world_from_ego: np.ndarray, T_cam_from_world: np.ndarray,
                ego_yaw: float, slots: np.ndarray, depth: np.ndarray, sel: np.ndarray, ids: np.ndarray,
                classes: np.ndarray, sizes: np.ndarray, poses: np.ndarray, corners_c: np.ndarray, rects: np.ndarray,
-               n: int) -> CameraTruth:
+               n: int, rgb: np.ndarray) -> CameraTruth:
         cam, s = view.calib, self.settings
         W, H = cam.image_size.width_px, cam.image_size.height_px
         if n == 0:
@@ -479,6 +490,12 @@ class CameraRenderer:
 
         keep = (visible >= s.min_visible_px) & (visibility >= s.min_visibility) & (visible > 0)
         k = sel[keep]
+        # Could a person see it: contrast in the finished image against the background beside the box.
+        kept_boxes = boxes[keep]
+        contrast, background = object_contrast(rgb, slots, np.flatnonzero(keep) + 1, kept_boxes, n,
+                                               self.conditions.blur_sigma_px, self.conditions.noise_sigma)
+        seen = perceivable(contrast, kept_boxes[:, 3] - kept_boxes[:, 1], visible[keep], self.conditions.noise_sigma,
+                           background)
         centre_w = poses[k, :3] + np.column_stack([np.zeros((len(k), 2)), sizes[k, 2] / 2])
         centre_c = geometry.transform_points(T_cam_from_world, centre_w)
         return CameraTruth(
@@ -487,7 +504,7 @@ class CameraRenderer:
             box3d_centre_cam_m=centre_c, box3d_size_m=sizes[k].copy(),
             box3d_yaw_rad=np.asarray(wrap_angle(poses[k, 3] - ego_yaw), dtype=np.float64),
             box3d_corners_cam_m=corners_c[k].copy(), range_m=np.linalg.norm(centre_c, axis=1),
-            depth_m=centre_c[:, 2].copy())
+            depth_m=centre_c[:, 2].copy(), contrast=contrast, background_luma=background, perceivable=seen)
 
     def _unoccluded_px(self, actor_id: int, pose: np.ndarray, cam: CameraCalibration, T_world_from_cam_gl: np.ndarray,
                        roi: np.ndarray) -> float:

@@ -30,7 +30,27 @@ def _tables(seed: int) -> dict[str, object]:
         azimuth_rad=rng.uniform(-0.7, 0.7, n_targets), range_rate_mps=rng.normal(0, 10, n_targets),
         amplitude_db=rng.normal(10, 5, n_targets))
     source = rng.integers(0, 4, n_targets)
-    radar_truth = d.RadarTruth(source=source, source_actor_id=np.where(source == 0, rng.integers(0, 9, n_targets), -1))
+    merged_row = np.sort(rng.choice(n_targets, 5))
+    merged_source = np.array([0, 1, 0, 3, 2])
+    radar_truth = d.RadarTruth(
+        source=source, source_actor_id=np.where(source == 0, rng.integers(0, 9, n_targets), -1),
+        source_object=np.where(source == 1, rng.integers(0, 3, n_targets), -1),
+        true_range_m=rng.uniform(1, 170, n_targets), true_azimuth_rad=rng.uniform(-0.7, 0.7, n_targets),
+        true_range_rate_mps=rng.normal(0, 10, n_targets), merged_row=merged_row, merged_source=merged_source,
+        merged_actor_id=np.where(merged_source == 0, 4, -1), merged_object=np.where(merged_source == 1, 2, -1),
+        merged_true_range_m=rng.uniform(1, 170, 5), merged_true_azimuth_rad=rng.uniform(-0.7, 0.7, 5),
+        merged_true_range_rate_mps=rng.normal(0, 10, 5))
+    present = rng.random((5, 4)) < 0.7
+    tick, actor = np.nonzero(present)
+    actors = d.ActorTruth(t_ns=np.arange(5, dtype=np.int64) * 100_000_000, actor_id=np.arange(1, 5),
+                          actor_class=rng.integers(0, 7, 4), size_m=rng.uniform(1, 5, (4, 3)), tick_index=tick,
+                          actor_index=actor, pose=rng.normal(0, 50, (tick.size, 4)),
+                          velocity_mps=rng.normal(0, 10, (tick.size, 3)), yaw_rate_rad_s=rng.normal(0, 0.1, tick.size))
+    world = d.StaticWorldTruth(
+        kind=[0, 1, 3], pose=rng.normal(0, 30, (3, 4)), size_m=rng.uniform(0.2, 8, (3, 3)),
+        rcs_dbsm=[10.0, 5.0, -5.0], road_polygon=[0, 0, 0, 0, 1, 1, 1], road_points_m=rng.normal(0, 9, (7, 3)),
+        sidewalk_polygon=np.zeros(0, np.int64), sidewalk_points_m=np.zeros((0, 3)), marking_line=[0, 0, 1, 1, 1],
+        marking_points_m=rng.normal(0, 9, (5, 3)), marking_width_m=[0.15, 0.12], marking_dashed=[False, True])
     rendered = np.array([0, 5, 10])
     rows = np.sort(rng.choice(rendered, 7))
     x1y1 = rng.uniform(0, 100, (7, 2))
@@ -42,14 +62,15 @@ def _tables(seed: int) -> dict[str, object]:
                           visibility=rng.uniform(0, 1, 7), visible_px=rng.integers(1, 500, 7),
                           truncation=rng.uniform(0, 1, 7), center_cam_m=rng.normal(0, 10, (7, 3)),
                           size_m=rng.uniform(1, 5, (7, 3)), yaw_ego_rad=rng.uniform(-3, 3, 7),
-                          range_m=rng.uniform(1, 100, 7))
+                          range_m=rng.uniform(1, 100, 7), contrast=rng.uniform(0, 2, 7),
+                          background_luma=rng.uniform(0, 1, 7), perceivable=rng.random(7) < 0.5)
     ego = d.EgoMotion(t_ns=cam_t, velocity_mps=rng.normal(0, 1, (n_frames, 3)),
                       yaw_rate_rad_s=rng.normal(0, 0.1, n_frames))
     poses = d.EgoPoses(t_ns=np.arange(5, dtype=np.int64) * 100_000_000, pose=rng.normal(0, 1, (5, 4)),
                        velocity_mps=rng.normal(0, 1, (5, 3)), yaw_rate_rad_s=rng.normal(0, 1, 5))
     images = {i: rng.integers(0, 256, (120, 160, 3), dtype=np.uint8) for i in rendered}
     return {"cam_t": cam_t, "radar": radar, "radar_truth": radar_truth, "det": det, "truth": truth, "ego": ego,
-            "poses": poses, "images": images}
+            "poses": poses, "images": images, "actors": actors, "world": world}
 
 
 def _write(path: Path, t: dict, *, force: bool = False) -> Path:
@@ -68,6 +89,8 @@ def _write(path: Path, t: dict, *, force: bool = False) -> Path:
         w.write_truth_radar(t["radar_truth"])
         w.write_egomotion(t["ego"])
         w.write_truth_ego_poses(t["poses"])
+        w.write_truth_actors(t["actors"])
+        w.write_truth_static_world(t["world"])
     return path
 
 
@@ -93,7 +116,23 @@ def test_round_trip_gives_back_the_same_arrays(written: tuple[Path, dict]) -> No
     assert drive.truth_camera("camera_a") == t["truth"]
     assert drive.egomotion() == t["ego"]
     assert drive.truth_ego_poses() == t["poses"]
+    assert drive.truth_actors() == t["actors"]
+    assert drive.truth_static_world() == t["world"]
     assert drive.actor_classes[-1] == "pedestrian"
+    # The truth's views: actors at a tick and over the drive, merges of a target, polylines.
+    actors = drive.truth_actors()
+    at2 = actors.at_tick(2)
+    assert at2["actor_id"].tolist() == (actors.actor_index[actors.tick_index == 2] + 1).tolist()  # ids 1..4
+    track = actors.track(int(actors.actor_id[actors.actor_index[0]]))
+    assert track["pose"].shape[1] == 4 and np.all(np.diff(track["t_ns"]) > 0)
+    with pytest.raises(KeyError, match="no actor 99"):
+        actors.track(99)
+    rt = drive.truth_radar()
+    row = int(rt.merged_row[0])
+    assert rt.merged_into(row).stop - rt.merged_into(row).start == int(np.sum(rt.merged_row == row))
+    world = drive.truth_static_world()
+    assert [p.shape for p in world.polygons("road")] == [(4, 3), (3, 3)] and world.polygons("sidewalk") == []
+    assert [(m[0].shape[0], m[2]) for m in world.markings()] == [(2, False), (3, True)]
     # Dtypes are the documented ones and float32 columns round-trip exactly.
     scans = drive.radar_scans()
     assert scans.range_m.dtype == np.float32 and scans.scan_index.dtype == np.int64
@@ -252,8 +291,36 @@ def test_schema_validation_names_the_field() -> None:
     with pytest.raises(ValueError, match="boxes_xyxy_px: every box needs"):
         d.Detections(frames=[0], frame_index=[0], boxes_xyxy_px=[[2, 0, 1, 1]], p_object=[0.5], class_id=[1],
                      p_class_given_object=[0.5])
+    def radar_truth(**kw: object) -> d.RadarTruth:
+        cols = dict(source=[0], source_actor_id=[3], source_object=[-1], true_range_m=[5.0], true_azimuth_rad=[0.0],
+                    true_range_rate_mps=[0.0], merged_row=[], merged_source=[], merged_actor_id=[], merged_object=[],
+                    merged_true_range_m=[], merged_true_azimuth_rad=[], merged_true_range_rate_mps=[])
+        return d.RadarTruth(**{**cols, **kw})
+
+    radar_truth()
     with pytest.raises(ValueError, match="source_actor_id"):
-        d.RadarTruth(source=[0], source_actor_id=[-1])
+        radar_truth(source_actor_id=[-1])
+    with pytest.raises(ValueError, match="source_object: clutter needs"):
+        radar_truth(source=[1], source_actor_id=[-1])
+    with pytest.raises(ValueError, match="merged_row: values must lie in"):
+        radar_truth(merged_row=[1], merged_source=[3], merged_actor_id=[-1], merged_object=[-1],
+                    merged_true_range_m=[1.0], merged_true_azimuth_rad=[0.0], merged_true_range_rate_mps=[0.0])
+    with pytest.raises(ValueError, match="actor_index: rows must be sorted by tick, then actor"):
+        d.ActorTruth(t_ns=[0, 1], actor_id=[1, 2], actor_class=[0, 0], size_m=[[4, 2, 1.5]] * 2, tick_index=[0, 0],
+                     actor_index=[1, 1], pose=np.zeros((2, 4)), velocity_mps=np.zeros((2, 3)), yaw_rate_rad_s=[0, 0])
+
+
+def test_a_drive_of_another_format_version_is_refused_in_one_line(tmp_path: Path, written: tuple[Path, dict]) -> None:
+    path = _copy(written[0], tmp_path / "old")
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["version"] = 1
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DataError) as err:
+        d.open_drive(path)
+    message = str(err.value)
+    assert "\n" not in message and "manifest.json" in message
+    assert f"format version 1; this rvd reads version {d.DRIVE_VERSION}" in message
+    assert "record it again" in message
 
 
 def test_npz_bytes_do_not_depend_on_time_and_load_back() -> None:

@@ -158,3 +158,33 @@ def test_settings_validate() -> None:
         DetectorSettings(class_confusion=1.5)
     with pytest.raises(ValueError, match="height_scale_px"):
         DetectorSettings(height_scale_px=0.0)
+
+
+def test_a_frames_detections_do_not_depend_on_the_other_frames_given() -> None:
+    from sensors.detector_emulation import emulate_frames
+    from sensors.recorder import detector_rng
+
+    rng = np.random.default_rng(3)
+    n_frames = 40
+    fi, boxes, cls, vis = _objects(rng.uniform(10.0, 120.0, 200), rng, n_frames)
+    clutter_fi = np.arange(n_frames)
+    clutter = np.tile([[100.0, 50.0, 110.0, 90.0]], (n_frames, 1))
+    s = DetectorSettings(fp_per_image=1.0)
+
+    def run(frames: np.ndarray):
+        keep = np.isin(fi, frames)
+        ckeep = np.isin(clutter_fi, frames)
+        return emulate_frames(frames, fi[keep], boxes[keep], cls[keep], vis[keep], width_px=W, height_px=H,
+                              settings=s, frame_rng=detector_rng(9, "camera_a"),
+                              clutter_frame_index=clutter_fi[ckeep], clutter_boxes_xyxy_px=clutter[ckeep]).detections
+
+    every, selected = run(np.arange(n_frames)), run(np.arange(0, n_frames, 5))
+    assert selected.frames.tolist() == list(range(0, n_frames, 5))
+    assert selected.frame_index.size > 0
+    for f in selected.frames:
+        a, b = every.for_frame(int(f)), selected.for_frame(int(f))
+        for x, y in zip(a, b, strict=True):
+            assert x.tobytes() == y.tobytes()
+    other_camera = emulate_frames(np.arange(n_frames), fi, boxes, cls, vis, width_px=W, height_px=H, settings=s,
+                                  frame_rng=detector_rng(9, "camera_b")).detections
+    assert not np.array_equal(other_camera.boxes_xyxy_px[:5], every.boxes_xyxy_px[:5])

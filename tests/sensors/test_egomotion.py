@@ -87,6 +87,16 @@ def test_estimates_are_deterministic_and_nearest_finds_the_closest() -> None:
     assert est.nearest(np.array([-5, 49, 51, 160, 999])).tolist() == [0, 0, 1, 2, 2]
 
 
+def test_a_shorter_drive_gets_the_first_frames_of_a_longer_drives_estimates() -> None:
+    long_seq, vo = _sequence(10.0), build_estimator(EgoMotionSettings())
+    m = long_seq.t_ns.shape[0] // 2
+    short_seq = StereoSequence(t_ns=long_seq.t_ns[:m], true_velocity_mps=long_seq.true_velocity_mps[:m],
+                               true_yaw_rate_rad_s=long_seq.true_yaw_rate_rad_s[:m])
+    long_est, short_est = vo.estimate(long_seq, egomotion_rng(5)), vo.estimate(short_seq, egomotion_rng(5))
+    assert short_est.velocity_mps.tobytes() == long_est.velocity_mps[:m].tobytes()
+    assert short_est.yaw_rate_rad_s.tobytes() == long_est.yaw_rate_rad_s[:m].tobytes()
+
+
 def test_a_real_vo_fits_the_same_protocol_and_bad_input_is_refused() -> None:
     class ConstantVO:
         """What a real VO looks like from outside: it reads images, not truth."""

@@ -1,5 +1,6 @@
 """The radar model (sensors.radar): coverage, the 64-target cap, range rates against closed-form
-truth, clutter, dropout and false-alarm rates, shadowing, merging, ghosts, determinism."""
+truth, clutter, dropout and false-alarm rates, shadowing, merging (with Doppler), ghosts, the
+truth per target and per merged return, stack_scans, determinism."""
 
 from __future__ import annotations
 
@@ -343,6 +344,218 @@ def test_ghosts_mirror_through_the_guard_rail_and_double_the_range() -> None:
         assert real.sum() == 1 and ghost.sum() == 1
         assert abs(s.range_m[ghost][0] - 2 * s.range_m[real][0]) < 3.0
         assert abs(s.range_rate_mps[ghost][0] - 2 * s.range_rate_mps[real][0]) < 1.0
+
+
+def test_a_car_beside_a_guard_rail_keeps_its_own_range_rate() -> None:
+    # A car 100 m ahead, 25 m/s faster than the ego, beside a guard rail: its nearest point (the rear
+    # face, y = 1.4) and the rail point at (102.8, 3.5) are 0.55 m apart in range and 1.2 deg in
+    # azimuth, inside one long-beam range-azimuth cell (1.5 m, 2 deg), equally bright.
+    rail = StaticWorld(object_kinds=np.array([ROADSIDE_KINDS.index("guard_rail")]),
+                       object_pose=np.array([[100.8, 3.5, 0.0, 0.0]]), object_size_m=np.array([[40.0, 0.3, 0.8]]))
+    w = world(RADAR_POSITION_M[0] + 100.0 + 2.25, 2.3, speed_mps=35.0, ego_speed_mps=10.0)
+    s_pos, s_vel = sensor_truth(w)
+    car_p = np.array([RADAR_POSITION_M[0] + 100.0, 1.4, 0.75])
+    car_r = np.linalg.norm(car_p - s_pos)
+    car_rr = float((car_p - s_pos) @ (w.velocity_mps[0] - s_vel)) / car_r
+    car_az = np.arctan2(car_p[1] - s_pos[1], car_p[0] - s_pos[0])
+    assert car_rr > 24.9
+    exact = {"medium": dataclasses.replace(QUIET["medium"], azimuth_noise_deg=0.0),
+             "long": dataclasses.replace(QUIET["long"], azimuth_noise_deg=0.0)}
+    common = {**QUIET, **exact, "range_noise_m": 0.0, "range_rate_noise_mps": 0.0, "rcs_fluctuation_db": 0.0,
+              "dropout_probability": 0.0, "shadowed_detection_probability": 1.0, "static_rcs_spread_db": 0.0,
+              "static_rcs_dbsm": {"guard_rail": 10.0}}
+
+    def near_car(s: radar.RadarScan) -> int:
+        return int(np.argmin(np.abs(s.range_m - car_r) + np.abs(s.azimuth_rad - car_az)))
+
+    # The default resolves the two by Doppler: the car keeps its range rate, the rail is stationary.
+    assert RadarSettings().merge_range_rate_resolution_mps == 0.25
+    for s in scans(model(rail, **common), w, 5):
+        i = near_car(s)
+        assert s.truth_source[i] == 100 and abs(s.range_rate_mps[i] - car_rr) < 1e-9
+        assert abs(s.true_range_rate_mps[i] - car_rr) < 1e-9 and abs(s.true_range_m[i] - car_r) < 1e-9
+        clutter = np.flatnonzero(s.truth_source == TRUTH_STATIC_CLUTTER)
+        assert clutter.shape[0] == 10  # every rail point (4 m apart, resolved in range)
+        p = np.column_stack([82.8 + 4.0 * np.arange(10), np.full(10, 3.5), np.full(10, 0.4)])
+        u = (p - s_pos) / np.linalg.norm(p - s_pos, axis=1, keepdims=True)
+        np.testing.assert_allclose(np.sort(s.range_m[clutter]), np.linalg.norm(p - s_pos, axis=1), atol=1e-9)
+        np.testing.assert_allclose(s.range_rate_mps[clutter][np.argsort(s.range_m[clutter])], -(u @ s_vel),
+                                   atol=1e-9)
+        assert s.n_merged == 0
+    # Range and azimuth alone (the old rule) merge the rail point into the car: a mixed range rate.
+    for s in scans(model(rail, **common, merge_range_rate_resolution_mps=0.0), w, 5):
+        i = near_car(s)
+        assert s.truth_source[i] == 100 and abs(s.true_range_rate_mps[i] - car_rr) < 1e-9
+        assert abs(s.range_rate_mps[i] - car_rr) > 15.0
+        assert (s.truth_source == TRUTH_STATIC_CLUTTER).sum() == 9
+        np.testing.assert_array_equal(s.merged_target, [i])
+        assert s.merged_truth_source[0] == TRUTH_STATIC_CLUTTER and s.merged_truth_object[0] == 0
+        assert abs(s.merged_true_range_rate_mps[0] - car_rr) > 30.0
+
+
+# --------------------------------------------------------------------------- truth per target
+
+
+#: No noise anywhere: reported values are the noise-free ones (merged means for merged targets).
+NOISELESS = {"range_noise_m": 0.0, "range_rate_noise_mps": 0.0,
+             "medium": dataclasses.replace(RadarSettings().medium, azimuth_noise_deg=0.0),
+             "long": dataclasses.replace(RadarSettings().long, azimuth_noise_deg=0.0)}
+
+
+def nearest_box_point(sensor_xy: np.ndarray, pose: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact nearest point of a footprint rectangle (world xy) and its offset from the centre (world)."""
+    c, s = np.cos(pose[3]), np.sin(pose[3])
+    R = np.array([[c, -s], [s, c]])  # world from box
+    local = R.T @ (sensor_xy - pose[:2])
+    local = np.clip(local, -0.5 * size[:2], 0.5 * size[:2])
+    return pose[:2] + R @ local, R @ local
+
+
+def test_actor_truth_is_the_noise_free_return_and_reported_minus_true_is_the_noise() -> None:
+    n = 12
+    r = np.random.default_rng(7)
+    ego_pose = (-15.0, 40.0, 0.0, -0.7)
+    rng_m = np.linspace(12.0, 150.0, n)
+    az = np.where(rng_m < 55.0, r.uniform(-0.6, 0.6, n), r.uniform(-0.12, 0.12, n))
+    az[1::2] *= -1
+    w = world(ego_pose[0] + rng_m * np.cos(ego_pose[3] + az), ego_pose[1] + rng_m * np.sin(ego_pose[3] + az),
+              yaw_rad=r.uniform(-np.pi, np.pi, n), speed_mps=r.uniform(0.0, 30.0, n),
+              yaw_rate_rad_s=r.uniform(-0.4, 0.4, n), ego_pose=ego_pose, ego_speed_mps=18.0,
+              ego_yaw_rate_rad_s=-0.3, classes=np.full(n, ACTOR_CLASSES.index("truck")))
+    s_pos, s_vel = sensor_truth(w)
+    truth = {}
+    for i in range(n):
+        p_xy, off = nearest_box_point(s_pos[:2], w.pose[i], w.size_m[i])
+        brute, _ = nearest_point_brute_force(s_pos[:2], w.pose[i], w.size_m[i])
+        assert np.linalg.norm(p_xy - brute) < 0.01
+        p = np.array([p_xy[0], p_xy[1], 0.75])
+        v = w.velocity_mps[i] + w.yaw_rate_rad_s[i] * np.array([-off[1], off[0], 0.0])  # lever arm on the actor
+        d = p - s_pos
+        c, s = np.cos(ego_pose[3]), np.sin(ego_pose[3])
+        truth[int(w.actor_ids[i])] = (np.linalg.norm(d), np.arctan2(-s * d[0] + c * d[1], c * d[0] + s * d[1]),
+                                      float(d @ (v - s_vel)) / np.linalg.norm(d))
+    m = model(**QUIET, dropout_probability=0.0)
+    res: dict[str, list] = {"r": [], "rr": [], "az0": [], "az1": []}
+    seen = set()
+    for sc in scans(m, w, 200):
+        assert sc.n_merged == 0  # well separated
+        for k in np.flatnonzero(sc.truth_source >= 0):
+            t = truth[int(sc.truth_source[k])]
+            seen.add(int(sc.truth_source[k]))
+            assert abs(sc.true_range_m[k] - t[0]) < 1e-9
+            assert abs(sc.true_azimuth_rad[k] - t[1]) < 1e-9
+            assert abs(sc.true_range_rate_mps[k] - t[2]) < 1e-9
+            res["r"].append(sc.range_m[k] - sc.true_range_m[k])
+            res["rr"].append(sc.range_rate_mps[k] - sc.true_range_rate_mps[k])
+            res[f"az{sc.beam[k]}"].append(sc.azimuth_rad[k] - sc.true_azimuth_rad[k])
+    assert len(seen) == n
+    st = RadarSettings()
+    sigmas = {"r": st.range_noise_m, "rr": st.range_rate_noise_mps,
+              "az0": np.deg2rad(st.medium.azimuth_noise_deg), "az1": np.deg2rad(st.long.azimuth_noise_deg)}
+    for key, sigma in sigmas.items():
+        x = np.array(res[key])
+        assert x.shape[0] > 400, key
+        assert abs(x.mean()) < 4 * sigma / np.sqrt(x.shape[0]), key
+        assert 0.85 < x.std() / sigma < 1.15, (key, x.std() / sigma)  # ~4.5 standard errors
+
+
+def busy_scans(n: int, **changes) -> tuple[WorldState, StaticWorld, list[radar.RadarScan]]:
+    """Dense traffic, a finely sampled guard rail, ghosts: many returns merge."""
+    static = roadside()
+    w = random_traffic(200, seed=8, ego_speed_mps=22.0, ego_yaw_rate_rad_s=0.02)
+    m = model(static, guard_rail_spacing_m=0.5, mirror_ghost_probability=0.3, double_ghost_probability=0.2,
+              **changes)
+    return w, static, scans(m, w, n)
+
+
+@pytest.mark.parametrize("res_rr", [0.25, 0.0])
+def test_merged_returns_point_to_reported_targets_and_come_from_the_scene(res_rr: float) -> None:
+    w, static, out = busy_scans(30, merge_range_rate_resolution_mps=res_rr)
+    beams = RadarSettings().beams
+    clutter_kinds = {ROADSIDE_KINDS.index(k) for k in ("guard_rail", "pole", "sign")}
+    n_merged = 0
+    for s in out:
+        j = s.merged_target
+        n_merged += j.shape[0]
+        assert j.dtype == np.int64 and s.merged_truth_source.dtype == np.int64
+        assert np.all((j >= 0) & (j < s.n_targets)) and np.all(np.diff(j) >= 0)
+        assert np.all(s.truth_source[j] != TRUTH_FALSE_ALARM)
+        src, obj = s.merged_truth_source, s.merged_truth_object
+        actor = src >= 0
+        assert np.all(np.isin(src[actor], w.actor_ids)) and np.all(obj[actor] == src[actor])
+        clutter = src == TRUTH_STATIC_CLUTTER
+        assert np.all(np.isin(static.object_kinds[obj[clutter]], list(clutter_kinds)))
+        assert np.all(np.isin(obj[src == TRUTH_GHOST], w.actor_ids))
+        assert np.all(actor | clutter | (src == TRUTH_GHOST))
+        # Each merged return lies within the resolution of the reported target's own return.
+        res_r = np.array([b.range_resolution_m for b in beams])[s.beam[j]]
+        res_az = np.deg2rad(np.array([b.azimuth_resolution_deg for b in beams]))[s.beam[j]]
+        assert np.all(np.abs(s.merged_true_range_m - s.true_range_m[j]) < res_r)
+        assert np.all(np.abs(s.merged_true_azimuth_rad - s.true_azimuth_rad[j]) < res_az)
+        if res_rr > 0:
+            assert np.all(np.abs(s.merged_true_range_rate_mps - s.true_range_rate_mps[j]) < res_rr)
+    assert n_merged > 100
+
+
+def test_without_noise_unmerged_targets_report_their_true_values() -> None:
+    w, static, out = busy_scans(20, **NOISELESS, merge_range_rate_resolution_mps=0.0)
+    s_pos, _ = sensor_truth(w)
+    pole = ROADSIDE_KINDS.index("pole")
+    n_plain = n_pole = n_rail = 0
+    for s in out:
+        merged = np.zeros(s.n_targets, dtype=bool)
+        merged[s.merged_target] = True
+        plain = ~merged
+        n_plain += int(plain.sum())
+        for name in ("range_m", "azimuth_rad", "range_rate_mps"):
+            np.testing.assert_allclose(getattr(s, name)[plain], getattr(s, "true_" + name)[plain], rtol=1e-12,
+                                       atol=1e-12)
+        # A merged target reports a power-weighted mean: between its own and its merged returns' values.
+        for name in ("range_m", "azimuth_rad", "range_rate_mps"):
+            own, rep, part = getattr(s, "true_" + name), getattr(s, name), getattr(s, "merged_true_" + name)
+            for k in np.unique(s.merged_target):
+                vals = np.concatenate([[own[k]], part[s.merged_target == k]])
+                assert vals.min() - 1e-9 <= rep[k] <= vals.max() + 1e-9
+        # Poles' truth is the distance to the pole, written out here.
+        p_idx = np.flatnonzero(s.truth_source == TRUTH_STATIC_CLUTTER)
+        p_idx = p_idx[static.object_kinds[s.truth_object[p_idx]] == pole]
+        p = static.object_pose[s.truth_object[p_idx], :3].copy()
+        p[:, 2] = np.minimum(0.5 * static.object_size_m[s.truth_object[p_idx], 2], 1.0)  # 8 m poles: 1 m
+        np.testing.assert_allclose(s.true_range_m[p_idx], np.linalg.norm(p - s_pos, axis=1), atol=1e-9)
+        n_pole += p_idx.shape[0]
+        # Rail points' truth puts them on their rail (y = +-9 m, 0.4 m high) on the 0.5 m grid.
+        r_idx = np.flatnonzero(s.truth_source == TRUTH_STATIC_CLUTTER)
+        r_idx = r_idx[static.object_kinds[s.truth_object[r_idx]] == ROADSIDE_KINDS.index("guard_rail")]
+        flat = np.sqrt(s.true_range_m[r_idx] ** 2 - (0.4 - s_pos[2]) ** 2)
+        x = s_pos[0] + flat * np.cos(s.true_azimuth_rad[r_idx])  # the ego's yaw is 0
+        y = s_pos[1] + flat * np.sin(s.true_azimuth_rad[r_idx])
+        np.testing.assert_allclose(y, static.object_pose[s.truth_object[r_idx], 1], atol=1e-9)
+        k = (x + 1000.0) / 0.5 - 0.5
+        np.testing.assert_allclose(k, np.round(k), atol=1e-7)
+        n_rail += r_idx.shape[0]
+    assert n_plain > 500 and n_pole >= 3 and n_rail > 100
+
+
+def test_stack_scans_gives_merged_returns_their_global_rows() -> None:
+    _, _, out = busy_scans(6, merge_range_rate_resolution_mps=0.0)
+    flat = radar.stack_scans(out)
+    k, j = sum(s.n_targets for s in out), sum(s.n_merged for s in out)
+    expected = {"t_ns": (6,), "scan_index": (k,), **dict.fromkeys(radar.TARGET_FIELDS, (k,)),
+                "merged_row": (j,), **dict.fromkeys(radar.MERGED_FIELDS, (j,))}
+    assert {key: v.shape for key, v in flat.items()} == expected
+    for key, dtype in {**radar.TARGET_FIELDS, **radar.MERGED_FIELDS, "merged_row": np.int64}.items():
+        assert flat[key].dtype == dtype, key
+    assert j > 10 and np.all(np.diff(flat["merged_row"]) >= 0) and np.all(flat["merged_row"] < k)
+    first = np.cumsum([0] + [s.n_targets for s in out])
+    np.testing.assert_array_equal(flat["merged_row"], np.concatenate([s.merged_target + first[i]
+                                                                      for i, s in enumerate(out)]))
+    for i, s in enumerate(out):
+        sel = flat["scan_index"][flat["merged_row"]] == i
+        np.testing.assert_array_equal(flat["merged_true_range_m"][sel], s.merged_true_range_m)
+        np.testing.assert_array_equal(flat["merged_truth_source"][sel], s.merged_truth_source)
+        np.testing.assert_array_equal(flat["true_range_rate_mps"][first[i]:first[i + 1]], s.true_range_rate_mps)
+    empty = radar.stack_scans([])
+    assert empty["merged_row"].shape == (0,) and empty["true_range_m"].dtype == np.float64
 
 
 # --------------------------------------------------------------------------- determinism, config

@@ -53,7 +53,8 @@ class BoxCameras:
             rgb = np.full((h, w, 3), 90, np.uint8)
             rows: dict[str, list] = {c: [] for c in ("actor_id", "actor_class", "class_id", "boxes_xyxy_px",
                                                       "visibility", "visible_px", "truncation", "center_cam_m",
-                                                      "size_m", "yaw_ego_rad", "range_m")}
+                                                      "size_m", "yaw_ego_rad", "range_m", "contrast",
+                                                      "background_luma", "perceivable")}
             order = []
             for k in range(n):
                 pc = geometry.transform_points(T_cam_from_world, corners_world[k])
@@ -80,6 +81,10 @@ class BoxCameras:
                 rows["size_m"].append(world.size_m[k])
                 rows["yaw_ego_rad"].append(world.pose[k, 3] - world.ego_pose[3])
                 rows["range_m"].append(float(np.linalg.norm(centre)))
+                contrast = abs(float(rgb[y1, x1, 0]) - 90.0) / 90.0  # the flat box against the flat background
+                rows["contrast"].append(contrast)
+                rows["background_luma"].append(90.0 / 255.0)
+                rows["perceivable"].append(contrast >= 0.05 and box[3] - box[1] >= 2.0)
             truth = {key: np.array(v) for key, v in rows.items()}
             out[cam.name] = Shot(rgb=rgb, truth=truth, clutter_boxes_xyxy_px=np.zeros((0, 4)))
         return out

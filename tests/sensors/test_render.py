@@ -341,3 +341,134 @@ def test_parked_vehicles_are_drawn_as_actors_with_negative_ids(rig):
     i = t.index_of(-2)
     assert t.classes[i] == CAR and t.visibility[i] == 1.0
     np.testing.assert_allclose(t.box3d_size_m[i], [4.4, 1.8, 1.5])
+
+
+# --------------------------------------------------------------------------- can a person see it (issue 12)
+
+CLEAR_NOISY = dataclasses.replace(CLEAN, noise_sigma=(2.5, 2.5), blur_sigma_px=0.5)
+THICK_HAZE = dataclasses.replace(CLEAR_NOISY, haze_visibility_m=(300.0, 300.0))
+
+
+def test_near_car_on_a_clear_day_is_perceivable_with_high_contrast(rig):
+    from sensors.render.renderer import CameraRenderer
+
+    with CameraRenderer(rig, road_world(), CLEAR_NOISY, seed=11) as r:
+        t = r.render("camera_a", state_of([(1, CAR, (20.8, 0.0, 0.0), CAR_SIZE)])).truth
+        empty = r.render("camera_a", state_of([])).truth
+    assert t.contrast.dtype == np.float32 and t.background_luma.dtype == np.float32 and t.perceivable.dtype == bool
+    assert t.contrast.shape == t.perceivable.shape == (1,)
+    assert t.contrast[0] > 0.3 and 0.05 < t.background_luma[0] < 1.0
+    assert bool(t.perceivable[0])
+    assert empty.contrast.dtype == np.float32 and empty.perceivable.dtype == bool and len(empty.perceivable) == 0
+
+
+def test_far_car_in_thick_haze_keeps_its_box_but_is_not_perceivable(rig, tmp_path):
+    """450 m ahead in camera B: 2 px tall. On a clear day it is perceivable; at a meteorological
+    visibility of 300 m it is still in the truth, with contrast below 5 %, not perceivable."""
+    from sensors.render.renderer import CameraRenderer, read_png, write_quicklook
+
+    state = state_of([(1, CAR, (450.0, 0.0, 0.0), CAR_SIZE)])
+    world = road_world(length_m=1500.0, with_objects=False)
+    with CameraRenderer(rig, world, CLEAR_NOISY, seed=11) as r:
+        clear = r.render("camera_b", state).truth
+    with CameraRenderer(rig, world, THICK_HAZE, seed=11) as r:
+        frame = r.render("camera_b", state)
+    hazy = frame.truth
+    assert len(clear) == len(hazy) == 1
+    assert bool(clear.perceivable[0]) and clear.contrast[0] > 0.3
+    np.testing.assert_array_equal(hazy.boxes_xyxy_px, clear.boxes_xyxy_px)  # same pixels: only the haze differs
+    assert hazy.contrast[0] < 0.05 and not hazy.perceivable[0]
+    # The quick-look draws it thin, in half the class colour.
+    write_quicklook(tmp_path / "q.png", frame)
+    x1, y1 = hazy.boxes_xyxy_px[0, :2].astype(int)
+    assert tuple(read_png(tmp_path / "q.png")[y1, x1]) == (127, 30, 30)
+
+
+def test_contrast_falls_with_distance_in_haze(rig):
+    from sensors.render.renderer import CameraRenderer
+
+    distances = (15.0, 30.0, 60.0, 120.0, 200.0, 300.0, 450.0)
+    world = road_world(length_m=1500.0, with_objects=False)
+    contrast = {}
+    for name, settings in (("clear", CLEAN), ("haze", dataclasses.replace(THICK_HAZE, noise_sigma=(0.0, 0.0)))):
+        with CameraRenderer(rig, world, settings, seed=11) as r:
+            frames = [r.render("camera_b", state_of([(1, CAR, (x, 0.0, 0.0), CAR_SIZE)])) for x in distances]
+        contrast[name] = np.array([f.truth.contrast[0] for f in frames])
+        range_m = np.array([f.truth.range_m[0] for f in frames])
+    print("contrast clear", np.round(contrast["clear"], 3), "haze", np.round(contrast["haze"], 3))
+    assert np.all(np.diff(contrast["haze"]) < 0)
+    assert contrast["haze"][0] > 0.3 and contrast["haze"][-1] < 0.05
+    assert contrast["clear"].min() > 0.5  # without haze, distance alone barely lowers it
+    # Against the sky beside its roof, Koschmieder: C = C_0 exp(-3.912 range / V).
+    np.testing.assert_allclose(contrast["haze"], contrast["clear"] * np.exp(-3.912 * range_m / 300.0),
+                               rtol=0.1, atol=0.005)
+
+
+def test_perceivable_rule_and_its_edge_cases():
+    from sensors.render.truth import PERCEPTION, luma_noise_sigma, perceivable
+
+    assert (PERCEPTION.min_contrast, PERCEPTION.min_height_px, PERCEPTION.min_visible_px) == (0.05, 2.0, 4)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        PERCEPTION.min_contrast = 0.1  # type: ignore[misc]
+    # Contrast threshold (no noise, a big object): 5 % is in, just below is out, NaN is out.
+    c = np.array([0.05, 0.0499, np.nan, 0.8])
+    np.testing.assert_array_equal(perceivable(c, 10.0, 100, 0.0, 0.5), [True, False, False, True])
+    # Size: at least 2 px tall and 4 visible pixels.
+    np.testing.assert_array_equal(perceivable(0.5, [1.99, 2.0, 2.0, 2.0], [4, 4, 3, 2000], 0.0, 0.5),
+                                  [False, True, False, True])
+    # Noise: the mean-square difference must exceed 3 standard errors of pure noise's, sqrt(2 / n) sigma_L^2.
+    bg, con, sigma_dn = 0.15, 0.1, 5.0
+    n_min = 2.0 * (PERCEPTION.noise_k * luma_noise_sigma(sigma_dn) ** 2 / (con * bg) ** 2) ** 2
+    assert 10 < n_min < 30
+    got = perceivable(con, 10.0, [int(np.floor(n_min)), int(np.ceil(n_min))], sigma_dn, bg)
+    np.testing.assert_array_equal(got, [False, True])
+    assert perceivable(con, 10.0, int(np.floor(n_min)), 0.0, bg)  # without noise, contrast alone decides
+    # Per-actor noise and background broadcast.
+    got = perceivable(np.full(3, 0.2), 5.0, 50, np.array([0.0, 2.0, 40.0]), np.full(3, 0.1))
+    np.testing.assert_array_equal(got, [True, True, False])
+    assert np.isclose(luma_noise_sigma(255.0), np.sqrt(0.2126**2 + 0.7152**2 + 0.0722**2))
+
+
+def test_object_contrast_takes_the_background_beside_the_box_by_kind():
+    """Synthetic image: a grey object on the horizon, road-grey like the ground beside its lower
+    rows, much darker than the sky beside its top row: it stands out against the sky. Rows
+    above and below the box do not count; a second actor beside it is not background; a
+    pattern counts even where its mean matches the background; noise does not count."""
+    from sensors.render.truth import object_contrast
+
+    H, W, n = 40, 60, 2
+    sky, ground, obj = 200, 100, 100
+    rgb = np.full((H, W, 3), ground, np.uint8)
+    slots = np.full((H, W), n + 1, np.int32)
+    rgb[:20], slots[:20] = sky, 0  # sky above row 20
+    slots[19:26, 20:30] = 1  # the object, rows 19..25: its top row beside the sky
+    rgb[19:26, 20:30] = obj
+    rgb[18, :], rgb[26, :] = 255, 0  # rows just above and below the box: not looked at
+    slots[19:26, 32:40], rgb[19:26, 32:40] = 2, 10  # another actor, right beside it
+    box = np.array([[20, 19, 30, 26]], float)
+    contrast, bg = object_contrast(rgb, slots, np.array([1]), box, n, blur_sigma_px=0.0, noise_sigma=0.0)
+    assert np.isclose(bg[0], sky / 255, atol=1e-6)  # the sky part: (200 - 100) / 200
+    assert np.isclose(contrast[0], 0.5, atol=1e-5)
+    # No sky beside it: against the ground it has no contrast at all.
+    rgb[19] = np.where(slots[19, :, None] == 0, ground, rgb[19])
+    slots[19][slots[19] == 0] = n + 1
+    contrast, bg = object_contrast(rgb, slots, np.array([1]), box, n, blur_sigma_px=0.0, noise_sigma=0.0)
+    assert np.isclose(contrast[0], 0.0, atol=1e-6) and np.isclose(bg[0], ground / 255, atol=1e-6)
+    # A pattern with the ground's mean (half 50, half 150): RMS contrast 50 / 100.
+    rgb[19:26, 20:25], rgb[19:26, 25:30] = 50, 150
+    contrast, _ = object_contrast(rgb, slots, np.array([1]), box, n, blur_sigma_px=0.0, noise_sigma=0.0)
+    assert np.isclose(contrast[0], 0.5, atol=1e-5)
+    # Noise of sigma per channel is taken out: sqrt(50^2 - (0.749 sigma)^2) / 100.
+    contrast, _ = object_contrast(rgb, slots, np.array([1]), box, n, blur_sigma_px=0.0, noise_sigma=40.0)
+    assert np.isclose(contrast[0], np.sqrt(50**2 - (0.7494 * 40) ** 2) / 100, atol=1e-3)
+    rgb[19:26, 20:30] = obj
+    # Nothing beside it but other actors: measured against them; nothing at all: NaN.
+    slots[19:26, 10:20], rgb[19:26, 10:20] = 2, 10
+    slots[19:26, 30:32], slots[19:26, 40:50] = 2, 2
+    rgb[19:26, 30:32], rgb[19:26, 40:50] = 10, 10
+    contrast, bg = object_contrast(rgb, slots, np.array([1]), box, n, blur_sigma_px=0.0, noise_sigma=0.0)
+    assert np.isclose(bg[0], 10 / 255, atol=1e-6)
+    full = np.array([[0, 19, W, 26]], float)
+    slots[19:26, :] = 1
+    contrast, bg = object_contrast(rgb, slots, np.array([1]), full, n, blur_sigma_px=0.0, noise_sigma=0.0)
+    assert np.isnan(contrast[0]) and np.isnan(bg[0])

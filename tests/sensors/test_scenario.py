@@ -96,6 +96,20 @@ def test_overrides_are_validated() -> None:
         s.with_overrides(seconds=0)
 
 
+def test_the_world_horizon_is_the_files_duration_and_seconds_leave_it(tmp_path: Path) -> None:
+    s = load_scenario("ci-tiny")
+    assert s.world_horizon_s == s.duration_s == 20.0
+    short, longer = s.with_overrides(seconds=5), s.with_overrides(seconds=40)
+    assert short.horizon_s == 20.0 and short.to_dict()["world_horizon_s"] == 20.0
+    assert longer.horizon_s == 40.0  # longer than the horizon: the world grows with it
+    path = tmp_path / "h.toml"
+    path.write_text(BASE.replace("duration_s = 5.0", "duration_s = 5.0\nworld_horizon_s = 120.0"))
+    assert load_scenario(path).horizon_s == 120.0
+    path.write_text(BASE.replace("duration_s = 5.0", "duration_s = 5.0\nworld_horizon_s = 0.0"))
+    with pytest.raises(ConfigError, match=r"world_horizon_s: must be in \[0.1, 36000\]"):
+        load_scenario(path)
+
+
 def test_cli_lists_and_checks(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     assert main(["scenarios"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
