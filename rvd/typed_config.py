@@ -1,21 +1,36 @@
-"""TOML into typed, frozen dataclasses, strictly.
+"""TOML into typed, frozen dataclasses, strictly; bounds declared beside the fields.
 
 One loader for every configuration in the project (scenarios, training configs).
 A config class is a frozen dataclass whose fields carry type hints from this set:
 ``bool``, ``int``, ``float`` (an int is accepted), ``str``, ``Literal[...]``,
 ``tuple[T, ...]``, ``tuple[T1, T2]``, ``dict[str, T]``, ``X | None``, or another config
-dataclass (a TOML table). Range checks live in the class's ``__post_init__`` and raise
-``ValueError``; the loader turns that into a :class:`~rvd.errors.ConfigError` naming
-the file and the key.
+dataclass (a TOML table).
 
-Rejected, each with one line ``FILE: KEY: REASON``: unknown keys, wrong types,
-missing required fields, out-of-range values (from ``__post_init__``) and TOML syntax
-errors.
+A numeric field's range is declared once, beside it, with :func:`bounded`::
+
+    tick_s: float = bounded(0.1, ge=0.01, le=1.0)
+
+(field metadata ``{"bounds": Bounds(...)}``; a plain mapping ``{"bounds": {"ge": 0.01}}`` works
+too, for packages that may not import rvd). A tuple's bounds hold for each item, a dict's for
+each value; a subclass that only changes a field's default keeps the base class's bounds.
+:func:`check_fields` is the one place they are checked: it also refuses NaN and infinities in
+every float field, bounded or not, and values of the wrong type (a bool where a number is due).
+The loader runs it on every table before the class is built, and each config class calls it
+first thing in ``__post_init__``, so objects built in code are checked the same way. Checks
+that involve more than one field stay in ``__post_init__`` and raise :class:`FieldError`.
+
+Rejected, each with one line ``FILE: KEY: REASON``: unknown keys, wrong types, missing
+required fields, values out of bounds or not finite, a :class:`FieldError` from
+``__post_init__`` (its ``field``, under the table's dotted prefix, is the key) and TOML
+syntax errors.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
+import numbers
 import tomllib
 import types
 import typing
@@ -28,6 +43,189 @@ from rvd.errors import ConfigError
 T = TypeVar("T")
 
 _TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
+
+
+class FieldError(ValueError):
+    """A config field's value is refused: ``field`` names it, ``reason`` says why.
+
+    ``field`` is relative to the object that raises (``"tick_s"``, ``"priors.scales"``,
+    ``"scales[2]"``); the loader puts the table's prefix before it. ``str(exc)`` is
+    ``"field: reason"``. The loader also takes any other ``ValueError`` with string
+    ``field`` and ``reason`` attributes this way (``sim`` may not import rvd and has its own).
+    """
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.field, self.reason))
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """A numeric field's range: ``ge``/``gt`` the lower end (closed/open), ``le``/``lt`` the upper."""
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+
+    def __post_init__(self) -> None:
+        if (self.ge is not None and self.gt is not None) or (self.le is not None and self.lt is not None):
+            raise TypeError(f"Bounds: give at most one lower (ge, gt) and one upper (le, lt) end, got {self}")
+        ends = [e for e in (self.ge, self.gt, self.le, self.lt) if e is not None]
+        if not ends or not all(isinstance(e, int | float) and math.isfinite(e) for e in ends):
+            raise TypeError(f"Bounds: give finite numbers for at least one end, got {self}")
+        lo, hi = self.lower, self.upper
+        if lo is not None and hi is not None and lo > hi:
+            raise TypeError(f"Bounds: lower end {lo} above upper end {hi}")
+
+    @property
+    def lower(self) -> float | None:
+        return self.ge if self.ge is not None else self.gt
+
+    @property
+    def upper(self) -> float | None:
+        return self.le if self.le is not None else self.lt
+
+    def violation(self, value: float) -> str | None:
+        """Why ``value`` is out of bounds, naming the end it passes (``"must be >= 0.01, got 0.0"``),
+        or None when it is in. Ends are written as declared (``le=36_000`` reads ``36000``)."""
+        if self.ge is not None and value < self.ge:
+            return f"must be >= {self.ge!r}, got {value}"
+        if self.gt is not None and value <= self.gt:
+            return f"must be > {self.gt!r}, got {value}"
+        if self.le is not None and value > self.le:
+            return f"must be <= {self.le!r}, got {value}"
+        if self.lt is not None and value >= self.lt:
+            return f"must be < {self.lt!r}, got {value}"
+        return None
+
+
+def bounded(default: Any = dataclasses.MISSING, *, ge: float | None = None, gt: float | None = None,
+            le: float | None = None, lt: float | None = None, default_factory: Any = dataclasses.MISSING,
+            **field_kwargs: Any) -> Any:
+    """A dataclass field with its :class:`Bounds` beside it: ``x: float = bounded(0.1, ge=0.01, le=1.0)``.
+
+    Without ``default`` (or ``default_factory``) the field is required. Other keywords go to
+    :func:`dataclasses.field`.
+    """
+    metadata = {**field_kwargs.pop("metadata", {}), "bounds": Bounds(ge=ge, gt=gt, le=le, lt=lt)}
+    return dataclasses.field(default=default, default_factory=default_factory, metadata=metadata,
+                             **field_kwargs)
+
+
+def check_fields(obj: Any) -> None:
+    """Check every numeric field of the config dataclass instance ``obj``; raise :class:`FieldError`.
+
+    Refused: a value outside its field's bounds, NaN or an infinity in a float field, a value
+    of the wrong type in a numeric field (a bool, a string). Call it first in ``__post_init__``.
+    """
+    _check_values(type(obj), {spec.name: getattr(obj, spec.name) for spec in _specs(type(obj))})
+
+
+def field_bounds(cls: type) -> dict[str, Bounds]:
+    """The bounds of each bounded field of the config class ``cls``, inherited ones included."""
+    return {spec.name: spec.bounds for spec in _specs(cls) if spec.bounds is not None}
+
+
+@dataclasses.dataclass(frozen=True)
+class _Spec:
+    """How to check one numeric field: ``number`` (float or int) of the value, of each item
+    (``shape`` "items", a tuple) or of each value (``shape`` "values", a dict)."""
+
+    name: str
+    number: type
+    shape: Literal["one", "items", "values"]
+    optional: bool
+    bounds: Bounds | None
+
+
+@functools.cache
+def _specs(cls: type) -> tuple[_Spec, ...]:
+    hints = get_type_hints(cls)
+    specs = []
+    for f in dataclasses.fields(cls):
+        bounds = _declared_bounds(cls, f.name)
+        found = _numeric_shape(hints[f.name])
+        if found is None:
+            if bounds is not None:
+                raise TypeError(f"{cls.__name__}.{f.name}: bounds on a field that is not a number")
+            continue
+        number, shape, optional = found
+        specs.append(_Spec(f.name, number, shape, optional, bounds))
+    return tuple(specs)
+
+
+def _declared_bounds(cls: type, name: str) -> Bounds | None:
+    """The field's bounds, from the nearest class in the MRO that declares some (a subclass that
+    only gives the field a new default keeps its base's bounds)."""
+    for klass in cls.__mro__:
+        f = vars(klass).get("__dataclass_fields__", {}).get(name)
+        raw = f.metadata.get("bounds") if f is not None else None
+        if isinstance(raw, Bounds):
+            return raw
+        if isinstance(raw, Mapping):
+            return Bounds(**raw)
+        if raw is not None:
+            raise TypeError(f"{klass.__name__}.{name}: bounds metadata must be a Bounds or a mapping, got {raw!r}")
+    return None
+
+
+def _numeric_shape(tp: Any) -> tuple[type, Literal["one", "items", "values"], bool] | None:
+    optional = False
+    if get_origin(tp) in (typing.Union, types.UnionType):
+        options = [t for t in get_args(tp) if t is not type(None)]
+        if len(options) != 1:
+            return None
+        tp, optional = options[0], True
+    if tp in (float, int):
+        return tp, "one", optional
+    origin, args = get_origin(tp), get_args(tp)
+    if origin is tuple:
+        items = {a for a in args if a is not Ellipsis}
+        if len(items) == 1 and (item := items.pop()) in (float, int):
+            return item, "items", optional
+    if origin in (dict, Mapping) and len(args) == 2 and args[1] in (float, int):
+        return args[1], "values", optional
+    return None
+
+
+def _check_values(cls: type, values: Mapping[str, Any]) -> None:
+    """Check the values given for ``cls``'s numeric fields (names not in ``values`` are skipped)."""
+    for spec in _specs(cls):
+        if spec.name not in values:
+            continue
+        value = values[spec.name]
+        if value is None and spec.optional:
+            continue
+        if spec.shape == "items" and isinstance(value, tuple | list):
+            for i, item in enumerate(value):
+                _check_number(f"{spec.name}[{i}]", item, spec.number, spec.bounds)
+        elif spec.shape == "values" and isinstance(value, Mapping):
+            for k, item in value.items():
+                _check_number(f"{spec.name}.{k}", item, spec.number, spec.bounds)
+        elif spec.shape == "one":
+            _check_number(spec.name, value, spec.number, spec.bounds)
+        else:
+            kind = "an array" if spec.shape == "items" else "a table"
+            raise FieldError(spec.name, f"expected {kind}, got {_describe(value)}")
+
+
+def _check_number(key: str, value: Any, number: type, bounds: Bounds | None) -> None:
+    if number is int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise FieldError(key, f"expected an integer, got {_describe(value)}")
+    else:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise FieldError(key, f"expected a number, got {_describe(value)}")
+        if not math.isfinite(value):
+            raise FieldError(key, f"must be a finite number, got {value}")
+    reason = bounds.violation(value) if bounds is not None else None
+    if reason is not None:
+        raise FieldError(key, reason)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -88,11 +286,16 @@ def _build(cls: type[T], data: Any, file: str, prefix: str) -> T:
         elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
             raise ConfigError(file, key, "required key is missing")
     try:
+        # Bounds first, so __post_init__'s cross-field checks only ever see values in range.
+        _check_values(cls, kwargs)
         return cls(**kwargs)
     except ConfigError:
         raise
     except (ValueError, TypeError) as exc:
-        # __post_init__ messages start with the field name they concern ("speed_mps: ...").
+        field_name, reason = getattr(exc, "field", None), getattr(exc, "reason", None)
+        if isinstance(exc, ValueError) and isinstance(field_name, str) and isinstance(reason, str):
+            raise ConfigError(file, _key(prefix, field_name), reason) from None
+        # Fallback for classes not yet raising FieldError: a message "field: reason".
         message = str(exc)
         head, sep, tail = message.partition(": ")
         if sep and head in fields:
@@ -148,11 +351,14 @@ def _convert(tp: Any, value: Any, file: str, key: str) -> Any:
         if not isinstance(value, Mapping):
             raise ConfigError(file, key, f"expected a table, got {_describe(value)}")
         return {str(k): _convert(value_type, v, file, f"{key}.{k}") for k, v in value.items()}
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(file, key, f"expected a number, got {_describe(value)}")
-        return float(value)
-    if tp in (bool, int, str):
+    if tp in (float, int):
+        # The same type and finiteness check as check_fields (a NaN never gets past the loader).
+        try:
+            _check_number(key, value, tp, None)
+        except FieldError as exc:
+            raise ConfigError(file, exc.field, exc.reason) from None
+        return float(value) if tp is float else value
+    if tp in (bool, str):
         if type(value) is not tp:
             raise ConfigError(file, key, f"expected {_TYPE_NAMES[tp]}, got {_describe(value)}")
         return value
@@ -163,11 +369,12 @@ def _convert(tp: Any, value: Any, file: str, key: str) -> Any:
 
 def check_range(name: str, value: float, lo: float | None = None, hi: float | None = None,
                 *, lo_open: bool = False, hi_open: bool = False) -> None:
-    """Raise ``ValueError("name: ...")`` unless lo <= value <= hi (open ends where asked).
+    """Raise :class:`FieldError` unless lo <= value <= hi (open ends where asked).
 
-    For use in ``__post_init__``; the ``name: `` prefix lets the loader name the key.
+    Superseded by :func:`bounded` fields and :func:`check_fields`; kept for classes not yet
+    converted (sensors.recorder).
     """
     if lo is not None and (value <= lo if lo_open else value < lo):
-        raise ValueError(f"{name}: must be {'>' if lo_open else '>='} {lo}, got {value}")
+        raise FieldError(name, f"must be {'>' if lo_open else '>='} {lo}, got {value}")
     if hi is not None and (value >= hi if hi_open else value > hi):
-        raise ValueError(f"{name}: must be {'<' if hi_open else '<='} {hi}, got {value}")
+        raise FieldError(name, f"must be {'<' if hi_open else '<='} {hi}, got {value}")

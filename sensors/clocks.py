@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rvd.typed_config import check_range
+from rvd.typed_config import FieldError, bounded, check_fields
 
 #: Stream ids for ``np.random.default_rng([seed, stream])``.
 RNG_STREAM_CAMERA_CLOCK = 0x43_4C_4B_01
@@ -37,17 +37,22 @@ RNG_STREAM_RADAR_CLOCK = 0x43_4C_4B_02
 class SensorClock:
     """One sensor's clock (``[clocks.camera]``, ``[clocks.radar]``); see the module docstring."""
 
-    rate_hz: float
-    phase_offset_s: float = 0.0
-    jitter_s: float = 0.0
-    drift_ppm: float = 0.0
+    rate_hz: float = bounded(gt=0.0, le=1000.0)
+    #: Below one period, ``1 / rate_hz``.
+    phase_offset_s: float = bounded(0.0, ge=0.0)
+    #: At most a twelfth of a period, ``0.25 / rate_hz / 3``.
+    jitter_s: float = bounded(0.0, ge=0.0)
+    drift_ppm: float = bounded(0.0, ge=-1000.0, le=1000.0)
 
     def __post_init__(self) -> None:
-        check_range("rate_hz", self.rate_hz, 0.0, 1000.0, lo_open=True)
-        check_range("phase_offset_s", self.phase_offset_s, 0.0, 1.0 / self.rate_hz, hi_open=True)
+        check_fields(self)
+        period_s = 1.0 / self.rate_hz
+        if self.phase_offset_s >= period_s:
+            raise FieldError("phase_offset_s", f"must be < 1 / rate_hz ({period_s}), got {self.phase_offset_s}")
         # 3 sigma below a quarter period: consecutive ticks can never swap.
-        check_range("jitter_s", self.jitter_s, 0.0, 0.25 / self.rate_hz / 3.0)
-        check_range("drift_ppm", self.drift_ppm, -1000.0, 1000.0)
+        max_jitter_s = 0.25 / self.rate_hz / 3.0
+        if self.jitter_s > max_jitter_s:
+            raise FieldError("jitter_s", f"must be <= 0.25 / rate_hz / 3 ({max_jitter_s}), got {self.jitter_s}")
 
     @property
     def period_s(self) -> float:
@@ -84,7 +89,7 @@ class ClockSettings:
     def __post_init__(self) -> None:
         if abs(self.camera.phase_offset_s - self.radar.phase_offset_s) < 1e-4 and \
                 self.camera.drift_ppm == self.radar.drift_ppm:
-            raise ValueError("radar: the radar's clock must not be synchronised with the cameras' "
+            raise FieldError("radar", "the radar's clock must not be synchronised with the cameras' "
                              "(give it another phase_offset_s or drift_ppm)")
 
 

@@ -47,6 +47,7 @@ import numpy as np
 
 from rvd.boxes import clip as clip_boxes
 from rvd.drive import LABEL_CLASSES, PEDESTRIAN_CYCLIST, VEHICLE, Detections
+from rvd.typed_config import FieldError, bounded, check_fields
 
 
 @dataclass(frozen=True)
@@ -59,44 +60,36 @@ class DetectorSettings:
 
     enabled: bool = True
     cameras: tuple[str, ...] = ("camera_a", "camera_b")
-    height_50_px: float = 24.0
-    height_scale_px: float = 5.0
-    p_max: float = 0.98
-    min_visibility: float = 0.1
-    visibility_exponent: float = 1.0
-    box_noise_frac: float = 0.03
-    box_noise_ref_px: float = 20.0
-    class_confusion: float = 0.05
-    fp_per_image: float = 0.5
-    fp_clutter_fraction: float = 0.3
-    fp_min_height_px: float = 8.0
+    height_50_px: float = bounded(24.0, gt=0.0)
+    height_scale_px: float = bounded(5.0, gt=0.0)
+    p_max: float = bounded(0.98, ge=0.0, le=1.0)
+    min_visibility: float = bounded(0.1, ge=0.0, le=1.0)
+    visibility_exponent: float = bounded(1.0, ge=0.0, le=100.0)
+    box_noise_frac: float = bounded(0.03, ge=0.0, le=100.0)
+    box_noise_ref_px: float = bounded(20.0, ge=0.0, le=100.0)
+    class_confusion: float = bounded(0.05, ge=0.0, le=1.0)
+    fp_per_image: float = bounded(0.5, ge=0.0, le=100.0)
+    fp_clutter_fraction: float = bounded(0.3, ge=0.0, le=1.0)
+    fp_min_height_px: float = bounded(8.0, gt=0.0)
+    #: At least ``fp_min_height_px``.
     fp_max_height_px: float = 80.0
-    fp_vehicle_fraction: float = 0.7
+    fp_vehicle_fraction: float = bounded(0.7, ge=0.0, le=1.0)
     tp_logit_mean: float = 1.5
-    tp_logit_per_scale: float = 0.4
+    tp_logit_per_scale: float = bounded(0.4, ge=0.0, le=100.0)
     fp_logit_mean: float = -0.5
-    logit_std: float = 1.0
+    logit_std: float = bounded(1.0, gt=0.0)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         known = ("camera_a", "camera_b", "camera_right")
         for cam in self.cameras:
             if cam not in known:
-                raise ValueError(f"cameras: unknown camera {cam!r} (known: {', '.join(known)})")
+                raise FieldError("cameras", f"unknown camera {cam!r} (known: {', '.join(known)})")
         if len(set(self.cameras)) != len(self.cameras):
-            raise ValueError("cameras: listed twice")
-        for name in ("height_50_px", "height_scale_px", "fp_min_height_px", "logit_std"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("p_max", "min_visibility", "class_confusion", "fp_clutter_fraction", "fp_vehicle_fraction"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name}: must be in [0, 1], got {getattr(self, name)}")
-        for name in ("visibility_exponent", "box_noise_frac", "box_noise_ref_px", "tp_logit_per_scale"):
-            if not 0.0 <= getattr(self, name) <= 100.0:
-                raise ValueError(f"{name}: must be in [0, 100], got {getattr(self, name)}")
-        if not 0.0 <= self.fp_per_image <= 100.0:
-            raise ValueError(f"fp_per_image: must be in [0, 100], got {self.fp_per_image}")
+            raise FieldError("cameras", "listed twice")
         if not self.fp_max_height_px >= self.fp_min_height_px:
-            raise ValueError("fp_max_height_px: must be >= fp_min_height_px")
+            raise FieldError("fp_max_height_px", f"must be >= fp_min_height_px ({self.fp_min_height_px}), "
+                             f"got {self.fp_max_height_px}")
 
     def p_detect(self, height_px: np.ndarray, visibility: np.ndarray | float = 1.0) -> np.ndarray:
         """P(detect) (N,) for visible-box heights (N,) px and visibilities (N,) in [0, 1]."""

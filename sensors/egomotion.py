@@ -31,7 +31,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from rvd.frame_selection import nearest_index
-from rvd.typed_config import check_range
+from rvd.typed_config import bounded, check_fields
 from sim.state import WorldState
 
 #: Stream id for ``np.random.default_rng([seed, stream])``.
@@ -47,20 +47,15 @@ class EgoMotionSettings:
     """
 
     estimator: Literal["simulated_vo"] = "simulated_vo"
-    velocity_noise_mps: float = 0.05
-    velocity_noise_fraction: float = 0.01
-    yaw_rate_noise_rad_s: float = 0.003
-    velocity_drift_mps: float = 0.05
-    yaw_rate_drift_rad_s: float = 0.001
-    drift_time_constant_s: float = 20.0
+    velocity_noise_mps: float = bounded(0.05, ge=0.0, le=10.0)
+    velocity_noise_fraction: float = bounded(0.01, ge=0.0, le=1.0)
+    yaw_rate_noise_rad_s: float = bounded(0.003, ge=0.0, le=1.0)
+    velocity_drift_mps: float = bounded(0.05, ge=0.0, le=10.0)
+    yaw_rate_drift_rad_s: float = bounded(0.001, ge=0.0, le=1.0)
+    drift_time_constant_s: float = bounded(20.0, ge=0.01, le=1e6)
 
     def __post_init__(self) -> None:
-        check_range("velocity_noise_mps", self.velocity_noise_mps, 0.0, 10.0)
-        check_range("velocity_noise_fraction", self.velocity_noise_fraction, 0.0, 1.0)
-        check_range("yaw_rate_noise_rad_s", self.yaw_rate_noise_rad_s, 0.0, 1.0)
-        check_range("velocity_drift_mps", self.velocity_drift_mps, 0.0, 10.0)
-        check_range("yaw_rate_drift_rad_s", self.yaw_rate_drift_rad_s, 0.0, 1.0)
-        check_range("drift_time_constant_s", self.drift_time_constant_s, 0.01, 1e6)
+        check_fields(self)
 
 
 @dataclass(frozen=True)

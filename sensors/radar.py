@@ -66,6 +66,7 @@ import numpy as np
 from rvd.calibration import RadarMounting
 from sensors.radar_config import RadarSettings
 from sim.state import ROADSIDE_KINDS, StaticWorld, WorldState
+from sim.streams import Stream, stream_rng
 
 #: ``truth_source`` codes for targets that come from no actor.
 TRUTH_STATIC_CLUTTER = -1
@@ -74,10 +75,6 @@ TRUTH_FALSE_ALARM = -3
 #: ``beam`` codes.
 BEAM_MEDIUM = 0
 BEAM_LONG = 1
-#: Stream ids for ``np.random.default_rng([seed, stream, ...])``.
-RNG_STREAM_SCAN = 0x52_41_44_01
-RNG_STREAM_STATIC = 0x52_41_44_02
-RNG_STREAM_BURSTS = 0x52_41_44_03
 
 _KIND = {name: i for i, name in enumerate(ROADSIDE_KINDS)}
 _POINT_KINDS = (_KIND["pole"], _KIND["sign"], _KIND["tree"])
@@ -90,7 +87,7 @@ _FALSE_ALARM_EXCESS_DB = 2.0
 
 def scan_rng(seed: int, scan_index: int) -> np.random.Generator:
     """The Generator for scan ``scan_index`` of a drive with ``seed`` (independent of other scans)."""
-    return np.random.default_rng([int(seed), RNG_STREAM_SCAN, int(scan_index)])
+    return stream_rng(seed, Stream.RADAR_SCAN, scan_index)
 
 
 @dataclass(frozen=True)
@@ -230,7 +227,7 @@ class RadarModel:
         self._t_ego_radar = T[:3, 3].copy()
         self._actor_rcs = np.asarray(settings.actor_rcs_table_dbsm(), dtype=np.float64)
         static_rcs = np.asarray(settings.static_rcs_table_dbsm(), dtype=np.float64)
-        rng = np.random.default_rng([self.seed, RNG_STREAM_STATIC])
+        rng = stream_rng(self.seed, Stream.RADAR_STATIC_RCS)
 
         kinds = np.asarray(static_world.object_kinds, dtype=np.int64).reshape(-1)
         self._object_kinds = kinds
@@ -304,7 +301,7 @@ class RadarModel:
             return False
         window = int(t_ns) // round(bursts.duration_s * 1e9)
         p = bursts.rate_per_min * bursts.duration_s / 60.0
-        return bool(np.random.default_rng([self.seed, RNG_STREAM_BURSTS, window]).random() < p)
+        return bool(stream_rng(self.seed, Stream.RADAR_BURSTS, window).random() < p)
 
     def sensor_state(self, world: WorldState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The radar's position (3,) and velocity (3,) in the world frame, and R_world_from_radar (3, 3).

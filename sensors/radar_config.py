@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from rvd.typed_config import check_range
+from rvd.typed_config import FieldError, bounded, check_fields
 from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS
 
 #: Radar cross-section per actor class, dBsm (order of magnitude values from the automotive radar
@@ -28,10 +28,9 @@ DEFAULT_STATIC_RCS_DBSM: dict[str, float] = {
 
 
 def _check_table(name: str, table: dict[str, float], allowed: tuple[str, ...]) -> None:
-    for key, value in table.items():
+    for key in table:
         if key not in allowed:
-            raise ValueError(f"{name}: unknown key {key!r} (allowed: {', '.join(allowed)})")
-        check_range(name, value, -50.0, 60.0)
+            raise FieldError(name, f"unknown key {key!r} (allowed: {', '.join(allowed)})")
 
 
 @dataclass(frozen=True)
@@ -49,31 +48,26 @@ class BeamSettings:
     ``false_alarms_per_scan``: mean of the Poisson number of false alarms per scan in this beam.
     """
 
-    half_fov_deg: float
-    max_range_m: float
-    detection_range_m: float
-    azimuth_noise_deg: float
-    azimuth_resolution_deg: float
-    range_resolution_m: float
-    false_alarms_per_scan: float
-    edge_loss_db: float = 3.0
-    max_targets: int = 64
+    half_fov_deg: float = bounded(gt=0.0, le=90.0)
+    max_range_m: float = bounded(ge=1.0, le=1000.0)
+    detection_range_m: float = bounded(ge=1.0, le=5000.0)
+    azimuth_noise_deg: float = bounded(ge=0.0, le=10.0)
+    azimuth_resolution_deg: float = bounded(ge=0.0, le=45.0)
+    range_resolution_m: float = bounded(ge=0.0, le=50.0)
+    false_alarms_per_scan: float = bounded(ge=0.0, le=64.0)
+    edge_loss_db: float = bounded(3.0, ge=0.0, le=30.0)
+    max_targets: int = bounded(64, ge=1, le=1024)
 
     def __post_init__(self) -> None:
-        check_range("half_fov_deg", self.half_fov_deg, 0.0, 90.0, lo_open=True)
-        check_range("max_range_m", self.max_range_m, 1.0, 1000.0)
-        check_range("detection_range_m", self.detection_range_m, 1.0, 5000.0)
-        check_range("azimuth_noise_deg", self.azimuth_noise_deg, 0.0, 10.0)
-        check_range("azimuth_resolution_deg", self.azimuth_resolution_deg, 0.0, 45.0)
-        check_range("range_resolution_m", self.range_resolution_m, 0.0, 50.0)
-        check_range("false_alarms_per_scan", self.false_alarms_per_scan, 0.0, 64.0)
-        check_range("edge_loss_db", self.edge_loss_db, 0.0, 30.0)
-        check_range("max_targets", self.max_targets, 1, 1024)
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class MediumBeamSettings(BeamSettings):
-    """``[radar.medium]``: the wide, medium-range beam (ESR 2.5: +-45 deg, 60 m). Any key may be left out."""
+    """``[radar.medium]``: the wide, medium-range beam (ESR 2.5: +-45 deg, 60 m). Any key may be left out.
+
+    Only the defaults are new; the bounds are :class:`BeamSettings`'s.
+    """
 
     half_fov_deg: float = 45.0
     max_range_m: float = 60.0
@@ -86,7 +80,10 @@ class MediumBeamSettings(BeamSettings):
 
 @dataclass(frozen=True)
 class LongBeamSettings(BeamSettings):
-    """``[radar.long]``: the narrow, long-range beam (ESR 2.5: +-10 deg, 174 m). Any key may be left out."""
+    """``[radar.long]``: the narrow, long-range beam (ESR 2.5: +-10 deg, 174 m). Any key may be left out.
+
+    Only the defaults are new; the bounds are :class:`BeamSettings`'s.
+    """
 
     half_fov_deg: float = 10.0
     max_range_m: float = 174.0
@@ -107,16 +104,14 @@ class DropoutBurstSettings:
     """
 
     enabled: bool = False
-    rate_per_min: float = 2.0
-    duration_s: float = 1.0
-    drop_probability: float = 0.9
+    rate_per_min: float = bounded(2.0, ge=0.0, le=600.0)
+    duration_s: float = bounded(1.0, ge=0.05, le=600.0)
+    drop_probability: float = bounded(0.9, ge=0.0, le=1.0)
 
     def __post_init__(self) -> None:
-        check_range("rate_per_min", self.rate_per_min, 0.0, 600.0)
-        check_range("duration_s", self.duration_s, 0.05, 600.0)
-        check_range("drop_probability", self.drop_probability, 0.0, 1.0)
+        check_fields(self)
         if self.rate_per_min * self.duration_s / 60.0 > 1.0:
-            raise ValueError(f"rate_per_min: {self.rate_per_min} bursts/min of {self.duration_s} s "
+            raise FieldError("rate_per_min", f"{self.rate_per_min} bursts/min of {self.duration_s} s "
                              "would cover more than all the time")
 
 
@@ -134,20 +129,21 @@ class RadarSettings:
 
     medium: MediumBeamSettings = field(default_factory=MediumBeamSettings)
     long: LongBeamSettings = field(default_factory=LongBeamSettings)
-    threshold_snr_db: float = 10.0
-    rcs_fluctuation_db: float = 4.0
+    threshold_snr_db: float = bounded(10.0, ge=-20.0, le=60.0)
+    rcs_fluctuation_db: float = bounded(4.0, ge=0.0, le=20.0)
     #: RCS per actor class / roadside kind, dBsm; a scenario's table overrides the defaults it names.
-    actor_rcs_dbsm: dict[str, float] = field(default_factory=dict)
-    static_rcs_dbsm: dict[str, float] = field(default_factory=dict)
+    #: The bounds hold for each value. (RUF009: ``bounded`` returns a ``dataclasses.field``.)
+    actor_rcs_dbsm: dict[str, float] = bounded(default_factory=dict, ge=-50.0, le=60.0)  # noqa: RUF009
+    static_rcs_dbsm: dict[str, float] = bounded(default_factory=dict, ge=-50.0, le=60.0)  # noqa: RUF009
     #: Spread (1-sigma, dB) of a static scatterer's RCS about its kind's value, fixed per scatterer.
-    static_rcs_spread_db: float = 3.0
-    guard_rail_spacing_m: float = 4.0
-    range_noise_m: float = 0.5
-    range_rate_noise_mps: float = 0.12
-    min_range_m: float = 0.5
-    dropout_probability: float = 0.1
-    moving_speed_mps: float = 0.5
-    shadowed_detection_probability: float = 0.1
+    static_rcs_spread_db: float = bounded(3.0, ge=0.0, le=20.0)
+    guard_rail_spacing_m: float = bounded(4.0, ge=0.5, le=100.0)
+    range_noise_m: float = bounded(0.5, ge=0.0, le=10.0)
+    range_rate_noise_mps: float = bounded(0.12, ge=0.0, le=10.0)
+    min_range_m: float = bounded(0.5, ge=0.0, le=10.0)
+    dropout_probability: float = bounded(0.1, ge=0.0, le=1.0)
+    moving_speed_mps: float = bounded(0.5, ge=0.0, le=50.0)
+    shadowed_detection_probability: float = bounded(0.1, ge=0.0, le=1.0)
     #: Range-rate (Doppler) resolution, m/s: two returns merge only when they are closer than this in
     #: range rate *and* closer than the beam's resolution in range *and* in azimuth (a pulse-Doppler
     #: radar resolves targets in range, azimuth or Doppler, so they separate when any one of the three
@@ -157,49 +153,37 @@ class RadarSettings:
     #: against 0.3 m/s accuracy); above the coherent-dwell limit lambda / (2 T) = 0.08 m/s of a
     #: 76.5 GHz radar dwelling 25 ms per mode. 0 turns it off: merging then looks at range and
     #: azimuth only, and a car beside a guard rail reports a range rate mixed from both.
-    merge_range_rate_resolution_mps: float = 0.25
+    merge_range_rate_resolution_mps: float = bounded(0.25, ge=0.0, le=100.0)
     #: Shadowing needs the occluder to be at least this much nearer, metres.
-    shadow_margin_m: float = 1.0
+    shadow_margin_m: float = bounded(1.0, ge=0.0, le=50.0)
     #: Per detected-or-not actor return: chance of a ghost mirrored through the nearest guard rail.
-    mirror_ghost_probability: float = 0.05
+    mirror_ghost_probability: float = bounded(0.05, ge=0.0, le=1.0)
     #: Per actor return: chance of a double-bounce ghost at twice the range and range rate.
-    double_ghost_probability: float = 0.03
+    double_ghost_probability: float = bounded(0.03, ge=0.0, le=1.0)
     #: How much weaker a ghost's return is than its source's, dB.
-    ghost_loss_db: float = 8.0
+    ghost_loss_db: float = bounded(8.0, ge=0.0, le=60.0)
     #: Fraction of false alarms with a spurious high range rate (paper III-D: "occasional high
     #: range-rate targets ... without any apparent relation to the environment").
-    high_range_rate_fraction: float = 0.25
-    high_range_rate_min_mps: float = 15.0
-    high_range_rate_max_mps: float = 60.0
+    high_range_rate_fraction: float = bounded(0.25, ge=0.0, le=1.0)
+    high_range_rate_min_mps: float = bounded(15.0, ge=0.0, le=200.0)
+    #: At least ``high_range_rate_min_mps``.
+    high_range_rate_max_mps: float = bounded(60.0, ge=0.0, le=200.0)
     #: Ordinary false alarms have range rate ~ N(-ego speed, this) (they look like ground clutter).
-    false_alarm_range_rate_spread_mps: float = 1.0
+    false_alarm_range_rate_spread_mps: float = bounded(1.0, ge=0.0, le=50.0)
     dropout_bursts: DropoutBurstSettings = field(default_factory=DropoutBurstSettings)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         _check_table("actor_rcs_dbsm", self.actor_rcs_dbsm, ACTOR_CLASSES)
         _check_table("static_rcs_dbsm", self.static_rcs_dbsm, ROADSIDE_KINDS)
         # Complete the tables, so the scenario as run (a drive's meta) shows every value used.
         object.__setattr__(self, "actor_rcs_dbsm", {**DEFAULT_ACTOR_RCS_DBSM, **self.actor_rcs_dbsm})
         object.__setattr__(self, "static_rcs_dbsm", {**DEFAULT_STATIC_RCS_DBSM, **self.static_rcs_dbsm})
-        check_range("threshold_snr_db", self.threshold_snr_db, -20.0, 60.0)
-        check_range("rcs_fluctuation_db", self.rcs_fluctuation_db, 0.0, 20.0)
-        check_range("static_rcs_spread_db", self.static_rcs_spread_db, 0.0, 20.0)
-        check_range("guard_rail_spacing_m", self.guard_rail_spacing_m, 0.5, 100.0)
-        check_range("range_noise_m", self.range_noise_m, 0.0, 10.0)
-        check_range("range_rate_noise_mps", self.range_rate_noise_mps, 0.0, 10.0)
-        check_range("min_range_m", self.min_range_m, 0.0, 10.0)
-        for name in ("dropout_probability", "shadowed_detection_probability", "mirror_ghost_probability",
-                     "double_ghost_probability", "high_range_rate_fraction"):
-            check_range(name, getattr(self, name), 0.0, 1.0)
-        check_range("moving_speed_mps", self.moving_speed_mps, 0.0, 50.0)
-        check_range("merge_range_rate_resolution_mps", self.merge_range_rate_resolution_mps, 0.0, 100.0)
-        check_range("shadow_margin_m", self.shadow_margin_m, 0.0, 50.0)
-        check_range("ghost_loss_db", self.ghost_loss_db, 0.0, 60.0)
-        check_range("high_range_rate_min_mps", self.high_range_rate_min_mps, 0.0, 200.0)
-        check_range("high_range_rate_max_mps", self.high_range_rate_max_mps, self.high_range_rate_min_mps, 200.0)
-        check_range("false_alarm_range_rate_spread_mps", self.false_alarm_range_rate_spread_mps, 0.0, 50.0)
+        if self.high_range_rate_max_mps < self.high_range_rate_min_mps:
+            raise FieldError("high_range_rate_max_mps", f"must be >= high_range_rate_min_mps "
+                             f"({self.high_range_rate_min_mps}), got {self.high_range_rate_max_mps}")
         if self.min_range_m >= min(self.medium.max_range_m, self.long.max_range_m):
-            raise ValueError(f"min_range_m: {self.min_range_m} must be below both beams' max_range_m")
+            raise FieldError("min_range_m", f"{self.min_range_m} must be below both beams' max_range_m")
 
     @property
     def beams(self) -> tuple[BeamSettings, BeamSettings]:

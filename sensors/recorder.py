@@ -51,20 +51,19 @@ from sensors.egomotion import build_estimator, egomotion_rng, true_motion_sequen
 from sensors.render.truth import box_corners_world, projected_rects
 from sensors.rig import build_rig
 from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS, StaticWorld, TrafficRun, WorldState
+from sim.streams import Stream, stream_rng
 
 if TYPE_CHECKING:
     from sensors.scenario import Scenario
 
-#: Stream id for the detector emulation's Generators: ``[seed, stream, camera number, frame index]``.
-RNG_STREAM_DETECTOR = 0x44_45_54_01
 _CAMERA_NUMBER = {"camera_a": 0, "camera_b": 1, "camera_right": 2}
 
 
 def detector_rng(seed: int, camera: str) -> Callable[[int], np.random.Generator]:
-    """The emulated detector's Generator for each frame of ``camera``: ``[seed, stream, camera, frame]``,
+    """The emulated detector's Generator for each frame of ``camera`` (``Stream.DETECTOR``, camera, frame),
     so a frame's detections do not depend on which other frames were rendered."""
     number = _CAMERA_NUMBER[camera]
-    return lambda frame: np.random.default_rng([int(seed), RNG_STREAM_DETECTOR, number, int(frame)])
+    return lambda frame: stream_rng(seed, Stream.DETECTOR, number, frame)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ import numpy as np
 
 from rvd import geometry
 from rvd.calibration import CameraCalibration, CameraIntrinsics, ImageSize, RadarMounting, Rig, matrix4
+from rvd.typed_config import FieldError, bounded, check_fields
 
 #: Where the default rig's cameras sit: behind the windscreen, ego frame, metres.
 CAMERA_A_POSITION_M = (0.8, 0.0, 1.45)
@@ -33,40 +34,30 @@ class RigConfig:
     """
 
     preset: str = "default"
-    scale: float = 1.0
+    scale: float = bounded(1.0, ge=0.05, le=2.0)
     stereo: bool = False
-    long_focal_ratio: float = 3.5
-    baseline_ab_m: float = 0.032
-    rotation_ab_deg: tuple[float, float, float] = (0.1, 0.2, -0.3)
-    camera_pitch_deg: float = 0.0
-    crop_top_px: int = 224
-    bonnet_rows_px: int = 224
+    long_focal_ratio: float = bounded(3.5, ge=1.5, le=8.0)
+    baseline_ab_m: float = bounded(0.032, ge=0.0, le=0.5)
+    rotation_ab_deg: tuple[float, float, float] = bounded((0.1, 0.2, -0.3), ge=-5.0, le=5.0)
+    camera_pitch_deg: float = bounded(0.0, ge=-10.0, le=10.0)
+    crop_top_px: int = bounded(224, ge=0)
+    bonnet_rows_px: int = bounded(224, ge=0)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.preset != "default":
-            raise ValueError(f"preset: unknown rig preset {self.preset!r} (known: 'default')")
-        if not 0.05 <= self.scale <= 2.0:
-            raise ValueError(f"scale: must be in [0.05, 2], got {self.scale}")
+            raise FieldError("preset", f"unknown rig preset {self.preset!r} (known: 'default')")
         for name, value in (("width", 1280 * self.scale), ("height", 960 * self.scale),
                             ("crop_top_px", self.crop_top_px * self.scale),
                             ("bonnet_rows_px", self.bonnet_rows_px * self.scale)):
             if abs(value - round(value)) > 1e-9:
-                raise ValueError(f"scale: {self.scale} gives a non-integer {name} ({value})")
+                raise FieldError("scale", f"{self.scale} gives a non-integer {name} ({value})")
         # Twice: the dataset halves the cropped image.
         rows = (960 - self.crop_top_px - self.bonnet_rows_px) * self.scale
         half_width = 640 * self.scale
         if rows <= 0 or abs(rows / 2 - round(rows / 2)) > 1e-9 or abs(half_width - round(half_width)) > 1e-9:
-            raise ValueError(f"scale: {self.scale} with crop rows {self.crop_top_px}/{self.bonnet_rows_px} "
+            raise FieldError("scale", f"{self.scale} with crop rows {self.crop_top_px}/{self.bonnet_rows_px} "
                              "does not give an even, positive crop")
-        if not 1.5 <= self.long_focal_ratio <= 8.0:
-            raise ValueError(f"long_focal_ratio: must be in [1.5, 8], got {self.long_focal_ratio}")
-        if not 0.0 <= self.baseline_ab_m <= 0.5:
-            raise ValueError(f"baseline_ab_m: must be in [0, 0.5], got {self.baseline_ab_m}")
-        if any(abs(a) > 5.0 for a in self.rotation_ab_deg):
-            raise ValueError(f"rotation_ab_deg: each angle must be within +-5 deg, got "
-                             f"{self.rotation_ab_deg}")
-        if not -10.0 <= self.camera_pitch_deg <= 10.0:
-            raise ValueError(f"camera_pitch_deg: must be in [-10, 10], got {self.camera_pitch_deg}")
 
 
 def _camera_pose(position_m: tuple[float, float, float], roll_deg: float, pitch_deg: float,

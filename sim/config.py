@@ -1,43 +1,59 @@
 """Typed settings of the traffic: the ``[traffic]``, ``[ego]`` and ``[world]`` tables of a scenario.
 
-Frozen dataclasses validated in ``__post_init__`` with ``ValueError("field: reason")``;
-the scenario loader (``sensors.scenario``) reads TOML into them strictly. Units are
-in the field names.
+Frozen dataclasses; the scenario loader (``sensors.scenario``, through ``rvd.typed_config``) reads
+TOML into them strictly. Units are in the field names.
+
+A numeric field's range is declared beside it (``_bounded``: field metadata ``{"bounds": {...}}``,
+the plain-data form ``rvd.typed_config`` reads, as sim may not import rvd). The loader checks
+those bounds, and refuses NaN and infinities, before the class is built; objects built in code
+get only the checks of ``__post_init__``, which cover more than one field and raise
+:class:`SettingError`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 from sim.state import ACTOR_CLASSES
 
 
-def _check(name: str, value: float, lo: float | None = None, hi: float | None = None,
-           *, lo_open: bool = False) -> None:
-    if lo is not None and (value <= lo if lo_open else value < lo):
-        raise ValueError(f"{name}: must be {'>' if lo_open else '>='} {lo}, got {value}")
-    if hi is not None and value > hi:
-        raise ValueError(f"{name}: must be <= {hi}, got {value}")
+class SettingError(ValueError):
+    """A setting is refused: ``field`` names it, ``reason`` says why; ``str`` is ``"field: reason"``.
+
+    The shape of ``rvd.typed_config.FieldError``, which the scenario loader turns into
+    ``FILE: KEY: REASON`` (sim may not import rvd, so it has its own).
+    """
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.field, self.reason))
+
+
+def _bounded(default: Any, **bounds: float) -> Any:
+    """A field with its bounds beside it: ``ge``/``gt`` (lower end), ``le``/``lt`` (upper end)."""
+    return field(default=default, metadata={"bounds": bounds})
 
 
 @dataclass(frozen=True)
 class ClassMix:
     """Relative weights of the actor classes in the demand (need not sum to 1)."""
 
-    car: float = 0.70
-    van: float = 0.12
-    truck: float = 0.08
-    bus: float = 0.03
-    motorcycle: float = 0.04
-    bicycle: float = 0.03
-    pedestrian: float = 0.0
+    car: float = _bounded(0.70, ge=0.0)
+    van: float = _bounded(0.12, ge=0.0)
+    truck: float = _bounded(0.08, ge=0.0)
+    bus: float = _bounded(0.03, ge=0.0)
+    motorcycle: float = _bounded(0.04, ge=0.0)
+    bicycle: float = _bounded(0.03, ge=0.0)
+    pedestrian: float = _bounded(0.0, ge=0.0)
 
     def __post_init__(self) -> None:
-        for name in ACTOR_CLASSES:
-            _check(name, getattr(self, name), 0.0)
         if sum(getattr(self, n) for n in ACTOR_CLASSES) <= 0:
-            raise ValueError("car: at least one class weight must be > 0")
+            raise SettingError("car", "at least one class weight must be > 0")
 
     def weights(self) -> dict[str, float]:
         return {n: getattr(self, n) for n in ACTOR_CLASSES}
@@ -50,43 +66,29 @@ class SumoConfig:
 
     network: Literal["highway", "suburban", "urban", "file"] = "highway"
     net_file: str | None = None
-    lanes: int = 3
-    length_m: float = 3000.0
-    grid_blocks: int = 4
-    block_length_m: float = 120.0
-    speed_limit_mps: float = 30.0
+    lanes: int = _bounded(3, ge=1, le=8)
+    length_m: float = _bounded(3000.0, ge=200.0, le=50_000.0)
+    grid_blocks: int = _bounded(4, ge=2, le=20)
+    block_length_m: float = _bounded(120.0, ge=30.0, le=1000.0)
+    speed_limit_mps: float = _bounded(30.0, ge=1.0, le=70.0)
     traffic_lights: bool = False
-    vehicles_per_hour: float = 2400.0
-    bicycles_per_hour: float = 0.0
-    pedestrians_per_hour: float = 0.0
+    vehicles_per_hour: float = _bounded(2400.0, ge=0.0, le=20_000.0)
+    bicycles_per_hour: float = _bounded(0.0, ge=0.0, le=5_000.0)
+    pedestrians_per_hour: float = _bounded(0.0, ge=0.0, le=20_000.0)
 
     def __post_init__(self) -> None:
         if (self.network == "file") != (self.net_file is not None):
-            raise ValueError("net_file: give net_file exactly when network = \"file\"")
-        _check("lanes", self.lanes, 1, 8)
-        _check("length_m", self.length_m, 200.0, 50_000.0)
-        _check("grid_blocks", self.grid_blocks, 2, 20)
-        _check("block_length_m", self.block_length_m, 30.0, 1000.0)
-        _check("speed_limit_mps", self.speed_limit_mps, 1.0, 70.0)
-        _check("vehicles_per_hour", self.vehicles_per_hour, 0.0, 20_000.0)
-        _check("bicycles_per_hour", self.bicycles_per_hour, 0.0, 5_000.0)
-        _check("pedestrians_per_hour", self.pedestrians_per_hour, 0.0, 20_000.0)
+            raise SettingError("net_file", "give net_file exactly when network = \"file\"")
 
 
 @dataclass(frozen=True)
 class HighwayEnvConfig:
     """highway-env's highway: lanes, traffic count and density (its own config keys)."""
 
-    lanes_count: int = 4
-    vehicles_count: int = 40
-    vehicles_density: float = 1.0
-    speed_limit_mps: float = 30.0
-
-    def __post_init__(self) -> None:
-        _check("lanes_count", self.lanes_count, 1, 8)
-        _check("vehicles_count", self.vehicles_count, 0, 500)
-        _check("vehicles_density", self.vehicles_density, 0.05, 5.0)
-        _check("speed_limit_mps", self.speed_limit_mps, 1.0, 70.0)
+    lanes_count: int = _bounded(4, ge=1, le=8)
+    vehicles_count: int = _bounded(40, ge=0, le=500)
+    vehicles_density: float = _bounded(1.0, ge=0.05, le=5.0)
+    speed_limit_mps: float = _bounded(30.0, ge=1.0, le=70.0)
 
 
 @dataclass(frozen=True)
@@ -94,17 +96,16 @@ class TrafficConfig:
     """``[traffic]``: which backend, its tick and its parameters, and the class mix."""
 
     backend: Literal["sumo", "highway-env"]
-    tick_s: float = 0.1
+    tick_s: float = _bounded(0.1, ge=0.01, le=1.0)
     class_mix: ClassMix = field(default_factory=ClassMix)
     sumo: SumoConfig | None = None
     highway_env: HighwayEnvConfig | None = None
 
     def __post_init__(self) -> None:
-        _check("tick_s", self.tick_s, 0.01, 1.0)
         if self.backend == "sumo" and self.highway_env is not None:
-            raise ValueError("highway_env: given, but backend is \"sumo\"")
+            raise SettingError("highway_env", "given, but backend is \"sumo\"")
         if self.backend == "highway-env" and self.sumo is not None:
-            raise ValueError("sumo: given, but backend is \"highway-env\"")
+            raise SettingError("sumo", "given, but backend is \"highway-env\"")
         # Fill in the chosen backend's defaults so the scenario as run is explicit.
         if self.backend == "sumo" and self.sumo is None:
             object.__setattr__(self, "sumo", SumoConfig())
@@ -116,14 +117,9 @@ class TrafficConfig:
 class EgoConfig:
     """``[ego]``: how the ego drives. ``start_lane`` counts from the right-most lane, 0."""
 
-    target_speed_mps: float = 25.0
-    start_lane: int = 1
-    start_offset_m: float = 50.0
-
-    def __post_init__(self) -> None:
-        _check("target_speed_mps", self.target_speed_mps, 0.0, 60.0)
-        _check("start_lane", self.start_lane, 0, 7)
-        _check("start_offset_m", self.start_offset_m, 0.0, 10_000.0)
+    target_speed_mps: float = _bounded(25.0, ge=0.0, le=60.0)
+    start_lane: int = _bounded(1, ge=0, le=7)
+    start_offset_m: float = _bounded(50.0, ge=0.0, le=10_000.0)
 
 
 @dataclass(frozen=True)
@@ -131,13 +127,8 @@ class WorldConfig:
     """``[world]``: roadside objects placed from the network and the seed (per km of road)."""
 
     guard_rails: bool = True
-    poles_per_km: float = 20.0
-    signs_per_km: float = 6.0
-    trees_per_km: float = 30.0
-    buildings_per_km: float = 0.0
-    parked_vehicles_per_km: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("poles_per_km", "signs_per_km", "trees_per_km", "buildings_per_km",
-                     "parked_vehicles_per_km"):
-            _check(name, getattr(self, name), 0.0, 1000.0)
+    poles_per_km: float = _bounded(20.0, ge=0.0, le=1000.0)
+    signs_per_km: float = _bounded(6.0, ge=0.0, le=1000.0)
+    trees_per_km: float = _bounded(30.0, ge=0.0, le=1000.0)
+    buildings_per_km: float = _bounded(0.0, ge=0.0, le=1000.0)
+    parked_vehicles_per_km: float = _bounded(0.0, ge=0.0, le=1000.0)

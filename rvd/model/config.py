@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-from rvd.typed_config import check_range
+from rvd.typed_config import FieldError, bounded, check_fields
 
 Fusion = Literal["none", "concat", "add"]
 
@@ -27,26 +27,21 @@ class PriorConfig:
     at a finer stride than their cells.
     """
 
-    scales: tuple[float, ...] = (0.035, 0.08, 0.18, 0.36, 0.6, 0.9)
-    aspect_ratios: tuple[float, ...] = (1.0, 2.0, 0.5)
-    subdivisions: tuple[int, ...] = (2, 1, 1, 1, 1)
+    scales: tuple[float, ...] = bounded((0.035, 0.08, 0.18, 0.36, 0.6, 0.9), gt=0.0, le=2.0)
+    aspect_ratios: tuple[float, ...] = bounded((1.0, 2.0, 0.5), gt=0.0)
+    subdivisions: tuple[int, ...] = bounded((2, 1, 1, 1, 1), ge=1, le=8)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if len(self.scales) < 2:
-            raise ValueError("scales: need at least two values (one per feature map plus one)")
-        for s in self.scales:
-            check_range("scales", s, 0.0, 2.0, lo_open=True)
+            raise FieldError("scales", "need at least two values (one per feature map plus one)")
         if list(self.scales) != sorted(self.scales):
-            raise ValueError("scales: must be increasing")
+            raise FieldError("scales", "must be increasing")
         if not self.aspect_ratios:
-            raise ValueError("aspect_ratios: need at least one")
-        for a in self.aspect_ratios:
-            check_range("aspect_ratios", a, 0.0, None, lo_open=True)
+            raise FieldError("aspect_ratios", "need at least one")
         if len(self.subdivisions) != len(self.scales) - 1:
-            raise ValueError(f"subdivisions: need one per feature map ({len(self.scales) - 1}), "
+            raise FieldError("subdivisions", f"need one per feature map ({len(self.scales) - 1}), "
                              f"got {len(self.subdivisions)}")
-        for s in self.subdivisions:
-            check_range("subdivisions", s, 1, 8)
 
     @property
     def boxes_per_position(self) -> int:
@@ -57,33 +52,26 @@ class PriorConfig:
 class LossConfig:
     """SSD's MultiBox loss (Liu et al. 2016, sec. 2.2): matching, hard negative mining, box coding."""
 
-    match_iou: float = 0.5
-    neg_pos_ratio: float = 3.0
-    variances: tuple[float, float] = (0.1, 0.2)
-    box_weight: float = 1.0
+    match_iou: float = bounded(0.5, gt=0.0, le=1.0)
+    neg_pos_ratio: float = bounded(3.0, gt=0.0)
+    variances: tuple[float, float] = bounded((0.1, 0.2), gt=0.0)
+    box_weight: float = bounded(1.0, ge=0.0)
 
     def __post_init__(self) -> None:
-        check_range("match_iou", self.match_iou, 0.0, 1.0, lo_open=True)
-        check_range("neg_pos_ratio", self.neg_pos_ratio, 0.0, None, lo_open=True)
-        for v in self.variances:
-            check_range("variances", v, 0.0, None, lo_open=True)
-        check_range("box_weight", self.box_weight, 0.0)
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class PostprocessConfig:
     """Decoding and non-maximum suppression (paper IV: NMS at IoU 0.45, at most 200 detections)."""
 
-    score_threshold: float = 0.01
-    nms_iou: float = 0.45
-    max_detections: int = 200
-    candidates: int = 1000
+    score_threshold: float = bounded(0.01, ge=0.0, lt=1.0)
+    nms_iou: float = bounded(0.45, gt=0.0, le=1.0)
+    max_detections: int = bounded(200, ge=1)
+    candidates: int = bounded(1000, ge=1)
 
     def __post_init__(self) -> None:
-        check_range("score_threshold", self.score_threshold, 0.0, 1.0, hi_open=True)
-        check_range("nms_iou", self.nms_iou, 0.0, 1.0, lo_open=True)
-        check_range("max_detections", self.max_detections, 1)
-        check_range("candidates", self.candidates, 1)
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -100,30 +88,28 @@ class ModelConfig:
     """
 
     fusion: Fusion = "none"
-    input_width_px: int = 640
-    input_height_px: int = 256
+    input_width_px: int = bounded(640, ge=32)
+    input_height_px: int = bounded(256, ge=32)
     classes: tuple[str, ...] = ("vehicle",)
-    radar_channels: int = 64
-    extra_channels: tuple[int, ...] = (256, 256)
+    radar_channels: int = bounded(64, ge=1)
+    extra_channels: tuple[int, ...] = bounded((256, 256), ge=1)
     priors: PriorConfig = field(default_factory=PriorConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("input_width_px", "input_height_px"):
             v = getattr(self, name)
-            if v < 32 or v % 32:
-                raise ValueError(f"{name}: must be a positive multiple of 32, got {v}")
+            if v % 32:
+                raise FieldError(name, f"must be a positive multiple of 32, got {v}")
         if not self.classes or len(set(self.classes)) != len(self.classes):
-            raise ValueError(f"classes: need distinct class names, got {list(self.classes)}")
-        check_range("radar_channels", self.radar_channels, 1)
+            raise FieldError("classes", f"need distinct class names, got {list(self.classes)}")
         if self.fusion == "add" and self.radar_channels != 64:
-            raise ValueError("radar_channels: must be 64 for fusion 'add' (it is added to the first block's 64)")
-        for c in self.extra_channels:
-            check_range("extra_channels", c, 1)
+            raise FieldError("radar_channels", "must be 64 for fusion 'add' (it is added to the first block's 64)")
         n_maps = 3 + len(self.extra_channels)
         if len(self.priors.scales) != n_maps + 1:
-            raise ValueError(f"priors: scales: need {n_maps + 1} values for {n_maps} feature maps, "
+            raise FieldError("priors.scales", f"need {n_maps + 1} values for {n_maps} feature maps, "
                              f"got {len(self.priors.scales)}")
 
     @property

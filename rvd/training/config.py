@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Literal
 
 from rvd.model.config import ModelConfig
-from rvd.typed_config import check_range, load
+from rvd.typed_config import FieldError, bounded, check_fields, load
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
@@ -21,18 +21,14 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 class OptimConfig:
     """Adam (Kingma and Ba 2014) with L2 weight decay (paper V-A)."""
 
-    lr: float = 1e-4
-    beta1: float = 0.9
-    beta2: float = 0.999
-    eps: float = 1e-8
-    weight_decay: float = 1e-3
+    lr: float = bounded(1e-4, gt=0.0)
+    beta1: float = bounded(0.9, ge=0.0, lt=1.0)
+    beta2: float = bounded(0.999, ge=0.0, lt=1.0)
+    eps: float = bounded(1e-8, gt=0.0)
+    weight_decay: float = bounded(1e-3, ge=0.0)
 
     def __post_init__(self) -> None:
-        check_range("lr", self.lr, 0.0, None, lo_open=True)
-        check_range("beta1", self.beta1, 0.0, 1.0, hi_open=True)
-        check_range("beta2", self.beta2, 0.0, 1.0, hi_open=True)
-        check_range("eps", self.eps, 0.0, None, lo_open=True)
-        check_range("weight_decay", self.weight_decay, 0.0)
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -46,20 +42,18 @@ class AugmentConfig:
     are measurements, not colours.
     """
 
-    flip_p: float = 0.5
-    crop_p: float = 0.5
-    crop_min_fraction: float = 0.6
-    crop_max_fraction: float = 1.0
-    hue_max_deg: float = 18.0
-    saturation_max_fraction: float = 0.3
+    flip_p: float = bounded(0.5, ge=0.0, le=1.0)
+    crop_p: float = bounded(0.5, ge=0.0, le=1.0)
+    crop_min_fraction: float = bounded(0.6, gt=0.0, le=1.0)
+    crop_max_fraction: float = bounded(1.0, gt=0.0, le=1.0)
+    hue_max_deg: float = bounded(18.0, ge=0.0, le=180.0)
+    saturation_max_fraction: float = bounded(0.3, ge=0.0, le=1.0)
 
     def __post_init__(self) -> None:
-        check_range("flip_p", self.flip_p, 0.0, 1.0)
-        check_range("crop_p", self.crop_p, 0.0, 1.0)
-        check_range("crop_min_fraction", self.crop_min_fraction, 0.0, 1.0, lo_open=True)
-        check_range("crop_max_fraction", self.crop_max_fraction, self.crop_min_fraction, 1.0)
-        check_range("hue_max_deg", self.hue_max_deg, 0.0, 180.0)
-        check_range("saturation_max_fraction", self.saturation_max_fraction, 0.0, 1.0)
+        check_fields(self)
+        if self.crop_max_fraction < self.crop_min_fraction:
+            raise FieldError("crop_max_fraction", f"must be >= crop_min_fraction ({self.crop_min_fraction}), "
+                             f"got {self.crop_max_fraction}")
 
     @staticmethod
     def off() -> AugmentConfig:
@@ -81,24 +75,18 @@ class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-    iterations: int = 50_000
-    batch_size: int = 16
-    num_workers: int = 4
-    seed: int = 0
-    checkpoint_every: int = 1000
-    log_every: int = 50
+    iterations: int = bounded(50_000, ge=1)
+    batch_size: int = bounded(16, ge=1)
+    num_workers: int = bounded(4, ge=0, le=64)
+    seed: int = bounded(0, ge=0)
+    checkpoint_every: int = bounded(1000, ge=1)
+    log_every: int = bounded(50, ge=1)
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    torch_threads: int = 0
+    torch_threads: int = bounded(0, ge=0)
     retain_host_memory: bool = True
 
     def __post_init__(self) -> None:
-        check_range("iterations", self.iterations, 1)
-        check_range("batch_size", self.batch_size, 1)
-        check_range("num_workers", self.num_workers, 0, 64)
-        check_range("seed", self.seed, 0)
-        check_range("checkpoint_every", self.checkpoint_every, 1)
-        check_range("log_every", self.log_every, 1)
-        check_range("torch_threads", self.torch_threads, 0)
+        check_fields(self)
 
 
 def shipped_config_path(name: str) -> Path:

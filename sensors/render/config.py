@@ -14,15 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rvd.typed_config import check_range
-
-
-def _check_pair(name: str, pair: tuple[float, float], lo: float, hi: float) -> None:
-    a, b = pair
-    check_range(name, a, lo, hi)
-    check_range(name, b, lo, hi)
-    if a > b:
-        raise ValueError(f"{name}: lower end {a} is above the upper end {b}")
+from rvd.typed_config import FieldError, bounded, check_fields
 
 
 @dataclass(frozen=True)
@@ -48,38 +40,29 @@ class CameraSettings:
         pixels (larger actors are rendered scaled down into it, see docs/cameras.md).
     """
 
-    min_visibility: float = 0.1
-    min_visible_px: int = 1
-    sun_elevation_deg: tuple[float, float] = (20.0, 65.0)
-    sun_azimuth_deg: tuple[float, float] = (0.0, 360.0)
-    sun_intensity: tuple[float, float] = (2.5, 4.5)
-    ambient: tuple[float, float] = (0.30, 0.55)
-    haze_visibility_m: tuple[float, float] = (700.0, 3000.0)
-    noise_sigma: tuple[float, float] = (1.5, 3.5)
-    overcast: tuple[float, float] = (0.0, 0.6)
-    blur_sigma_px: float = 0.5
-    znear_m: float = 0.5
-    zfar_m: float = 2000.0
-    solo_viewport_px: int = 160
+    min_visibility: float = bounded(0.1, ge=0.0, le=1.0)
+    min_visible_px: int = bounded(1, ge=1)
+    sun_elevation_deg: tuple[float, float] = bounded((20.0, 65.0), ge=1.0, le=90.0)
+    sun_azimuth_deg: tuple[float, float] = bounded((0.0, 360.0), ge=-360.0, le=720.0)
+    sun_intensity: tuple[float, float] = bounded((2.5, 4.5), ge=0.0, le=50.0)
+    ambient: tuple[float, float] = bounded((0.30, 0.55), ge=0.0, le=1.0)
+    haze_visibility_m: tuple[float, float] = bounded((700.0, 3000.0), ge=50.0, le=1e6)
+    noise_sigma: tuple[float, float] = bounded((1.5, 3.5), ge=0.0, le=50.0)
+    overcast: tuple[float, float] = bounded((0.0, 0.6), ge=0.0, le=1.0)
+    blur_sigma_px: float = bounded(0.5, ge=0.0, le=5.0)
+    znear_m: float = bounded(0.5, ge=0.01, le=10.0)
+    zfar_m: float = bounded(2000.0, ge=50.0, le=1e5)
+    solo_viewport_px: int = bounded(160, ge=16, le=1024)
 
     def __post_init__(self) -> None:
-        check_range("min_visibility", self.min_visibility, 0.0, 1.0)
-        if not isinstance(self.min_visible_px, int) or self.min_visible_px < 1:
-            raise ValueError(f"min_visible_px: must be an integer >= 1, got {self.min_visible_px!r}")
-        _check_pair("sun_elevation_deg", self.sun_elevation_deg, 1.0, 90.0)
-        _check_pair("sun_azimuth_deg", self.sun_azimuth_deg, -360.0, 720.0)
-        _check_pair("sun_intensity", self.sun_intensity, 0.0, 50.0)
-        _check_pair("ambient", self.ambient, 0.0, 1.0)
-        _check_pair("haze_visibility_m", self.haze_visibility_m, 50.0, 1e6)
-        _check_pair("noise_sigma", self.noise_sigma, 0.0, 50.0)
-        _check_pair("overcast", self.overcast, 0.0, 1.0)
-        check_range("blur_sigma_px", self.blur_sigma_px, 0.0, 5.0)
-        check_range("znear_m", self.znear_m, 0.01, 10.0)
-        check_range("zfar_m", self.zfar_m, 50.0, 1e5)
+        check_fields(self)
+        for name in ("sun_elevation_deg", "sun_azimuth_deg", "sun_intensity", "ambient", "haze_visibility_m",
+                     "noise_sigma", "overcast"):
+            a, b = getattr(self, name)
+            if a > b:
+                raise FieldError(name, f"lower end {a} is above the upper end {b}")
         if self.zfar_m <= self.znear_m:
-            raise ValueError(f"zfar_m: must be above znear_m ({self.znear_m}), got {self.zfar_m}")
-        if not isinstance(self.solo_viewport_px, int) or not 16 <= self.solo_viewport_px <= 1024:
-            raise ValueError(f"solo_viewport_px: must be an integer in [16, 1024], got {self.solo_viewport_px!r}")
+            raise FieldError("zfar_m", f"must be above znear_m ({self.znear_m}), got {self.zfar_m}")
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ Public API
 ``CameraRenderer(rig, static_world, settings=None, *, seed, actor_ids=None, actor_classes=None,
 actor_sizes_m=None)``
     Builds the scene once: the static world (two merged meshes), one node per actor
-    (meshes built once per actor id, seeded by ``(seed, actor_id)``: before the first frame
+    (meshes built once per actor id, seeded by ``(seed, Stream.RENDER_ACTOR_MESH, actor_id)``: before the first frame
     for the actors given, otherwise the first time an actor appears), one camera node per
     rig camera, the sun and the ambient light drawn from ``settings`` with ``seed``.
 ``CameraRenderer.render(camera_name, state) -> CameraFrame``
@@ -80,6 +80,7 @@ from sensors.render.truth import (
     truncation,
 )
 from sim.state import CLASS_INDEX, ROADSIDE_KINDS, StaticWorld, WorldState, wrap_angle
+from sim.streams import Stream, stream_rng
 
 _U64 = (1 << 64) - 1
 #: Colour of the sun (times its intensity).
@@ -203,11 +204,13 @@ class CameraRenderer:
         self.rig = rig
         self.settings = settings or CameraSettings()
         self.seed = int(seed)
-        self.conditions: CameraConditions = draw_conditions(self.settings, np.random.default_rng([self.seed, 0]))
+        self.conditions: CameraConditions = draw_conditions(self.settings,
+                                                            stream_rng(self.seed, Stream.RENDER_CONDITIONS))
         s, c = self.settings, self.conditions
 
         self._scene = pyrender.Scene(bg_color=[*c.sky_horizon_rgb, 1.0], ambient_light=[c.ambient] * 3)
-        ground, objects = static_world_meshes(static_world, np.random.default_rng([self.seed, 2]), far_m=s.zfar_m)
+        ground, objects = static_world_meshes(static_world, stream_rng(self.seed, Stream.RENDER_STATIC_MESHES),
+                                              far_m=s.zfar_m)
         baked = [_pyrender_mesh(ground, 0.0, 1.0, baked=c)]
         self._ground_node = self._scene.add(baked[0])
         self._objects_node = None
@@ -313,7 +316,7 @@ class CameraRenderer:
         """Gaussian noise (H + 256, W + 256, 3) int16 with the run's sigma, drawn once per camera;
         each frame adds the window at a seeded offset (drawing fresh noise for every pixel of
         every frame would cost about as much as the instance render)."""
-        rng = np.random.default_rng([self.seed, 4, camera_index])
+        rng = stream_rng(self.seed, Stream.RENDER_NOISE, camera_index)
         sigma = self.conditions.noise_sigma
         return np.round(sigma * rng.standard_normal((h + _NOISE_PAD, w + _NOISE_PAD, 3),
                                                     dtype=np.float32)).astype(np.int16)
@@ -337,7 +340,7 @@ class CameraRenderer:
             self._shown.discard(actor_id)
             node = None
         if node is None:
-            rng = np.random.default_rng([self.seed, 1, actor_id & _U64])
+            rng = stream_rng(self.seed, Stream.RENDER_ACTOR_MESH, actor_id & _U64)
             mesh = actor_mesh(class_index, size, rng)
             self._trimeshes[actor_id] = mesh
             self._keys[actor_id] = (class_index, size.copy())

@@ -292,9 +292,10 @@ def test_schema_validation_names_the_field() -> None:
         d.Detections(frames=[0], frame_index=[0], boxes_xyxy_px=[[2, 0, 1, 1]], p_object=[0.5], class_id=[1],
                      p_class_given_object=[0.5])
     def radar_truth(**kw: object) -> d.RadarTruth:
-        cols = dict(source=[0], source_actor_id=[3], source_object=[-1], true_range_m=[5.0], true_azimuth_rad=[0.0],
-                    true_range_rate_mps=[0.0], merged_row=[], merged_source=[], merged_actor_id=[], merged_object=[],
-                    merged_true_range_m=[], merged_true_azimuth_rad=[], merged_true_range_rate_mps=[])
+        cols = {"source": [0], "source_actor_id": [3], "source_object": [-1], "true_range_m": [5.0],
+                "true_azimuth_rad": [0.0], "true_range_rate_mps": [0.0], "merged_row": [], "merged_source": [],
+                "merged_actor_id": [], "merged_object": [], "merged_true_range_m": [],
+                "merged_true_azimuth_rad": [], "merged_true_range_rate_mps": []}
         return d.RadarTruth(**{**cols, **kw})
 
     radar_truth()

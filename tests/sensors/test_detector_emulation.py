@@ -154,7 +154,7 @@ def test_deterministic_in_the_rng() -> None:
 def test_settings_validate() -> None:
     with pytest.raises(ValueError, match="cameras: unknown camera"):
         DetectorSettings(cameras=("camera_z",))
-    with pytest.raises(ValueError, match="class_confusion: must be in"):
+    with pytest.raises(ValueError, match="class_confusion: must be <= 1"):
         DetectorSettings(class_confusion=1.5)
     with pytest.raises(ValueError, match="height_scale_px"):
         DetectorSettings(height_scale_px=0.0)
