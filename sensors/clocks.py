@@ -27,10 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rvd.typed_config import FieldError, bounded, check_fields
-
-#: Stream ids for ``np.random.default_rng([seed, stream])``.
-RNG_STREAM_CAMERA_CLOCK = 0x43_4C_4B_01
-RNG_STREAM_RADAR_CLOCK = 0x43_4C_4B_02
+from sim.streams import Stream, stream_rng
 
 
 @dataclass(frozen=True)
@@ -97,8 +94,6 @@ def sensor_timestamps_ns(settings: ClockSettings, duration_ns: int, seed: int) -
     """Both clocks' ticks for a drive: ``{"camera": (M,) int64, "radar": (S,) int64}``, each seeded
     from the scenario seed and its own stream, so either is reproducible alone."""
     return {
-        "camera": settings.camera.timestamps_ns(duration_ns, np.random.default_rng([int(seed),
-                                                                                   RNG_STREAM_CAMERA_CLOCK])),
-        "radar": settings.radar.timestamps_ns(duration_ns, np.random.default_rng([int(seed),
-                                                                                 RNG_STREAM_RADAR_CLOCK])),
+        "camera": settings.camera.timestamps_ns(duration_ns, stream_rng(seed, Stream.CAMERA_CLOCK)),
+        "radar": settings.radar.timestamps_ns(duration_ns, stream_rng(seed, Stream.RADAR_CLOCK)),
     }

@@ -33,9 +33,7 @@ import numpy as np
 from rvd.frame_selection import nearest_index
 from rvd.typed_config import bounded, check_fields
 from sim.state import WorldState
-
-#: Stream id for ``np.random.default_rng([seed, stream])``.
-RNG_STREAM_EGOMOTION = 0x45_47_4F_01
+from sim.streams import Stream, stream_rng
 
 
 @dataclass(frozen=True)
@@ -112,7 +110,7 @@ def true_motion_sequence(states: Sequence[WorldState]) -> StereoSequence:
 
 def egomotion_rng(seed: int) -> np.random.Generator:
     """The Generator for a drive's ego-motion errors."""
-    return np.random.default_rng([int(seed), RNG_STREAM_EGOMOTION])
+    return stream_rng(seed, Stream.EGOMOTION)
 
 
 class SimulatedStereoVO:
