@@ -5,14 +5,15 @@ TOML into them strictly. Units are in the field names.
 
 A numeric field's range is declared beside it (``_bounded``: field metadata ``{"bounds": {...}}``,
 the plain-data form ``rvd.typed_config`` reads, as sim may not import rvd). The loader checks
-those bounds, and refuses NaN and infinities, before the class is built; objects built in code
-get only the checks of ``__post_init__``, which cover more than one field and raise
-:class:`SettingError`.
+those bounds, and refuses NaN and infinities, before the class is built, naming the file and the
+key; an object built in code checks the same bounds in ``__post_init__`` (:class:`_Bounded`) and
+raises :class:`SettingError`, as it does for the checks that cover more than one field.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 from sim.state import ACTOR_CLASSES
@@ -39,8 +40,31 @@ def _bounded(default: Any, **bounds: float) -> Any:
     return field(default=default, metadata={"bounds": bounds})
 
 
+_ENDS = (("ge", ">=", lambda v, e: v < e), ("gt", ">", lambda v, e: v <= e),
+         ("le", "<=", lambda v, e: v > e), ("lt", "<", lambda v, e: v >= e))
+
+
+class _Bounded:
+    """Checks the declared bounds of an object built in code (the loader checks the same bounds with
+    the file and the key; the wording is ``rvd.typed_config.Bounds``'s)."""
+
+    def __post_init__(self) -> None:
+        for spec in fields(self):  # type: ignore[arg-type]
+            ends = spec.metadata.get("bounds")
+            value = getattr(self, spec.name)
+            if ends is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise SettingError(spec.name, f"must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise SettingError(spec.name, f"must be a finite number, got {value}")
+            for key, word, outside in _ENDS:
+                if key in ends and outside(value, ends[key]):
+                    raise SettingError(spec.name, f"must be {word} {ends[key]!r}, got {value}")
+
+
 @dataclass(frozen=True)
-class ClassMix:
+class ClassMix(_Bounded):
     """Relative weights of the actor classes in the demand (need not sum to 1)."""
 
     car: float = _bounded(0.70, ge=0.0)
@@ -52,6 +76,7 @@ class ClassMix:
     pedestrian: float = _bounded(0.0, ge=0.0)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if sum(getattr(self, n) for n in ACTOR_CLASSES) <= 0:
             raise SettingError("car", "at least one class weight must be > 0")
 
@@ -60,7 +85,7 @@ class ClassMix:
 
 
 @dataclass(frozen=True)
-class SumoConfig:
+class SumoConfig(_Bounded):
     """SUMO settings. ``network`` is a kind generated at run time with netgenerate, or
     ``"file"`` with ``net_file`` a .net.xml path relative to the scenario file."""
 
@@ -77,12 +102,13 @@ class SumoConfig:
     pedestrians_per_hour: float = _bounded(0.0, ge=0.0, le=20_000.0)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if (self.network == "file") != (self.net_file is not None):
             raise SettingError("net_file", "give net_file exactly when network = \"file\"")
 
 
 @dataclass(frozen=True)
-class HighwayEnvConfig:
+class HighwayEnvConfig(_Bounded):
     """highway-env's highway: lanes, traffic count and density (its own config keys)."""
 
     lanes_count: int = _bounded(4, ge=1, le=8)
@@ -92,7 +118,7 @@ class HighwayEnvConfig:
 
 
 @dataclass(frozen=True)
-class TrafficConfig:
+class TrafficConfig(_Bounded):
     """``[traffic]``: which backend, its tick and its parameters, and the class mix."""
 
     backend: Literal["sumo", "highway-env"]
@@ -102,6 +128,7 @@ class TrafficConfig:
     highway_env: HighwayEnvConfig | None = None
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.backend == "sumo" and self.highway_env is not None:
             raise SettingError("highway_env", "given, but backend is \"sumo\"")
         if self.backend == "highway-env" and self.sumo is not None:
@@ -114,7 +141,7 @@ class TrafficConfig:
 
 
 @dataclass(frozen=True)
-class EgoConfig:
+class EgoConfig(_Bounded):
     """``[ego]``: how the ego drives. ``start_lane`` counts from the right-most lane, 0."""
 
     target_speed_mps: float = _bounded(25.0, ge=0.0, le=60.0)
@@ -123,7 +150,7 @@ class EgoConfig:
 
 
 @dataclass(frozen=True)
-class WorldConfig:
+class WorldConfig(_Bounded):
     """``[world]``: roadside objects placed from the network and the seed (per km of road)."""
 
     guard_rails: bool = True

@@ -46,12 +46,13 @@ def test_velocity_agrees_with_displacement_over_a_tick() -> None:
     run = run_scenario("ci-tiny", SECONDS)
     dt = run.tick_ns / 1e9
     disp = run.pose[1:, :, :2] - run.pose[:-1, :, :2]
-    # highway-env integrates x(k+1) = x(k) + v(k) dt, v along heading + slip angle
+    # the velocity recorded at tick k is the mean over [k, k+1]: x(k+1) = x(k) + v(k) dt
     err = np.linalg.norm(disp - run.velocity_mps[:-1, :, :2] * dt, axis=-1)
     assert np.max(err) < 1e-9
     e_err = np.linalg.norm(np.diff(run.ego_pose[:, :2], axis=0) - run.ego_velocity_mps[:-1, :2] * dt, axis=1)
     assert np.max(e_err) < 1e-9
-    assert np.linalg.norm(run.ego_velocity_mps[0]) == 25.0  # highway-env's initial speed
+    # highway-env's initial speed: its Euler step moves by the speed at the start of the step
+    assert abs(np.linalg.norm(run.ego_velocity_mps[0]) - 25.0) < 1e-9
 
 
 def test_classes_and_sizes_in_documented_ranges() -> None:
@@ -79,6 +80,21 @@ def test_ego_and_traffic_stay_on_the_road() -> None:
     assert sorted(dashed) == [False, False, True, True]  # 3 lanes: 2 edge lines, 2 lane lines
     x0, _, x1, _ = world.bounds_m
     assert x0 <= run.ego_pose[:, 0].min() - 200 and x1 >= run.ego_pose[:, 0].max() + 200
+
+
+def test_static_world_is_built_for_the_horizon_not_the_duration() -> None:
+    from sensors.scenario import load_scenario
+    from sim import run_traffic
+
+    s = load_scenario("ci-tiny")
+    short = run_traffic(s.traffic, s.ego, s.world, 2.0, s.seed, horizon_s=20.0)
+    full = run_scenario("ci-tiny", 20.0)  # horizon = duration = 20 s
+    assert short.static_world.bounds_m == full.static_world.bounds_m
+    assert np.array_equal(short.static_world.object_pose, full.static_world.object_pose)
+    # the 2 s run's world already holds everyone's whole 20 s, with room to spare ahead
+    assert on_road(short.static_world, full.ego_pose[:, :2]).all()
+    assert on_road(short.static_world, full.pose[..., :2].reshape(-1, 2)).all()
+    assert short.static_world.bounds_m[2] >= full.pose[..., 0].max() + 200
 
 
 def test_trucks_are_bigger_than_cars_in_a_dense_mix() -> None:
