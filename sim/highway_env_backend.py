@@ -47,6 +47,7 @@ from sim.config import EgoConfig, TrafficConfig, WorldConfig
 from sim.errors import TrafficError
 from sim.state import CLASS_INDEX, StaticWorld
 from sim.static_world import RoadGeometry, build_static_world
+from sim.streams import Stream, stream_rng
 
 #: Road kept behind the rearmost start and beyond the farthest reach (sensor range and then
 #: some), metres.
@@ -235,7 +236,7 @@ class HighwayEnvBackend:
             # target speed kept) under the smooth control.
             v.__class__ = smooth
         ego_vehicle.LENGTH, ego_vehicle.WIDTH = EGO_SIZE_M[0], EGO_SIZE_M[1]
-        rng = np.random.default_rng([self._seed, 1])  # class mix: its own stream, not highway-env's
+        rng = stream_rng(self._seed, Stream.HIGHWAY_ENV_CLASSES)  # not highway-env's own RNG
         try:
             self._classes = sample_classes(traffic.class_mix, len(self._others), rng, ROAD_VEHICLE_CLASSES)
         except ValueError as exc:
@@ -329,7 +330,7 @@ class HighwayEnvBackend:
         the part a run of some duration used, is not used, so every duration with the same
         horizon gets the same world."""
         del extent_m
-        rng = np.random.default_rng([self._seed, 2])
+        rng = stream_rng(self._seed, Stream.STATIC_WORLD)
         return build_static_world(self.road_geometry(self._x_range_m), self._world, rng)
 
     def close(self) -> None:
