@@ -47,6 +47,8 @@ class Stream(IntEnum):
     RENDER_ACTOR_MESH = _code("RACT")
     #: sensors.render: a camera's sensor-noise bank, keyed by camera number.
     RENDER_NOISE = _code("RNOI")
+    #: sensors.render: where a frame's noise is cut from its camera's bank, keyed by camera and time.
+    RENDER_NOISE_OFFSET = _code("RNOF")
     #: sensors.radar: one scan, keyed by scan index.
     RADAR_SCAN = _code("RSCN")
     #: sensors.radar: the fixed RCS spread of the static scatterers.

@@ -4,38 +4,48 @@ Networks are built at run time with SUMO's own tools from the ``[traffic.sumo]``
 parameters (or read from a shipped .net.xml):
 
 * ``highway``: a divided motorway, one carriageway each way either side of a 3 m median
-  with a guard rail, with long S-curves
-  (heading ``0.35 sin(2 pi s / 2000 m)`` rad, radii >= 900 m), split into ~500 m edges;
+  with a guard rail, with long S-curves (heading ``0.35 sin(2 pi s / 2000 m)`` rad at every
+  100 m, each 100 m edge a circular arc, radii >= 900 m, shape points every metre);
   plain nodes/edges written here, joined by ``netconvert``. It is made at least as long
   as the ego needs for the run.
 * ``suburban`` / ``urban``: ``netgenerate --grid`` (blocks x blocks, ``block_length_m``,
-  ``lanes`` per direction, entry/exit streets attached at the border); with
-  ``traffic_lights`` every junction is signalised; with ``pedestrians_per_hour > 0``
-  ``netconvert`` adds sidewalks and crossings.
+  ``lanes`` per direction, entry/exit streets attached at the border, 10 m kerb radii, turn
+  speeds limited); with ``traffic_lights`` every junction is signalised; with
+  ``pedestrians_per_hour > 0`` ``netconvert`` adds sidewalks and crossings.
 
-Demand is seeded: vehicle types per class (three size variants each, sizes from
-:data:`sim.actors.CLASS_SIZE_RANGES_M`), an initial fill at t = 0 spread over the network
-(``departPos="random_free"``) so the road is not empty when the recording starts, then
-Poisson arrivals at the entries for the run's duration; ``vehicles_per_hour`` is split by the
-class mix (pedestrian weight ignored), ``bicycles_per_hour`` adds cyclists and
-``pedestrians_per_hour`` adds walkers on the sidewalks. The ego is a SUMO vehicle
-(``vType`` "ego", max speed ``[ego] target_speed_mps``) on a route longer than the run needs:
-along the motorway, or a seeded random walk over the grid without U-turns.
+Demand is seeded and valid by construction: vehicle types per class (three size variants
+each, sizes from :data:`sim.actors.CLASS_SIZE_RANGES_M`), every vehicle with an explicit
+route that its class can drive (sumolib's shortest path; origin/destination pairs without
+one are drawn again or dropped), an initial fill at t = 0 spread over the network so the
+road is not empty when the recording starts, then Poisson arrivals at the entries for the
+horizon. Each trip draws from a generator of its own, so the first T seconds of demand do
+not depend on the horizon. ``vehicles_per_hour`` is split by the class mix (pedestrian
+weight ignored), ``bicycles_per_hour`` adds cyclists and ``pedestrians_per_hour`` adds
+walkers on the sidewalks. The ego is a SUMO vehicle (``vType`` "ego", max speed ``[ego]
+target_speed_mps``) on a route longer than the run needs: along the motorway, or a seeded,
+prefix-stable random walk over the grid without U-turns.
+
+Motion: SUMO's sublane model (lane changes move sideways at <= 0.6 m/s, accelerating at
+1 m/s^2) and the Extended IDM for every vehicle; a route SUMO cannot use stops the run
+with a one-line :class:`~sim.errors.TrafficError` (no ``--ignore-route-errors``).
 
 Conversions (DESIGN.md): SUMO reports the front-bumper centre and an angle in degrees
 clockwise from north; the adapter gives the footprint centre ``front - L/2 (cos yaw, sin yaw)``
-and ``yaw = pi/2 - radians(angle)``. libsumo allows one simulation per process:
-construct :class:`SumoBackend` only in a process of its own (``sim.run_traffic`` does).
+and ``yaw = pi/2 - radians(angle)``; a vehicle's velocity is its footprint centre's
+displacement over the tick. libsumo allows one simulation per process: construct
+:class:`SumoBackend` only in a process of its own (``sim.run_traffic`` does).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
 
 import numpy as np
@@ -46,20 +56,52 @@ from sim.config import EgoConfig, SumoConfig, TrafficConfig, WorldConfig
 from sim.errors import TrafficError
 from sim.state import ACTOR_CLASSES, CLASS_INDEX, StaticWorld
 from sim.static_world import RoadGeometry, build_static_world, ccw, offset_polyline
+from sim.streams import Stream, stream_rng
 
 #: SUMO vehicle class, max speed (m/s), min gap (m) per actor class.
 _VCLASS = {"car": ("passenger", 50.0, 2.5), "van": ("delivery", 42.0, 2.5), "truck": ("truck", 25.0, 3.0),
            "bus": ("bus", 27.0, 3.0), "motorcycle": ("motorcycle", 45.0, 2.0),
            "bicycle": ("bicycle", 6.5, 0.5)}
 _VARIANTS = 3
-_HIGHWAY_EDGE_M = 500.0
+#: The motorway is cut into edges of this length, each a circular arc (see highway_centreline).
+_HIGHWAY_EDGE_M = 100.0
 #: Width of the motorway's central reservation (a guard rail runs down its middle), metres.
 MEDIAN_WIDTH_M = 3.0
-_HIGHWAY_STEP_M = 25.0
+#: Spacing of the motorway's shape points, metres: a vehicle crosses a few per tick, so its
+#: direction changes smoothly (25 m points turned it by 0.03 rad at once, ~5 m/s^2 sideways at speed).
+_HIGHWAY_STEP_M = 1.0
+#: Each motorway edge ends this far short of its nodes, so the junction's internal lanes have a
+#: real length (a zero-length one counts 0.1 m in SUMO: a 0.1 m stutter at every node), metres.
+_HIGHWAY_NODE_GAP_M = 0.25
+#: Steps SUMO gets to put the ego on the road before the run fails.
 _MAX_INSERT_STEPS = 50
+#: Ticks between two looks at SUMO's error log during a run (and one more at the end).
+_LOG_CHECK_TICKS = 50
+#: Sublane model (SL2015): lateral resolution (m); every vehicle's lateral acceleration
+#: (m/s^2) and lateral speed (m/s): a lane change of 3.2 m takes about 6 s, and an aborted
+#: one stops sideways at no more than 0.6 m/s per tick.
+_LATERAL_RESOLUTION_M = 0.8
+_LC_ACCEL_LAT = 1.0
+_MAX_SPEED_LAT = 0.6
+#: Driver and vehicle model of every vehicle type (the ego included): the Extended IDM
+#: (jerk-limited, smooth approach to stops), gaps on the target lane twice SUMO's default
+#: before a lane change (fewer changes aborted half way), the sublane dynamics above.
+_DRIVER = {"carFollowModel": "EIDM", "lcAssertive": "0.5", "lcAccelLat": f"{_LC_ACCEL_LAT}",
+           "maxSpeedLat": f"{_MAX_SPEED_LAT}"}
+#: Speed factors (desired speed / speed limit) of the traffic: normal, sd 0.1, within [0.8, 1.15].
+_SPEED_FACTOR = "normc(1,0.1,0.8,1.15)"
+#: netgenerate / netconvert options of the grids: 4 decimals (not 2: 1 cm steps in the shapes
+#: jolt vehicles), 40 points per junction curve (not 5: 20 degree corners), 10 m kerb radius,
+#: and turn speeds limited to an average lateral acceleration of 1.5 m/s^2 (SUMO's junction
+#: curves bend about 1.5 x harder in their middle than on average, and drivers go up to 15 %
+#: faster than the limit: under 4 m/s^2 sideways in a turn; 1.7 reached 4.04 on urban seed 1).
+_JUNCTION_OPTIONS = ["--precision", "4", "--junctions.internal-link-detail", "40", "--default.junctions.radius", "10",
+                     "--junctions.limit-turn-speed", "1.7"]
 
 # libsumo variable ids (libsumo.constants): position, angle, speed
 _VAR_POSITION, _VAR_ANGLE, _VAR_SPEED = 0x42, 0x43, 0x40
+_VARS = (_VAR_POSITION, _VAR_ANGLE)
+_PERSON_VARS = (_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED)
 
 
 def sumo_home() -> Path:
@@ -100,32 +142,44 @@ def _run_tool(args: list[str], cwd: Path) -> None:
 # ----------------------------------------------------------------------------- networks
 
 def highway_centreline(length_m: float) -> np.ndarray:
-    """(M, 2) points every 25 m along the motorway's S-curved centre line, from (0, 0)."""
+    """(M, 2) points every 5 m along the motorway's S-curved centre line, from (0, 0).
+
+    The heading is ``0.35 sin(2 pi s / 2000 m)`` at every 100 m (the edge ends) and changes
+    linearly in between: each 100 m edge is a circular arc, so the lanes of an edge are
+    concentric and a lane change keeps the vehicle's place along the road (SUMO maps a
+    position on every lane of an edge by one common length)."""
     n = int(np.ceil(length_m / _HIGHWAY_STEP_M))
     s = np.arange(n + 1) * _HIGHWAY_STEP_M
-    heading = 0.35 * np.sin(2.0 * np.pi * s / 2000.0)
+    knots = np.arange(0.0, s[-1] + _HIGHWAY_EDGE_M, _HIGHWAY_EDGE_M)
+    heading = np.interp(s, knots, 0.35 * np.sin(2.0 * np.pi * knots / 2000.0))
     mid = 0.5 * (heading[1:] + heading[:-1])
     steps = _HIGHWAY_STEP_M * np.stack([np.cos(mid), np.sin(mid)], axis=1)
     return np.concatenate([[[0.0, 0.0]], np.cumsum(steps, axis=0)])
 
 
 def _write_highway(cfg: SumoConfig, length_m: float, folder: Path) -> Path:
-    pts = highway_centreline(length_m)
+    # whole edges only: the road is a whole number of 100 m arcs
+    pts = highway_centreline(np.ceil(length_m / _HIGHWAY_EDGE_M) * _HIGHWAY_EDGE_M)
     per_edge = round(_HIGHWAY_EDGE_M / _HIGHWAY_STEP_M)
-    cuts = [*range(0, len(pts) - 1, per_edge), len(pts) - 1]
-    if cuts[-1] - cuts[-2] < per_edge // 2 and len(cuts) > 2:
-        cuts.pop(-2)
+    cuts = list(range(0, len(pts), per_edge))
+    gap = _HIGHWAY_NODE_GAP_M
     nodes = ET.Element("nodes")
     for i, c in enumerate(cuts):
-        ET.SubElement(nodes, "node", id=f"n{i}", x=f"{pts[c, 0]:.3f}", y=f"{pts[c, 1]:.3f}", type="priority")
+        ET.SubElement(nodes, "node", id=f"n{i}", x=f"{pts[c, 0]:.4f}", y=f"{pts[c, 1]:.4f}", type="priority")
     edges = ET.Element("edges")
     for i in range(len(cuts) - 1):
-        seg = pts[cuts[i]:cuts[i + 1] + 1]
+        seg = pts[cuts[i]:cuts[i + 1] + 1].copy()
+        # end each edge a little short of its nodes: the junction's internal lanes then have a real
+        # length (SUMO gives a zero-length one 0.1 m, a stutter of 0.1 m at every node)
+        if i > 0:
+            seg[0] += gap * (seg[1] - seg[0]) / np.linalg.norm(seg[1] - seg[0])
+        if i < len(cuts) - 2:
+            seg[-1] -= gap * (seg[-1] - seg[-2]) / np.linalg.norm(seg[-1] - seg[-2])
         # each carriageway's lanes lie right of its shape: shift the shapes apart to leave the median
         fwd = offset_polyline(seg, -MEDIAN_WIDTH_M / 2)
         bwd = offset_polyline(seg, +MEDIAN_WIDTH_M / 2)[::-1]
-        shape = " ".join(f"{x:.3f},{y:.3f}" for x, y in fwd)
-        rshape = " ".join(f"{x:.3f},{y:.3f}" for x, y in bwd)
+        shape = " ".join(f"{x:.4f},{y:.4f}" for x, y in fwd)
+        rshape = " ".join(f"{x:.4f},{y:.4f}" for x, y in bwd)
         common = {"numLanes": str(cfg.lanes), "speed": f"{cfg.speed_limit_mps:.3f}", "priority": "10"}
         ET.SubElement(edges, "edge", id=f"f{i}", attrib={"from": f"n{i}", "to": f"n{i + 1}", "shape": shape,
                                                           **common})
@@ -135,7 +189,8 @@ def _write_highway(cfg: SumoConfig, length_m: float, folder: Path) -> Path:
     ET.ElementTree(edges).write(folder / "hw.edg.xml")
     out = folder / "net.net.xml"
     _run_tool([_tool("netconvert"), "--node-files", "hw.nod.xml", "--edge-files", "hw.edg.xml",
-               "--no-turnarounds", "true", "--offset.disable-normalization", "true", "-o", out.name], folder)
+               "--no-turnarounds", "true", "--offset.disable-normalization", "true", "--precision", "4",
+               "-o", out.name], folder)
     return out
 
 
@@ -145,13 +200,13 @@ def _write_grid(cfg: SumoConfig, folder: Path) -> Path:
     _run_tool([_tool("netgenerate"), "--grid", "--grid.number", str(cfg.grid_blocks + 1),
                "--grid.length", f"{cfg.block_length_m:.3f}", "--grid.attach-length", f"{cfg.block_length_m:.3f}",
                "-L", str(cfg.lanes), "--default.speed", f"{cfg.speed_limit_mps:.3f}", "-j", junction,
-               "--no-turnarounds", "true", "--seed", "1", "-o", grid.name], folder)
+               "--no-turnarounds", "true", "--seed", "1", *_JUNCTION_OPTIONS, "-o", grid.name], folder)
     if cfg.pedestrians_per_hour <= 0:
         return grid
     out = folder / "net.net.xml"
     _run_tool([_tool("netconvert"), "-s", grid.name, "--sidewalks.guess", "true", "--crossings.guess", "true",
                "--sidewalks.guess.max-speed", f"{cfg.speed_limit_mps + 1.0:.3f}",
-               "--no-turnarounds", "true", "-o", out.name], folder)
+               "--no-turnarounds", "true", *_JUNCTION_OPTIONS, "-o", out.name], folder)
     return out
 
 
@@ -184,7 +239,8 @@ class _Net:
     walk_edges: list   # edges with a sidewalk
 
 
-def _read_net(path: Path) -> _Net:
+def read_net(path: Path) -> _Net:
+    """The network at ``path`` as the demand and the static world need it."""
     import sumolib
 
     try:
@@ -210,139 +266,250 @@ def _attr(**kw: object) -> dict[str, str]:
     return {k: (f"{v:.3f}" if isinstance(v, float) else str(v)) for k, v in kw.items()}
 
 
-def _ego_route(n: _Net, cfg: SumoConfig, need_m: float, rng: np.random.Generator) -> list:
-    """Edges of the ego's route: the motorway's forward chain, or a seeded random walk over
-    the grid's interior (never into a dead end, no U-turns) at least ``need_m`` long."""
-    if cfg.network == "highway":
-        chain = sorted((e for e in n.road_edges if e.getID().startswith("f")), key=lambda e: int(e.getID()[1:]))
-        return chain
+#: Generator streams of the demand: ``stream_rng(seed, Stream.SUMO_DEMAND, stream, ...)``.
+_STREAM_TYPES, _STREAM_EGO, _STREAM_VEHICLES, _STREAM_BICYCLES, _STREAM_PEDESTRIANS = range(5)
+#: Extra length of the ego's grid route beyond what the horizon needs, metres: SUMO plans lanes
+#: along the route up to ~3 km ahead, so the ego's behaviour in the first T seconds never
+#: depends on where a route for a longer horizon would go on.
+_EGO_ROUTE_LOOKAHEAD_M = 3000.0
+#: Tries per trip to draw an origin and destination with a path before the trip is dropped.
+_OD_TRIES = 8
+#: Gap kept between the vehicles placed at t = 0 on a grid (front of one to back of the next), metres.
+_PLACE_GAP_M = 8.0
+
+
+def _trip_rng(seed: int, stream: int, k: int) -> np.random.Generator:
+    """The generator of trip ``k`` of ``stream``: one per trip, so trip k is the same whatever
+    the horizon and however many trips come before or after it."""
+    return stream_rng(seed, Stream.SUMO_DEMAND, stream, k)
+
+
+def _arrival_times(seed: int, stream: int, rate_per_s: float, until_s: float) -> list[float]:
+    """Poisson arrival times in (0, until_s) from the stream's own generator (prefix-stable:
+    a longer ``until_s`` only appends times)."""
+    rng = stream_rng(seed, Stream.SUMO_DEMAND, stream, 2**32)
+    times, t = [], float(rng.exponential(1.0 / rate_per_s))
+    while t < until_s:
+        times.append(t)
+        t += float(rng.exponential(1.0 / rate_per_s))
+    return times
+
+
+def _ego_route(n: _Net, cfg: SumoConfig, need_m: float, start_m: float, seed: int) -> tuple[list, float]:
+    """Edges of the ego's route and its depart position (front bumper, m along the first edge).
+
+    The motorway's forward carriageway from ``start_m`` on; on a grid, a seeded random walk over the interior (never
+    into a dead end, no U-turns) at least ``need_m`` + 3 km long, drawing one choice per
+    junction from its own generator, so a walk for a longer horizon extends a shorter one."""
+    if cfg.network == "highway":  # from the edge holding start_offset_m to the carriageway's end
+        chain = _highway_chain(n, "f")
+        before = np.cumsum([0.0] + [e.getLength() for e in chain])
+        i = int(np.clip(np.searchsorted(before, start_m, side="right") - 1, 0, len(chain) - 1))
+        return chain[i:], min(start_m - before[i], max(chain[i].getLength() - 5.0, 0.0))
+    rng = stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_EGO)
     exits = {e.getID() for e in n.exits}
-    interior = [e for e in n.road_edges if e.getID() not in exits and e not in n.entries]
+    entries = {e.getID() for e in n.entries}
+    interior = [e for e in n.road_edges if e.getID() not in exits and e.getID() not in entries]
     pool = interior or n.road_edges
     edge = pool[int(rng.integers(len(pool)))]
-    route, length = [edge], edge.getLength()
-    while length < need_m and len(route) < 10_000:
-        nxt = [e for e in edge.getOutgoing() if e.allows("passenger") and e.getID() not in exits
-               and e.getToNode() != edge.getFromNode()]
-        if not nxt:
-            nxt = [e for e in edge.getOutgoing() if e.allows("passenger")]
+    pos = float(rng.uniform(0.2, 0.6) * edge.getLength())
+    walk = stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_EGO, 1)
+    route, length = [edge], edge.getLength() - pos
+    while length < need_m + _EGO_ROUTE_LOOKAHEAD_M and len(route) < 100_000:
+        out = edge.getAllowedOutgoing("passenger")
+        nxt = [e for e in out if e.getID() not in exits and e.getToNode() != edge.getFromNode()]
+        nxt = nxt or list(out)
         if not nxt:
             break
         nxt.sort(key=lambda e: e.getID())
-        edge = nxt[int(rng.integers(len(nxt)))]
+        edge = nxt[int(walk.integers(len(nxt)))]
         route.append(edge)
         length += edge.getLength()
-    return route
+    return route, pos
 
 
-def write_demand(n: _Net, traffic: TrafficConfig, ego: EgoConfig, duration_s: float, rng: np.random.Generator,
+def _highway_chain(n: _Net, direction: str) -> list:
+    chain = sorted((e for e in n.road_edges if e.getID()[0] == direction), key=lambda e: int(e.getID()[1:]))
+    return chain if direction == "f" else chain[::-1]
+
+
+class _Router:
+    """Shortest paths by vehicle class (sumolib), cached; None where there is none."""
+
+    def __init__(self, n: _Net) -> None:
+        self._net = n.net
+        self._cache: dict[tuple[str, str, str], tuple | None] = {}
+
+    def path(self, src, dst, vclass: str) -> tuple | None:
+        key = (src.getID(), dst.getID(), vclass)
+        if key not in self._cache:
+            edges, _ = self._net.getShortestPath(src, dst, vClass=vclass)
+            self._cache[key] = tuple(edges) if edges else None
+        return self._cache[key]
+
+
+def _departable(edge, vclass: str) -> bool:
+    return any(ln.allows(vclass) for ln in edge.getLanes())
+
+
+def write_demand(n: _Net, traffic: TrafficConfig, ego: EgoConfig, horizon_s: float, seed: int,
                  path: Path) -> dict[str, tuple[int, np.ndarray]]:
-    """Write the routes file; return vType id -> (class index, (3,) size) for every type."""
+    """Write the routes file; return vType id -> (class index, (3,) size) for every type.
+
+    Every vehicle gets an explicit, connected route for its class (sumolib's shortest path on
+    the grid, its carriageway's chain on the motorway); an origin/destination pair without a
+    path is drawn again (up to 8 times) and otherwise dropped, so SUMO is never handed an
+    impossible trip. Each trip draws from a generator of its own, and arrival times from their
+    stream's, so the demand of the first T seconds does not depend on ``horizon_s``."""
     cfg = traffic.sumo
     assert cfg is not None
+    seed = int(seed)
     root = ET.Element("routes")
     types: dict[str, tuple[int, np.ndarray]] = {}
-    ET.SubElement(root, "vType", _attr(id="ego", vClass="passenger", length=EGO_SIZE_M[0], width=EGO_SIZE_M[1],
-                                       height=EGO_SIZE_M[2], maxSpeed=float(max(ego.target_speed_mps, 0.5)),
-                                       speedFactor=1.0, speedDev=0.0, minGap=2.5, sigma=0.0))
+    ET.SubElement(root, "vType", {**_attr(id="ego", vClass="passenger", length=EGO_SIZE_M[0], width=EGO_SIZE_M[1],
+                                          height=EGO_SIZE_M[2], maxSpeed=float(max(ego.target_speed_mps, 0.5)),
+                                          speedFactor=1.0, speedDev=0.0, minGap=2.5, sigma=0.0), **_DRIVER})
     # Cyclists have no place on the motorway's carriageway; pedestrians come from pedestrians_per_hour.
     allowed = [c for c in _VCLASS if not (cfg.network == "highway" and c == "bicycle")]
     p = class_probabilities(traffic.class_mix, allowed) \
         if any(traffic.class_mix.weights()[c] > 0 for c in allowed) else None
+    size_rng = stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_TYPES)
     for cname, (vclass, vmax, gap) in _VCLASS.items():
         for k in range(_VARIANTS):
             lo, hi = np.array(CLASS_SIZE_RANGES_M[cname]).T
-            size = lo + rng.random(3) * (hi - lo)
+            size = lo + size_rng.random(3) * (hi - lo)
             tid = f"{cname}_{k}"
             types[tid] = (CLASS_INDEX[cname], size)
-            ET.SubElement(root, "vType", _attr(id=tid, vClass=vclass, length=float(size[0]), width=float(size[1]),
-                                               height=float(size[2]), maxSpeed=vmax, minGap=gap, speedDev=0.1))
+            # cyclists ride in the middle of their lane: SUMO offsets a vehicle from its lane's polyline
+            # along each segment's normal, so a cyclist kept right jolts forward at every corner point
+            # of a junction curve (0.05 m at each of 40 points: jerks of 100 m/s^3)
+            align = {"latAlignment": "center"} if cname == "bicycle" else {}
+            ET.SubElement(root, "vType", {**_attr(id=tid, vClass=vclass, length=float(size[0]), width=float(size[1]),
+                                                  height=float(size[2]), maxSpeed=vmax, minGap=gap),
+                                          "speedFactor": _SPEED_FACTOR, **_DRIVER, **align})
     if cfg.pedestrians_per_hour > 0:
         for k in range(_VARIANTS):
             lo, hi = np.array(CLASS_SIZE_RANGES_M["pedestrian"]).T
-            size = lo + rng.random(3) * (hi - lo)
+            size = lo + size_rng.random(3) * (hi - lo)
             tid = f"pedestrian_{k}"
             types[tid] = (CLASS_INDEX["pedestrian"], size)
             ET.SubElement(root, "vType", _attr(id=tid, vClass="pedestrian", length=float(size[0]),
                                                width=float(size[1]), height=float(size[2])))
 
     # The ego first, so nothing takes its place at t = 0.
-    need_m = ego.start_offset_m + ego.target_speed_mps * duration_s * 1.3 + 300.0
-    route = _ego_route(n, cfg, need_m, rng)
+    need_m = ego.start_offset_m + ego.target_speed_mps * horizon_s * 1.3 + 300.0
+    route, pos = _ego_route(n, cfg, need_m, ego.start_offset_m, seed)
     first = route[0]
     lanes = [ln for ln in first.getLanes() if ln.allows("passenger")]
     lane = lanes[min(ego.start_lane, len(lanes) - 1)]
-    pos = min(ego.start_offset_m, max(first.getLength() - 5.0, 0.0)) if cfg.network == "highway" else \
-        float(rng.uniform(0.2, 0.6) * first.getLength())
     pos = max(pos, EGO_SIZE_M[0] + 0.5)
-    entries: list[tuple[float, str, ET.Element]] = []
+    entries: list[tuple[float, int, ET.Element]] = []
     ego_el = ET.Element("vehicle", _attr(id="ego", type="ego", depart=0.0, departLane=lane.getIndex(),
                                          departPos=pos, departSpeed="max"))
     ET.SubElement(ego_el, "route", edges=" ".join(e.getID() for e in route))
     root.append(ego_el)
 
-    def pick_type(cls: str) -> str:
-        return f"{cls}_{int(rng.integers(_VARIANTS))}"
-
     span_m = (cfg.length_m if cfg.network == "highway" else 1.5 * cfg.grid_blocks * cfg.block_length_m)
     travel_s = span_m / (0.8 * cfg.speed_limit_mps)
-    count = 0
-
-    def add_trip(t: float, cls: str, src, dst, initial: bool) -> None:
-        nonlocal count
-        count += 1
-        attrs = _attr(id=f"v{count}", type=pick_type(cls), depart=t, departLane="best" if cls != "bicycle" else
-                      "first", departSpeed="max", departPos="random_free" if initial else "base")
-        attrs["from"], attrs["to"] = src.getID(), dst.getID()
-        entries.append((t, f"v{count}", ET.Element("trip", attrs)))
-
-    def od(initial: bool):
-        if cfg.network == "highway":
-            chain = [e for e in n.road_edges if e.getID()[0] == ("f" if rng.random() < 0.5 else "b")]
-            chain.sort(key=lambda e: int(e.getID()[1:]))
-            if chain[0].getID()[0] == "b":
-                chain = chain[::-1]
-            return (chain[int(rng.integers(len(chain)))] if initial else chain[0]), chain[-1]
-        src_pool = n.road_edges if initial else n.entries
-        src = src_pool[int(rng.integers(len(src_pool)))]
-        dst = n.exits[int(rng.integers(len(n.exits)))]
-        if dst.getToNode() == src.getFromNode() and len(n.exits) > 1:
-            dst = n.exits[(n.exits.index(dst) + 1) % len(n.exits)]
-        return src, dst
-
+    router = _Router(n)
     classes_all = list(ACTOR_CLASSES)
-    for rate_ph, fixed in ((cfg.vehicles_per_hour, None), (cfg.bicycles_per_hour, "bicycle")):
-        if rate_ph <= 0 or (fixed is None and p is None):
-            continue
+
+    # On a grid the vehicles of t = 0 get explicit, non-overlapping places along the first 60 % of
+    # an edge: SUMO's random_free also puts them at an edge's very end (too fast for the junction
+    # just ahead: EIDM then crosses it at up to 1.7 x its speed limit) or with a long body reaching
+    # back into the junction behind (bent: yaw and centre jump while it straightens out).
+    occupied: dict[str, list[tuple[float, float]]] = {}
+
+    def place(lane_id: str, front: float, length: float) -> bool:
+        back = front - length
+        if any(front + _PLACE_GAP_M > b and back - _PLACE_GAP_M < f for b, f in occupied.get(lane_id, [])):
+            return False
+        occupied.setdefault(lane_id, []).append((back, front))
+        return True
+
+    if cfg.network != "highway":
+        place(f"{first.getID()}_{lane.getIndex()}", pos, EGO_SIZE_M[0])
+
+    def od(rng: np.random.Generator, vclass: str, length: float, initial: bool) -> tuple | None:
+        """(route edges, depart lane index or None, depart position or None), or None."""
+        if cfg.network == "highway":
+            chain = _highway_chain(n, "f" if rng.random() < 0.5 else "b")  # one carriageway per trip
+            start = int(rng.integers(len(chain))) if initial else 0
+            return tuple(chain[start:]), None, None
+        src_pool = [e for e in (n.road_edges if initial else n.entries) if _departable(e, vclass)]
+        dst_pool = [e for e in n.exits if e.allows(vclass)]
+        if not src_pool or not dst_pool:
+            return None
+        for _ in range(_OD_TRIES):
+            src = src_pool[int(rng.integers(len(src_pool)))]
+            dst = dst_pool[int(rng.integers(len(dst_pool)))]
+            if dst.getToNode() == src.getFromNode() and len(dst_pool) > 1:
+                continue  # straight back out where it came in
+            edges = router.path(src, dst, vclass)
+            if edges is None:
+                continue
+            if not initial:
+                return edges, None, None
+            lanes = [ln for ln in src.getLanes() if ln.allows(vclass) and not
+                     (ln.allows("pedestrian") and not ln.allows("passenger"))]
+            lo, hi = length + 2.0, 0.6 * src.getLength()
+            if not lanes or hi <= lo:
+                continue
+            ln = lanes[0] if vclass == "bicycle" else lanes[int(rng.integers(len(lanes)))]
+            front = float(rng.uniform(lo, hi))
+            if place(ln.getID(), front, length):
+                return edges, ln.getIndex(), front
+        return None
+
+    order = 0  # creation order breaks ties between equal departure times
+    for stream, rate_ph, fixed, prefix in ((_STREAM_VEHICLES, cfg.vehicles_per_hour, None, "v"),
+                                           (_STREAM_BICYCLES, cfg.bicycles_per_hour, "bicycle", "c")):
+        if rate_ph <= 0 or (fixed is None and p is None) or (fixed == "bicycle" and cfg.network == "highway"):
+            continue  # (cyclists have no place on the motorway, whatever bicycles_per_hour says)
         rate = rate_ph / 3600.0
-        n0 = int(rng.poisson(rate * travel_s))
-        times = [0.0] * n0
-        t = float(rng.exponential(1.0 / rate))
-        while t < duration_s + 5.0:
-            times.append(t)
-            t += float(rng.exponential(1.0 / rate))
-        for i, t in enumerate(times):
+        n0 = int(stream_rng(seed, Stream.SUMO_DEMAND, stream, 2**32 + 1).poisson(rate * travel_s))
+        times = [0.0] * n0 + _arrival_times(seed, stream, rate, horizon_s + 5.0)
+        for k, t in enumerate(times):
+            rng = _trip_rng(seed, stream, k)
             cls = fixed or classes_all[int(rng.choice(len(classes_all), p=p))]
-            src, dst = od(initial=i < n0)
-            add_trip(t, cls, src, dst, initial=i < n0)
+            tid = f"{cls}_{int(rng.integers(_VARIANTS))}"
+            initial = k < n0
+            trip = od(rng, _VCLASS[cls][0], float(types[tid][1][0]), initial)
+            if trip is None:
+                continue  # no path (or no place) for this class: never hand SUMO an impossible trip
+            edges, lane_index, front = trip
+            if front is not None:
+                depart_lane, depart_pos = str(lane_index), f"{front:.2f}"
+            else:
+                depart_lane = "best" if cls != "bicycle" else "first"
+                depart_pos = "random_free" if initial else "base"
+            el = ET.Element("vehicle", {**_attr(id=f"{prefix}{k}", type=tid, depart=t), "departLane": depart_lane,
+                                        "departSpeed": "max", "departPos": depart_pos})
+            ET.SubElement(el, "route", edges=" ".join(e.getID() for e in edges))
+            entries.append((t, order, el))
+            order += 1
 
     if cfg.pedestrians_per_hour > 0 and len(n.walk_edges) >= 2:
         rate = cfg.pedestrians_per_hour / 3600.0
-        n0 = int(rng.poisson(rate * 300.0))
-        times = [0.0] * n0
-        t = float(rng.exponential(1.0 / rate))
-        while t < duration_s + 5.0:
-            times.append(t)
-            t += float(rng.exponential(1.0 / rate))
-        for i, t in enumerate(times):
-            a, b = rng.choice(len(n.walk_edges), size=2, replace=False)
-            count += 1
-            person = ET.Element("person", _attr(id=f"p{count}", type=f"pedestrian_{int(rng.integers(_VARIANTS))}",
-                                                depart=t, departPos="random" if i < n0 else "0"))
-            ET.SubElement(person, "walk", attrib={"from": n.walk_edges[a].getID(), "to": n.walk_edges[b].getID()})
-            entries.append((t, f"p{count}", person))
+        n0 = int(stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_PEDESTRIANS, 2**32 + 1).poisson(rate * 300.0))
+        times = [0.0] * n0 + _arrival_times(seed, _STREAM_PEDESTRIANS, rate, horizon_s + 5.0)
+        for k, t in enumerate(times):
+            rng = _trip_rng(seed, _STREAM_PEDESTRIANS, k)
+            tid = f"pedestrian_{int(rng.integers(_VARIANTS))}"
+            for _ in range(_OD_TRIES):
+                a, b = rng.choice(len(n.walk_edges), size=2, replace=False)
+                src, dst = n.walk_edges[a], n.walk_edges[b]
+                if n.net.getShortestPath(src, dst, vClass="pedestrian", ignoreDirection=True)[0]:
+                    break
+            else:
+                continue
+            person = ET.Element("person", _attr(id=f"p{k}", type=tid, depart=t,
+                                                departPos="random" if k < n0 else "0"))
+            ET.SubElement(person, "walk", attrib={"from": src.getID(), "to": dst.getID()})
+            entries.append((t, order, person))
+            order += 1
 
-    entries.sort(key=lambda e: e[0])  # stable: ties keep creation order
+    entries.sort(key=lambda e: (e[0], e[1]))
     for _, _, el in entries:
         root.append(el)
     ET.ElementTree(root).write(path)
@@ -394,14 +561,75 @@ def road_geometry(n: _Net, cfg: SumoConfig | None) -> RoadGeometry:
         shape = np.asarray(node.getShape(), dtype=np.float64)
         if shape.ndim == 2 and len(shape) >= 3:
             polys.append(ccw(shape[:, :2]))
+    if cfg is not None and cfg.network == "highway":
+        markings = _join_lines(markings)
     return RoadGeometry(road_polygons=polys, markings=markings, roadside=roadside, sidewalk_polygons=sidewalks,
                         guard_rail_lines=roadside + median)
 
 
+def _join_lines(markings: list[tuple[np.ndarray, bool]], gap_m: float = 2 * _HIGHWAY_NODE_GAP_M + 0.1
+                ) -> list[tuple[np.ndarray, bool]]:
+    """The motorway's lines joined across its nodes (each edge stops short of its nodes), so a
+    line runs unbroken, and a dashed one keeps its rhythm, along the whole carriageway."""
+    lines = [(np.asarray(pts, dtype=np.float64), dashed) for pts, dashed in markings]
+    starts = np.array([pts[0] for pts, _ in lines])
+    used = np.zeros(len(lines), dtype=bool)
+    nxt = np.full(len(lines), -1)
+    has_prev = np.zeros(len(lines), dtype=bool)
+    for i, (pts, dashed) in enumerate(lines):
+        d = np.linalg.norm(starts - pts[-1], axis=1)
+        d[i] = np.inf
+        j = int(np.argmin(d))
+        if d[j] < gap_m and lines[j][1] == dashed and not has_prev[j]:
+            nxt[i], has_prev[j] = j, True
+    out = []
+    for i in range(len(lines)):
+        if has_prev[i] or used[i]:
+            continue
+        chain, j = [lines[i][0]], i
+        used[i] = True
+        while nxt[j] >= 0 and not used[nxt[j]]:
+            j = int(nxt[j])
+            used[j] = True
+            chain.append(lines[j][0])
+        out.append((np.concatenate(chain), lines[i][1]))
+    out += [lines[i] for i in range(len(lines)) if not used[i]]  # closed loops, if any
+    return out
+
+
 # ----------------------------------------------------------------------------- backend
 
+def sumo_command(net: Path, routes: Path, tick_s: float, seed: int, errlog: Path) -> list[str]:
+    """SUMO's command line for a run: the sublane model, explicit routes that must all be valid
+    (no --ignore-route-errors: SUMO stops on a bad one), warnings only into ``errlog``."""
+    return ["sumo", "-n", str(net), "-r", str(routes), "--step-length", f"{tick_s}",
+            "--seed", str(seed % 2**31), "--begin", "0", "--no-step-log", "true",
+            "--no-warnings", "true", "--error-log", str(errlog), "--time-to-teleport", "300",
+            "--lateral-resolution", f"{_LATERAL_RESOLUTION_M}", "--collision.action", "warn",
+            "--device.rerouting.probability", "0", "--threads", "1"]
+
+
+def _one_line(text: str) -> str:
+    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
+    return lines[0] if lines else ""
+
+
+#: Lines of SUMO's error log that mean a route it could not use (a teleport for being on the
+#: wrong lane is one: the vehicle could not reach the lane its route goes on from).
+_ROUTE_PROBLEM = re.compile(r"^Error|route|connection|wrong lane", re.IGNORECASE)
+
+
 class SumoBackend:
-    """A libsumo simulation of the scenario. One per process (libsumo's limit)."""
+    """A libsumo simulation of the scenario. One per process (libsumo's limit).
+
+    Each tick reads every road user's front-bumper position and angle through one
+    subscription per actor, converts them with numpy and keeps, per actor, the footprint
+    centre of the tick before: the velocity is the centre's displacement over the tick
+    (SUMO's Euler update moves a vehicle by its new speed, so this is that speed, along the
+    actual path, lane-change drift and lane length scaling included); an actor on its first
+    tick (or just back from a teleport) gets SUMO's speed along its yaw, and people always
+    (one more subscribed variable) their walking speed along it.
+    """
 
     name = "sumo"
 
@@ -420,98 +648,169 @@ class SumoBackend:
         self._seed = int(seed)
         self._tmp = tempfile.TemporaryDirectory(prefix="rvd-sumo-")
         folder = Path(self._tmp.name)
-        rng = np.random.default_rng([self._seed, 3])
         need_m = ego.start_offset_m + ego.target_speed_mps * horizon_s * 1.2 + 500.0
         net_path = build_network(cfg, folder, need_m)
-        self._net = _read_net(net_path)
+        self._net = read_net(net_path)
         routes = folder / "demand.rou.xml"
-        self._types = write_demand(self._net, traffic, ego, horizon_s, rng, routes)
-        errlog = folder / "sumo.err"
-        cmd = ["sumo", "-n", str(net_path), "-r", str(routes), "--step-length", f"{self.tick_s}",
-               "--seed", str(self._seed % 2**31), "--begin", "0", "--no-step-log", "true",
-               "--no-warnings", "true", "--error-log", str(errlog), "--time-to-teleport", "300",
-               "--ignore-route-errors", "true", "--collision.action", "warn", "--device.rerouting.probability",
-               "0", "--threads", "1"]
+        self._types = write_demand(self._net, traffic, ego, horizon_s, self._seed, routes)
+        self._errlog = folder / "sumo.err"
+        #: The SUMO command line (the traffic benchmark's bare baseline starts the same one).
+        self.command = sumo_command(net_path, routes, self.tick_s, self._seed, self._errlog)
         try:
-            libsumo.start(cmd)
+            libsumo.start(self.command)
         except Exception as exc:
-            said = errlog.read_text().strip().splitlines() if errlog.exists() else []
+            said = self._errlog.read_text().strip().splitlines() if self._errlog.exists() else []
             said = [ln for ln in said if ln.startswith("Error")] or said or [str(exc)]
             self._tmp.cleanup()
-            raise TrafficError(f"sumo: could not start: {said[0]}") from None
+            raise TrafficError(f"sumo: could not start: {_one_line(said[0])}") from None
         self._running = True
-        self._subscribed: set[str] = set()
-        self._person_type: dict[str, str] = {}
-        self._vehicle_type: dict[str, str] = {}
+        self._failed = False
+        self._started = False
+        self._tick = -1
+        self._errlog_size = 0
+        # per actor (vehicles, persons and the ego), by row: class, size, is a person, the last
+        # tick it was seen and its footprint centre then
+        self._row: dict[str, int] = {}
+        self._cls = np.zeros(256, dtype=np.int64)
+        self._size = np.zeros((256, 3))
+        self._person = np.zeros(256, dtype=bool)
+        self._last = np.full(256, -2, dtype=np.int64)
+        self._prev = np.zeros((256, 2))
+        self._teleporting: set[str] = set()
 
     def ego_size_m(self) -> np.ndarray:
         return np.array(EGO_SIZE_M, dtype=np.float64)
 
+    def _add(self, key: str, type_id: str, person: bool) -> None:
+        row = len(self._row)
+        if row == len(self._cls):
+            grow = len(self._cls)
+            self._cls = np.concatenate([self._cls, np.zeros(grow, dtype=np.int64)])
+            self._size = np.concatenate([self._size, np.zeros((grow, 3))])
+            self._person = np.concatenate([self._person, np.zeros(grow, dtype=bool)])
+            self._last = np.concatenate([self._last, np.full(grow, -2, dtype=np.int64)])
+            self._prev = np.concatenate([self._prev, np.zeros((grow, 2))])
+        self._row[key] = row
+        if key == "ego":
+            cls, size = CLASS_INDEX["car"], np.asarray(EGO_SIZE_M, dtype=np.float64)
+        elif type_id in self._types:
+            cls, size = self._types[type_id]
+        else:
+            raise TrafficError(f"sumo: {'person' if person else 'vehicle'} {key!r} has type {type_id!r}, "
+                               "which the demand did not write")
+        self._cls[row], self._size[row], self._person[row] = cls, size, person
+
     def _advance(self) -> None:
         ls = self._ls
-        ls.simulationStep()
+        try:
+            ls.simulationStep()
+        except Exception as exc:  # libsumo raises on a route it cannot use, with SUMO's message
+            raise TrafficError(f"sumo: {_one_line(str(exc)) or type(exc).__name__}") from None
+        self._tick += 1
         for vid in ls.simulation.getDepartedIDList():
-            ls.vehicle.subscribe(vid, [_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED])
-            self._vehicle_type[vid] = ls.vehicle.getTypeID(vid)
+            ls.vehicle.subscribe(vid, _VARS)
+            self._add(vid, ls.vehicle.getTypeID(vid), False)
         for pid in ls.simulation.getDepartedPersonIDList():
-            ls.person.subscribe(pid, [_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED])
-            self._person_type[pid] = ls.person.getTypeID(pid)
+            ls.person.subscribe(pid, _PERSON_VARS)
+            self._add(pid, ls.person.getTypeID(pid), True)
+        started = ls.simulation.getStartingTeleportIDList()
+        if started:
+            if "ego" in started:
+                raise TrafficError(f"sumo: the ego was teleported at t = {ls.simulation.getTime():.1f} s "
+                                   "(it was stuck)")
+            self._teleporting.update(started)
+        for vid in ls.simulation.getEndingTeleportIDList():
+            self._teleporting.discard(vid)
+            self._last[self._row[vid]] = -2  # back on the road somewhere else: a fresh start
+        if self._tick % _LOG_CHECK_TICKS == 0:  # SUMO writes its log buffered; close() reads the rest
+            self._check_log()
+
+    def _check_log(self) -> None:
+        """Fail on any route problem SUMO's error log reports (the demand is valid by construction)."""
+        try:
+            size = os.stat(self._errlog).st_size
+        except OSError:
+            return
+        if size == self._errlog_size:
+            return
+        with self._errlog.open("rb") as f:
+            f.seek(self._errlog_size)
+            text = f.read(size - self._errlog_size).decode("utf-8", "replace")
+        self._errlog_size = size
+        for line in text.splitlines():
+            if _ROUTE_PROBLEM.search(line):
+                raise TrafficError(f"sumo: {_one_line(line)}")
 
     def step(self) -> Tick:
         ls = self._ls
-        if not self._subscribed:  # first tick: run until the ego is on the road; that is t = 0
+        self._failed = True  # until this tick is done: close() then leaves the error log alone
+        if not self._started:  # first tick: run until the ego is on the road; that is t = 0
             for _ in range(_MAX_INSERT_STEPS):
                 self._advance()
-                if "ego" in self._vehicle_type:
+                if "ego" in self._row:
                     break
             else:
                 raise TrafficError("sumo: the ego could not be inserted at its start position")
-            self._subscribed.add("ego")
+            self._started = True
         else:
             self._advance()
-        res = dict(ls.vehicle.getAllSubscriptionResults())
+        res = ls.vehicle.getAllSubscriptionResults()
         ego = res.pop("ego", None)
         if ego is None:
             raise TrafficError(f"sumo: the ego left the simulation at t = {ls.simulation.getTime():.1f} s "
                                "(its route ended or it was teleported)")
-        keys, types, raw = [], [], []
-        for vid, r in res.items():
-            keys.append(vid)
-            types.append(self._vehicle_type[vid])
-            raw.append((*r[_VAR_POSITION][:2], r[_VAR_ANGLE], r[_VAR_SPEED]))
-        for pid, r in ls.person.getAllSubscriptionResults().items():
-            keys.append(pid)
-            types.append(self._person_type[pid])
-            raw.append((*r[_VAR_POSITION][:2], r[_VAR_ANGLE], r[_VAR_SPEED]))
-        arr = np.asarray(raw, dtype=np.float64).reshape(-1, 4)
-        classes = np.array([self._types[t][0] for t in types], dtype=np.int64)
-        sizes = np.array([self._types[t][1] for t in types], dtype=np.float64).reshape(-1, 3)
-        yaw = yaw_from_sumo_angle(arr[:, 2])
-        centre = footprint_centre_from_front(arr[:, :2], sizes[:, 0], yaw)
+        persons = ls.person.getAllSubscriptionResults()
+        if self._teleporting:
+            for vid in self._teleporting:
+                res.pop(vid, None)
+        keys = ["ego", *res, *persons]
         n = len(keys)
-        e_yaw = float(yaw_from_sumo_angle(ego[_VAR_ANGLE]))
-        e_c = footprint_centre_from_front(np.array(ego[_VAR_POSITION][:2]), np.array([EGO_SIZE_M[0]]),
-                                          np.array([e_yaw]))[0]
-        e_v = float(ego[_VAR_SPEED])
-        return Tick(
-            keys=keys, classes=classes, size_m=sizes,
-            pose=np.column_stack([centre, np.zeros(n), yaw]),
-            velocity_mps=np.column_stack([arr[:, 3] * np.cos(yaw), arr[:, 3] * np.sin(yaw), np.zeros(n)]),
-            ego_pose=np.array([e_c[0], e_c[1], 0.0, e_yaw]),
-            ego_velocity_mps=np.array([e_v * np.cos(e_yaw), e_v * np.sin(e_yaw), 0.0]),
-        )
+        flat = np.fromiter(chain.from_iterable((r[_VAR_POSITION][0], r[_VAR_POSITION][1], r[_VAR_ANGLE])
+                                               for r in chain((ego,), res.values(), persons.values())),
+                           dtype=np.float64, count=3 * n).reshape(n, 3)
+        rows = np.fromiter(map(self._row.__getitem__, keys), dtype=np.int64, count=n)
+        yaw = yaw_from_sumo_angle(flat[:, 2])
+        size = self._size[rows]
+        centre = footprint_centre_from_front(flat[:, :2], size[:, 0], yaw)
+        fresh = self._last[rows] != self._tick - 1
+        vel = (centre - self._prev[rows]) / self.tick_s
+        if fresh.any():
+            for i in np.flatnonzero(fresh):
+                speed = (ls.person if self._person[rows[i]] else ls.vehicle).getSpeed(keys[i])
+                vel[i] = speed * np.cos(yaw[i]), speed * np.sin(yaw[i])
+        if persons:
+            # people: SUMO's walking speed along their yaw. Their reported point jumps where a
+            # sidewalk meets a walking area, and a person turns on the spot, which swings a
+            # centre half a body behind it around: displacements would read up to 4 m/s.
+            walk = slice(n - len(persons), n)
+            speed = np.fromiter((r[_VAR_SPEED] for r in persons.values()), dtype=np.float64, count=len(persons))
+            vel[walk] = speed[:, None] * np.stack([np.cos(yaw[walk]), np.sin(yaw[walk])], axis=1)
+        self._prev[rows] = centre
+        self._last[rows] = self._tick
+        pose = np.zeros((n, 4))
+        pose[:, :2] = centre
+        pose[:, 3] = yaw
+        vel3 = np.zeros((n, 3))
+        vel3[:, :2] = vel
+        self._failed = False
+        return Tick(keys=keys[1:], classes=self._cls[rows[1:]], size_m=size[1:], pose=pose[1:],
+                    velocity_mps=vel3[1:], ego_pose=pose[0], ego_velocity_mps=vel3[0])
 
     def road_geometry(self) -> RoadGeometry:
         return road_geometry(self._net, self._cfg)
 
     def static_world(self, extent_m: tuple[float, float, float, float]) -> StaticWorld:
-        rng = np.random.default_rng([self._seed, 2])
+        rng = stream_rng(self._seed, Stream.STATIC_WORLD)
         return build_static_world(self.road_geometry(), self._world, rng)
 
     def close(self) -> None:
+        """Stop SUMO; then fail (one line) on a route problem its error log reports, unless a
+        tick has already failed (SUMO writes its log buffered: closing flushes it)."""
         if self._running:
             self._running = False
             try:
                 self._ls.close()
+                if not self._failed:
+                    self._check_log()
             finally:
                 self._tmp.cleanup()

@@ -68,6 +68,7 @@ from scipy import ndimage
 from rvd import geometry
 from rvd.atomic import write_bytes_atomic
 from rvd.calibration import CameraCalibration, Rig
+from rvd.drive import PNG_COMPRESSION, png_bytes, png_rgb
 from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
 from sensors.render.meshes import actor_mesh, static_world_meshes
 from sensors.render.truth import (
@@ -442,8 +443,8 @@ class CameraRenderer:
             out = cv2.GaussianBlur(out, (0, 0), c.blur_sigma_px)
         if c.noise_sigma > 0:
             h, w = out.shape[:2]
-            seq = np.random.SeedSequence([self.seed, 3, view.index, int(t_ns) & _U64])
-            dy, dx = (int(v) for v in np.random.default_rng(seq).integers(0, _NOISE_PAD, 2))
+            offsets = stream_rng(self.seed, Stream.RENDER_NOISE_OFFSET, view.index, int(t_ns) & _U64)
+            dy, dx = (int(v) for v in offsets.integers(0, _NOISE_PAD, 2))
             out = cv2.add(out, view.noise[dy:dy + h, dx:dx + w], dtype=cv2.CV_8U)  # saturating
         return out
 
@@ -560,22 +561,15 @@ def _delete_offscreen(renderer: pyrender.OffscreenRenderer) -> None:
     renderer._platform = None
 
 
-def write_png(path: str | Path, rgb: np.ndarray, compression: int = 1) -> None:
-    """Write an (H, W, 3) uint8 RGB image as a lossless PNG, atomically (temp name + rename)."""
-    path = Path(path)
-    ok, data = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
-                            [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
-    if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
-    write_bytes_atomic(path, data.tobytes())
+def write_png(path: str | Path, rgb: np.ndarray, compression: int = PNG_COMPRESSION) -> None:
+    """Write an (H, W, 3) uint8 RGB image as a lossless PNG, atomically (temp name + rename), with the
+    drive's encoder (:func:`rvd.drive.png_bytes`)."""
+    write_bytes_atomic(path, png_bytes(rgb, compression))
 
 
 def read_png(path: str | Path) -> np.ndarray:
-    """Read a PNG written by :func:`write_png` back as (H, W, 3) uint8 RGB."""
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise OSError(f"{path}: not a readable image")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    """Read a PNG written by :func:`write_png` back as (H, W, 3) uint8 RGB (:func:`rvd.drive.png_rgb`)."""
+    return png_rgb(Path(path).read_bytes(), source=path)
 
 
 def write_quicklook(path: str | Path, frame: CameraFrame) -> None:

@@ -31,6 +31,15 @@ def test_same_seed_identical_other_seed_different() -> None:
     assert not np.array_equal(c.ego_pose, a.ego_pose)
 
 
+def test_a_longer_horizon_keeps_the_first_seconds() -> None:
+    """Demand and the ego's walk for a longer horizon extend those for a shorter one, so the
+    first seconds of the run are the same arrays (the world itself is built for the horizon)."""
+    s = load_scenario("sumo-urban")
+    short = run_traffic(s.traffic, s.ego, s.world, SECONDS, s.seed, horizon_s=10.0)
+    long = run_traffic(s.traffic, s.ego, s.world, SECONDS, s.seed, horizon_s=40.0)
+    assert_runs_equal(short, long)
+
+
 def test_two_runs_at_once_do_not_interfere() -> None:
     alone = [run_scenario("sumo-suburban", SECONDS), run_scenario("sumo-highway", SECONDS)]
     jobs = []
@@ -51,7 +60,9 @@ def test_ego_is_a_sumo_vehicle_on_the_road() -> None:
         np.testing.assert_allclose(run.ego_size_m, EGO_SIZE_M)
         assert on_road(run.static_world, run.ego_pose[:, :2]).all(), name
         speed = np.linalg.norm(run.ego_velocity_mps, axis=1)
-        assert speed.max() <= s.ego.target_speed_mps + 1e-6
+        # the velocity is the displacement over the tick: sideways drift (sublane model, up to
+        # 0.6 m/s) and SUMO's per-edge lane-length scaling add a little to the target speed
+        assert speed.max() <= 1.02 * s.ego.target_speed_mps
         assert speed.max() > 0.5 * s.ego.target_speed_mps, name
 
 
@@ -71,17 +82,21 @@ def test_highway_ego_starts_where_asked() -> None:
     assert x == pytest.approx(s.ego.start_offset_m - EGO_SIZE_M[0] / 2, abs=0.1)
 
 
-def test_velocity_agrees_with_displacement_over_a_tick() -> None:
-    run = run_scenario("sumo-highway", SECONDS)
+def test_velocity_is_the_displacement_over_the_tick() -> None:
+    run = run_scenario("sumo-urban", SECONDS)
     dt = run.tick_ns / 1e9
-    both = run.present[1:] & run.present[:-1]
+    vehicles = run.classes != CLASS_INDEX["pedestrian"]
+    both = run.present[1:] & run.present[:-1] & vehicles[None]
     disp = run.pose[1:, :, :2] - run.pose[:-1, :, :2]
-    # SUMO's Euler update moves by the new speed: x(k) = x(k-1) + v(k) dt along the lane
-    err = np.linalg.norm(disp - run.velocity_mps[1:, :, :2] * dt, axis=-1)[both]
-    assert np.median(err) < 0.01
-    assert np.quantile(err, 0.99) < 0.25  # lane changes move sideways too
-    e_err = np.linalg.norm(np.diff(run.ego_pose[:, :2], axis=0) - run.ego_velocity_mps[1:, :2] * dt, axis=1)
-    assert np.max(e_err) < 0.25
+    # SUMO's Euler update moves a vehicle by its new speed over the tick; the adapter reports the
+    # footprint centre's displacement over the tick, so x(k) = x(k-1) + v(k) dt holds exactly
+    np.testing.assert_allclose(disp[both], run.velocity_mps[1:, :, :2][both] * dt, atol=1e-9)
+    np.testing.assert_allclose(np.diff(run.ego_pose[:, :2], axis=0), run.ego_velocity_mps[1:, :2] * dt, atol=1e-9)
+    # a vehicle's first tick has SUMO's speed along its yaw (there is no tick before it)
+    first = np.argmax(run.present, axis=0)
+    v0 = run.velocity_mps[first, np.arange(len(first)), :2]
+    yaw0 = run.pose[first, np.arange(len(first)), 3]
+    np.testing.assert_allclose(np.cos(yaw0) * v0[:, 1] - np.sin(yaw0) * v0[:, 0], 0.0, atol=1e-9)
 
 
 def test_classes_and_sizes_in_documented_ranges() -> None:
@@ -132,3 +147,215 @@ def test_a_bad_network_gives_one_line_with_what_sumo_said(tmp_path: Path) -> Non
     missing = dataclasses.replace(traffic, sumo=SumoConfig(network="file", net_file=str(tmp_path / "no.net.xml")))
     with pytest.raises(TrafficError, match="net_file: file not found"):
         run_traffic(missing, s.ego, s.world, 1.0, 1)
+
+
+# ----------------------------------------------------------------------------- motion physics
+#
+# Measured from the recorded positions (footprint centres) in each actor's own frame, only where
+# the actor is present at every tick a difference needs (vehicles enter and leave the network;
+# an actor back from a teleport would start a new stretch). Road users only: walking people
+# stop and turn on the spot. Bounds (docs/traffic.md, "Motion"):
+
+#: Lateral acceleration, per tick and at the camera rate, m/s^2 (what a driver pulls in a brisk
+#: lane change or junction turn; SUMO's turn speeds are limited to 1.7 m/s^2 on average).
+A_LAT_MAX = 4.0
+#: Motorcycles lean into turns: SUMO takes some grid turns faster than their internal lanes'
+#: limit (urban seed 1: one motorcycle at 7.5 m/s on a 14 m radius, 4.04 m/s^2, 0.41 g; a
+#: motorcycle corners at 0.5 g without effort). The one class allowed more than A_LAT_MAX.
+A_LAT_MAX_MOTORCYCLE = 4.5
+#: Yaw rate of a road vehicle, rad/s: |w| = |a_lat| / v and |w| = v k with a curvature k of at
+#: most 1 / 4 m, so |w| <= sqrt(4 m/s^2 / 4 m) = 1 rad/s at any speed.
+YAW_RATE_MAX = 1.0
+#: Longitudinal jerk, m/s^3: 99 % of vehicle-ticks within 10 on the motorway (brisk driving) and
+#: within 25 in the towns (stops for lights and crossings, start-up in queues), all within 150
+#: (SUMO's car-following may still go from accelerating to emergency braking within one tick).
+JERK_P99 = {"sumo-highway": 10.0, "sumo-suburban": 25.0, "sumo-urban": 25.0}
+JERK_MAX = 150.0
+CAMERA_HZ = 30.0
+
+
+def _road(run) -> np.ndarray:
+    return run.classes != CLASS_INDEX["pedestrian"]
+
+
+def _lateral(a: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    return -a[..., 0] * np.sin(yaw) + a[..., 1] * np.cos(yaw)
+
+
+def tick_lateral_accel(run) -> np.ndarray:
+    """|a_lat| (m/s^2) from second differences of the positions over one tick, where defined,
+    divided by the actor's bound over A_LAT_MAX (so one threshold holds for every class)."""
+    dt = run.tick_ns / 1e9
+    p, ok = run.pose[..., :2], run.present
+    a = (p[2:] - 2 * p[1:-1] + p[:-2]) / dt**2
+    valid = ok[2:] & ok[1:-1] & ok[:-2] & _road(run)[None]
+    return (np.abs(_lateral(a, run.pose[1:-1, :, 3])) / _lat_scale(run)[None])[valid]
+
+
+def _lat_scale(run) -> np.ndarray:
+    """(N,) each actor's lateral-acceleration bound over A_LAT_MAX."""
+    return np.where(run.classes == CLASS_INDEX["motorcycle"], A_LAT_MAX_MOTORCYCLE / A_LAT_MAX, 1.0)
+
+
+def camera_samples(run, hz: float = CAMERA_HZ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S, N, 2) positions, (S, N) yaws and presence of every actor at ``hz`` through
+    ``TrafficRun.state_at`` (what the cameras sample: linear between ticks)."""
+    times = np.arange(0, run.duration_ns + 1, round(1e9 / hz), dtype=np.int64)
+    n = len(run.actor_ids)
+    xy, yaw, ok = np.zeros((len(times), n, 2)), np.zeros((len(times), n)), np.zeros((len(times), n), dtype=bool)
+    for i, t in enumerate(times):
+        s = run.state_at(int(t))
+        col = s.actor_ids - 1
+        xy[i, col], yaw[i, col], ok[i, col] = s.pose[:, :2], s.pose[:, 3], True
+    return xy, yaw, ok
+
+
+def camera_lateral_accel(run, baseline_s: float) -> np.ndarray:
+    """|a_lat| at every camera instant from second differences over +-``baseline_s``."""
+    xy, yaw, ok = camera_samples(run)
+    h = round(baseline_s * CAMERA_HZ)
+    a = (xy[2 * h:] - 2 * xy[h:-h] + xy[:-2 * h]) / (h / CAMERA_HZ) ** 2
+    valid = ok[2 * h:] & ok[h:-h] & ok[:-2 * h] & _road(run)[None]
+    return (np.abs(_lateral(a, yaw[h:-h])) / _lat_scale(run)[None])[valid]
+
+
+def speed_agreement(run) -> np.ndarray:
+    """| |step| - |v| dt | / |step| over every tick a road vehicle moves (> 0.5 m/s) on, the ego's too."""
+    dt = run.tick_ns / 1e9
+    step = np.linalg.norm(np.diff(run.pose[..., :2], axis=0), axis=-1)
+    speed = np.linalg.norm(run.velocity_mps[1:, :, :2], axis=-1)
+    valid = run.present[1:] & run.present[:-1] & _road(run)[None] & (step > 0.5 * dt)
+    e_step = np.linalg.norm(np.diff(run.ego_pose[:, :2], axis=0), axis=-1)
+    e_speed = np.linalg.norm(run.ego_velocity_mps[1:, :2], axis=-1)
+    e_valid = e_step > 0.5 * dt
+    return np.concatenate([np.abs(step - speed * dt)[valid] / step[valid],
+                           np.abs(e_step - e_speed * dt)[e_valid] / e_step[e_valid]])
+
+
+def heading_slip(run) -> np.ndarray:
+    """|yaw - direction of motion| (rad) of road vehicles moving faster than 2 m/s."""
+    v = run.velocity_mps[..., :2]
+    moving = run.present & _road(run)[None] & (np.linalg.norm(v, axis=-1) > 2.0)
+    slip = np.arctan2(v[..., 1], v[..., 0]) - run.pose[..., 3]
+    return np.abs((slip + np.pi) % (2 * np.pi) - np.pi)[moving]
+
+
+def yaw_rate(run) -> np.ndarray:
+    """|yaw rate| (rad/s) of road vehicles moving faster than 1 m/s, the ego's too."""
+    moving = run.present & _road(run)[None] & (np.linalg.norm(run.velocity_mps[..., :2], axis=-1) > 1.0)
+    return np.concatenate([np.abs(run.yaw_rate_rad_s[moving]), np.abs(run.ego_yaw_rate_rad_s)])
+
+
+def longitudinal_jerk(run) -> np.ndarray:
+    """|jerk| along the heading (m/s^3) from third differences of the positions."""
+    dt = run.tick_ns / 1e9
+    p, ok = run.pose[..., :2], run.present
+    j = (p[3:] - 3 * p[2:-1] + 3 * p[1:-2] - p[:-3]) / dt**3
+    yaw = run.pose[1:-2, :, 3]
+    valid = ok[3:] & ok[2:-1] & ok[1:-2] & ok[:-3] & _road(run)[None]
+    return np.abs(j[..., 0] * np.cos(yaw) + j[..., 1] * np.sin(yaw))[valid]
+
+
+HIGHWAY_SEEDS, HIGHWAY_S = range(1, 11), 60.0
+GRID_SEEDS, GRID_S = (1, 2, 3), 20.0
+
+
+@pytest.fixture(scope="module")
+def highway_runs() -> list:
+    return [run_scenario("sumo-highway", HIGHWAY_S, seed) for seed in HIGHWAY_SEEDS]
+
+
+@pytest.fixture(scope="module")
+def grid_runs() -> dict:
+    return {name: [run_scenario(name, GRID_S, seed) for seed in GRID_SEEDS] for name in ("sumo-suburban", "sumo-urban")}
+
+
+def _all(highway_runs: list, grid_runs: dict) -> list[tuple[str, object]]:
+    return [("sumo-highway", r) for r in highway_runs] + [(n, r) for n, runs in grid_runs.items() for r in runs]
+
+
+def test_the_motorway_has_no_phantom_queues(highway_runs: list) -> None:
+    """Acceptance of issue 12: under 1 % of the vehicle-seconds on the motorway below 1 m/s."""
+    shares = []
+    for run in highway_runs:
+        speed = np.linalg.norm(run.velocity_mps[..., :2], axis=-1)[run.present]
+        shares.append(float(np.mean(speed < 1.0)))
+        assert run.present.sum() > 50_000  # a busy road: ~125 vehicles over the minute
+    assert max(shares) < 0.01, shares
+
+
+def test_lateral_acceleration_per_tick_and_at_the_camera_rate(highway_runs: list, grid_runs: dict) -> None:
+    for name, run in _all(highway_runs, grid_runs):
+        tick = tick_lateral_accel(run)
+        assert tick.max() <= A_LAT_MAX, (name, run.seed, tick.max())
+    # what the cameras see: 30 Hz samples of state_at, linear between ticks (three seeds each)
+    for name, run in _all(highway_runs[:3], grid_runs):
+        camera = camera_lateral_accel(run, baseline_s=0.1)
+        assert camera.max() <= A_LAT_MAX, (name, run.seed, camera.max())
+        # over one camera period the second difference sees a tick's whole change of velocity at
+        # the tick's kink: three times the tick's acceleration at most, never a jump (SUMO's old
+        # instantaneous lane change gave ~1000 m/s^2 here)
+        kink = camera_lateral_accel(run, baseline_s=1 / CAMERA_HZ)
+        assert kink.max() <= 3 * A_LAT_MAX, (name, run.seed, kink.max())
+
+
+def test_recorded_speed_agrees_with_the_position_change(highway_runs: list, grid_runs: dict) -> None:
+    for name, run in _all(highway_runs, grid_runs):
+        err = speed_agreement(run)
+        assert err.size > 1000 and err.max() <= 0.01, (name, run.seed, err.max())
+
+
+def test_yaw_follows_the_direction_of_motion(highway_runs: list, grid_runs: dict) -> None:
+    for run in highway_runs:  # lane changes at 0.6 m/s sideways: under 0.03 rad at motorway speeds
+        assert heading_slip(run).max() <= 0.03, run.seed
+    long = (CLASS_INDEX["truck"], CLASS_INDEX["bus"])
+    for name, runs in grid_runs.items():
+        for run in runs:
+            short = dataclasses.replace(run, present=run.present & ~np.isin(run.classes, long)[None])
+            # a long body's centre swings out in a junction turn: a kinematic slip angle
+            assert heading_slip(short).max() <= 0.15, (name, run.seed)
+            assert heading_slip(run).max() <= 0.3, (name, run.seed)
+
+
+def test_yaw_rate_is_physical(highway_runs: list, grid_runs: dict) -> None:
+    for name, run in _all(highway_runs, grid_runs):
+        assert yaw_rate(run).max() <= YAW_RATE_MAX, (name, run.seed)
+    for run in highway_runs:  # the motorway's radii are 900 m and more: 0.04 rad/s at 33 m/s
+        assert np.quantile(yaw_rate(run), 0.99) <= 0.06, run.seed
+
+
+def test_jerk_is_bounded(highway_runs: list, grid_runs: dict) -> None:
+    for name, run in _all(highway_runs, grid_runs):
+        jerk = longitudinal_jerk(run)
+        assert np.quantile(jerk, 0.99) <= JERK_P99[name], (name, run.seed, np.quantile(jerk, 0.99))
+        assert jerk.max() <= JERK_MAX, (name, run.seed, jerk.max())
+
+
+def test_motorway_lane_changes_take_seconds(highway_runs: list) -> None:
+    """Offsets from the centre line: vehicles change lanes, sideways at most ~0.6 m/s."""
+    centre = highway_centreline(20_000.0)
+    heading = np.arctan2(*np.diff(centre, axis=0).T[::-1])
+    changes, fastest = 0, 0.0
+    for run in highway_runs:
+        x, y = run.pose[..., 0], run.pose[..., 1]
+        i = np.clip(np.searchsorted(centre[:, 0], x) - 1, 0, len(heading) - 1)
+        offset = -(x - centre[i, 0]) * np.sin(heading[i]) + (y - centre[i, 1]) * np.cos(heading[i])
+        dt = run.tick_ns / 1e9
+        both = run.present[1:] & run.present[:-1]
+        fastest = max(fastest, float(np.abs(np.diff(offset, axis=0) / dt)[both].max()))
+        for j in range(offset.shape[1]):
+            o = offset[run.present[:, j], j]
+            if len(o) > 50 and np.ptp(o) > 2.5:  # moved across at least most of a 3.2 m lane
+                changes += 1
+    assert changes >= 50  # about 5 per seed-minute and more
+    assert fastest <= 0.75, fastest  # 0.6 m/s of lateral speed plus the curve's geometry
+
+
+def test_urban_run_has_pedestrians_walking(grid_runs: dict) -> None:
+    for run in grid_runs["sumo-urban"]:
+        ped = run.classes == CLASS_INDEX["pedestrian"]
+        assert ped.sum() > 50
+        speed = np.linalg.norm(run.velocity_mps[:, ped, :2], axis=-1)[run.present[:, ped]]
+        assert 0.5 < np.median(speed[speed > 0.1]) < 2.0
+    for run in grid_runs["sumo-suburban"]:
+        assert not (run.classes == CLASS_INDEX["pedestrian"]).any()
