@@ -33,9 +33,9 @@ def main() -> int:
     parser.add_argument("--save", type=Path, default=None, help="write the last frame set's PNGs and quick-looks here")
     args = parser.parse_args()
 
+    from harness.scenario import load_scenario
     from sensors.render.renderer import CameraRenderer, write_png, write_quicklook
     from sensors.rig import build_rig
-    from sensors.scenario import load_scenario
     from sim import run_traffic
 
     scenario = load_scenario(args.scenario)

@@ -1,6 +1,6 @@
 """Reproduction benchmark (not in CI): the whole study over several seeds, with the spread.
 
-Runs ``sensors.pipeline.run_study`` (simulate, label, train the three fusion variants,
+Runs ``harness.study.run_study`` (simulate, label, train the three fusion variants,
 evaluate, report) once per seed and prints the paper's three tables as mean +- standard
 deviation across seeds, and whether radar fusion improves small-object AP as in the paper
 (Table II: 0.287 with RGB only against 0.346 with concatenation, on the generated labels).
@@ -28,9 +28,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from harness.scenario import load_scenario
+from harness.study import FUSIONS, VARIANT_TITLES, StudySettings, run_study
 from rvd.atomic import write_json_atomic, write_text_atomic
-from sensors.pipeline import FUSIONS, VARIANT_TITLES, StudySettings, run_study
-from sensors.scenario import load_scenario
 
 SIZES = ("all", "small", "medium", "large")
 

@@ -2,7 +2,7 @@
 
 A frame set is one instant rendered by every camera of the rig (A, B and, with stereo, the right
 camera), with its truth, detections and PNGs written. The run goes through
-:func:`sensors.recorder.record_drive`, exactly what ``rvd simulate`` does (without the progress bar).
+:func:`harness.recording.record_drive`, exactly what ``rvd simulate`` does (without the progress bar).
 
 Baseline: the render stage alone (the same renders, counted without the renderer's one-off setup,
 traffic, radar, ego-motion, detector and writing); the ratio end-to-end / render-only throughput
@@ -22,8 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from sensors.recorder import STAGES, StageTimes, record_drive
-from sensors.scenario import load_scenario
+from harness.recording import STAGES, StageTimes, record_drive
+from harness.scenario import load_scenario
 
 
 def main(argv: list[str] | None = None) -> int:

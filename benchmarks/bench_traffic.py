@@ -28,7 +28,7 @@ import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
 
-from sensors.scenario import load_scenario, shipped_scenarios
+from harness.scenario import load_scenario, shipped_scenarios
 from sim import run_traffic
 from sim.backend import record_run
 

@@ -5,10 +5,13 @@ Formats are in the names: ``xyxy`` is ``x1, y1, x2, y2``; ``xywh`` is COCO's ``x
 belongs to (u right, v down; the image spans [0, W] x [0, H]). Boxes are continuous:
 area is ``(x2 - x1) * (y2 - y1)``, no +1 convention. A degenerate box (x2 <= x1 or
 y2 <= y1) is an error where a valid box is required (:func:`check_boxes`).
-Arrays are (N, 4) float; functions never modify their input.
+Arrays are (N, 4) float; functions never modify their input. :func:`area` is the one box-area
+formula of the project: numpy boxes here, torch tensors in the model's IoU, the renderer's truncation.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,10 +54,18 @@ def cxcywh_to_xyxy(boxes: ArrayLike) -> NDArray[np.float64]:
     return np.column_stack([b[:, :2] - half, b[:, :2] + half])
 
 
-def area(boxes_xyxy: ArrayLike) -> NDArray[np.float64]:
-    """Areas (N,) in px^2; 0 for empty boxes."""
-    b = as_boxes(boxes_xyxy)
-    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+def area(boxes_xyxy: Any) -> Any:
+    """Areas ``(x2 - x1) * (y2 - y1)`` of boxes, each side clipped at 0 (an empty or inverted box has 0).
+
+    Array-likes of N boxes give (N,) float64 px^2. A torch tensor (..., 4) gives a tensor (...) in its
+    own dtype, on its device, differentiable (the model's IoU); torch is not imported here.
+    """
+    b = boxes_xyxy if _is_tensor(boxes_xyxy) else as_boxes(boxes_xyxy)
+    return (b[..., 2] - b[..., 0]).clip(min=0) * (b[..., 3] - b[..., 1]).clip(min=0)
+
+
+def _is_tensor(x: Any) -> bool:
+    return type(x).__module__.startswith("torch") and hasattr(x, "clamp")
 
 
 def intersection(a_xyxy: ArrayLike, b_xyxy: ArrayLike) -> NDArray[np.float64]:

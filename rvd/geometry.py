@@ -63,6 +63,29 @@ T_CV_FROM_GL: FloatArray = np.diag([1.0, -1.0, -1.0, 1.0])
 T_CV_FROM_GL.setflags(write=False)
 
 
+# --------------------------------------------------------------------------- rigid-body motion
+
+
+def point_velocity_on_rigid_body(velocity_mps: ArrayLike, yaw_rate_rad_s: ArrayLike, lever_arm_m: ArrayLike,
+                                 ) -> FloatArray:
+    """Velocity (..., 3) m/s of a point of a body that moves with ``velocity_mps`` (..., 3) at its reference
+    point and turns about z at ``yaw_rate_rad_s`` (...): ``v + omega z x r`` (the lever arm).
+
+    ``lever_arm_m`` (..., 2) or (..., 3) is the point's offset from the reference point, in the frame of
+    ``velocity_mps`` (only x and y matter for a turn about z): the radar's mounting position for the
+    radar's own velocity (ego frame, or world frame rotated by the ego's yaw), a box's nearest point
+    for a turning actor. Inputs broadcast; z of the velocity is unchanged.
+    """
+    v = np.asarray(velocity_mps, dtype=np.float64)
+    w = np.asarray(yaw_rate_rad_s, dtype=np.float64)
+    r = np.asarray(lever_arm_m, dtype=np.float64)
+    shape = (*np.broadcast_shapes(v.shape[:-1], w.shape, r.shape[:-1]), 3)
+    out = np.array(np.broadcast_to(v, shape), dtype=np.float64)
+    out[..., 0] -= w * r[..., 1]
+    out[..., 1] += w * r[..., 0]
+    return out
+
+
 # --------------------------------------------------------------------------- rigid transforms
 
 

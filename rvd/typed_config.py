@@ -372,7 +372,7 @@ def check_range(name: str, value: float, lo: float | None = None, hi: float | No
     """Raise :class:`FieldError` unless lo <= value <= hi (open ends where asked).
 
     Superseded by :func:`bounded` fields and :func:`check_fields`; kept for classes not yet
-    converted (sensors.recorder).
+    converted (harness.recording).
     """
     if lo is not None and (value <= lo if lo_open else value < lo):
         raise FieldError(name, f"must be {'>' if lo_open else '>='} {lo}, got {value}")

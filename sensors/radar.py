@@ -63,6 +63,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rvd import geometry
 from rvd.calibration import RadarMounting
 from sensors.radar_config import RadarSettings
 from sim.state import ROADSIDE_KINDS, StaticWorld, WorldState
@@ -313,9 +314,7 @@ class RadarModel:
         R_world_from_ego = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         arm = R_world_from_ego @ self._t_ego_radar
         position = np.asarray(world.ego_pose[:3], dtype=np.float64) + arm
-        omega = float(world.ego_yaw_rate_rad_s)
-        velocity = np.asarray(world.ego_velocity_mps, dtype=np.float64) + np.array([-omega * arm[1], omega * arm[0],
-                                                                                     0.0])
+        velocity = geometry.point_velocity_on_rigid_body(world.ego_velocity_mps, float(world.ego_yaw_rate_rad_s), arm)
         return position, velocity, R_world_from_ego @ self._R_ego_from_radar
 
     def scan(self, world: WorldState, rng: np.random.Generator) -> RadarScan:
@@ -335,9 +334,7 @@ class RadarModel:
         box_points, box_offset, box_half = _nearest_box_points(s_xy, box_pose, box_size)
         # A point on a turning body moves with v + omega z x offset.
         box_vel = np.zeros((box_pose.shape[0], 3))
-        box_vel[:n_actor] = a_vel
-        box_vel[:n_actor, 0] -= a_yaw_rate * box_offset[:n_actor, 1]
-        box_vel[:n_actor, 1] += a_yaw_rate * box_offset[:n_actor, 0]
+        box_vel[:n_actor] = geometry.point_velocity_on_rigid_body(a_vel, a_yaw_rate, box_offset[:n_actor])
         n_box = box_pose.shape[0]
 
         d = self._static_points[:, :2] - s_xy

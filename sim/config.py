@@ -1,6 +1,6 @@
 """Typed settings of the traffic: the ``[traffic]``, ``[ego]`` and ``[world]`` tables of a scenario.
 
-Frozen dataclasses; the scenario loader (``sensors.scenario``, through ``rvd.typed_config``) reads
+Frozen dataclasses; the scenario loader (``harness.scenario``, through ``rvd.typed_config``) reads
 TOML into them strictly. Units are in the field names.
 
 A numeric field's range is declared beside it (``_bounded``: field metadata ``{"bounds": {...}}``,

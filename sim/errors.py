@@ -1,7 +1,7 @@
 """The one exception ``sim`` raises for a traffic run that cannot be made.
 
 ``sim`` imports neither ``sensors`` nor ``rvd`` (DESIGN.md, Boundaries), so it has its own
-exception; the ``rvd traffic`` command (``sensors.commands.traffic``) turns it into
+exception; the ``rvd traffic`` command (``harness.commands.traffic``) turns it into
 ``rvd.errors.UserError``. The message is one line: what failed and, for SUMO, what SUMO said.
 """
 

@@ -82,6 +82,7 @@ _SLOW_CLASSES = {"truck": 24.0, "bus": 26.0}
 def make_env(traffic: TrafficConfig, ego: EgoConfig, seed: int):
     """The reset highway-env environment for the scenario (the bare backend, no adapter)."""
     try:
+        # highway-env loads only when its backend runs (an optional backend).
         import gymnasium as gym
         import highway_env  # noqa: F401  (registers the environments)
     except ImportError as exc:
@@ -133,6 +134,7 @@ def smooth_vehicle_class():
 
     Made on first use so that importing this module does not import highway-env.
     """
+    # highway-env loads only when its backend runs (an optional backend).
     from highway_env import utils
     from highway_env.vehicle.behavior import IDMVehicle
 

@@ -23,8 +23,10 @@ def _run_here(traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, durati
               seed: int, horizon_s: float) -> TrafficRun:
     """Run in this process (for SUMO: only in a process that runs nothing else)."""
     if traffic.backend == "highway-env":
+        # a backend's simulator loads only when that backend runs.
         from sim.highway_env_backend import HighwayEnvBackend as Backend
     elif traffic.backend == "sumo":
+        # a backend's simulator loads only when that backend runs.
         from sim.sumo_backend import SumoBackend as Backend
     else:  # pragma: no cover - TrafficConfig's Literal and the loader stop this earlier
         raise TrafficError(f"traffic.backend: unknown backend {traffic.backend!r}")

@@ -140,6 +140,7 @@ def box_corners(pose: np.ndarray, size_m: np.ndarray) -> np.ndarray:
 
 def points_in_polygons(xy: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
     """(n,) bool: which points lie inside any of the polygons (even-odd rule)."""
+    # matplotlib loads only when a figure is drawn (a heavy import).
     from matplotlib.path import Path
 
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
@@ -178,6 +179,7 @@ class _Occupancy:
         return np.round((np.asarray(xy)[..., :2] - [self.x0, self.y0]) / self.cell_m * 16).astype(np.int32)
 
     def fill(self, polygons: list[np.ndarray], grow_m: float = 0.0) -> None:
+        # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
         import cv2
 
         if not polygons:
@@ -189,6 +191,7 @@ class _Occupancy:
 
     def free(self, corners: np.ndarray) -> bool:
         """True if a box (4, 2 corners), grown by the clearance, covers no occupied cell."""
+        # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
         import cv2
 
         c = corners.mean(axis=0)

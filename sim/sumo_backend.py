@@ -107,6 +107,7 @@ _PERSON_VARS = (_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED)
 def sumo_home() -> Path:
     """SUMO's install folder: the ``eclipse-sumo`` package's, else ``$SUMO_HOME``."""
     try:
+        # SUMO's packages load only where SUMO runs (an optional backend).
         import sumo
 
         return Path(sumo.SUMO_HOME)
@@ -241,6 +242,7 @@ class _Net:
 
 def read_net(path: Path) -> _Net:
     """The network at ``path`` as the demand and the static world need it."""
+    # SUMO's packages load only where SUMO runs (an optional backend).
     import sumolib
 
     try:
@@ -636,6 +638,7 @@ class SumoBackend:
     def __init__(self, traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, seed: int,
                  horizon_s: float = 3600.0) -> None:
         try:
+            # SUMO's packages load only where SUMO runs (an optional backend).
             import libsumo
         except ImportError:
             raise TrafficError("sumo backend: cannot import libsumo (pip install libsumo)") from None

@@ -21,11 +21,11 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 import pytest
 
+from harness.scenario import Scenario, load_scenario, shipped_scenarios
 from rvd import typed_config
 from rvd.errors import ConfigError
 from rvd.training.config import CONFIG_DIR, TrainConfig, load_train_config
 from rvd.typed_config import Bounds, FieldError
-from sensors.scenario import Scenario, load_scenario, shipped_scenarios
 
 FILE = "x.toml"
 

@@ -19,7 +19,7 @@ def test_stream_ids_are_distinct_and_keys_separate_streams() -> None:
     assert np.array_equal(a, stream_rng(7, Stream.RADAR_SCAN, 3).random(4))
     assert not np.array_equal(a, stream_rng(7, Stream.RADAR_SCAN, 4).random(4))
     assert not np.array_equal(a, stream_rng(7, Stream.DETECTOR, 3).random(4))
-    with pytest.raises(TypeError, match="sim.streams.Stream"):
+    with pytest.raises(TypeError, match=r"sim\.streams\.Stream"):
         stream_rng(7, 2, 3)  # type: ignore[arg-type]
 
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from rvd.boxes import area
+
 
 def cxcywh_to_xyxy(b: Tensor) -> Tensor:
     half = b[..., 2:] / 2
@@ -46,7 +48,5 @@ def box_iou(a_xyxy: Tensor, b_xyxy: Tensor) -> Tensor:
     rb = torch.minimum(a_xyxy[..., :, None, 2:], b_xyxy[..., None, :, 2:])
     wh = (rb - lt).clamp(min=0)
     inter = wh[..., 0] * wh[..., 1]
-    area_a = ((a_xyxy[..., 2] - a_xyxy[..., 0]).clamp(min=0) * (a_xyxy[..., 3] - a_xyxy[..., 1]).clamp(min=0))
-    area_b = ((b_xyxy[..., 2] - b_xyxy[..., 0]).clamp(min=0) * (b_xyxy[..., 3] - b_xyxy[..., 1]).clamp(min=0))
-    union = area_a[..., :, None] + area_b[..., None, :] - inter
+    union = area(a_xyxy)[..., :, None] + area(b_xyxy)[..., None, :] - inter
     return torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))

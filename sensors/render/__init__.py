@@ -25,6 +25,7 @@ __all__ = ["CameraConditions", "CameraFrame", "CameraRenderer", "CameraSettings"
 def __getattr__(name: str) -> Any:
     # pyrender (and its EGL setup) only loads when a renderer is asked for.
     if name in _LAZY:
+        # pyrender and its EGL context load only when a renderer is asked for.
         from sensors.render import renderer
 
         return getattr(renderer, name)

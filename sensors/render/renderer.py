@@ -151,6 +151,7 @@ def _install_colour_only_readback(renderer: pyrender.OffscreenRenderer) -> None:
     """Let colour renders skip pyrender's depth readback (and its per-pixel linearisation in
     numpy) while ``renderer._renderer.colour_only`` is set: the frame's depth comes from the
     instance render instead. Same blit and colour read as pyrender's own (pyrender < 0.2)."""
+    # PyOpenGL loads with pyrender, only where a renderer exists (a heavy import).
     from OpenGL import GL
 
     inner = renderer._renderer
@@ -548,6 +549,7 @@ def _delete_offscreen(renderer: pyrender.OffscreenRenderer) -> None:
     if display is None:
         renderer.delete()
         return
+    # PyOpenGL loads with pyrender, only where a renderer exists (a heavy import).
     from OpenGL.EGL import EGL_NO_CONTEXT, EGL_NO_SURFACE, eglDestroyContext, eglMakeCurrent
 
     platform.make_current()

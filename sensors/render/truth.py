@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from rvd import geometry
+from rvd import boxes, geometry
 from sim.state import ACTOR_CLASSES
 
 #: Corner signs of a box about its footprint centre (x forward, y left, z up; z from 0 to h).
@@ -294,7 +294,7 @@ def projected_rects(K: np.ndarray, corners_cam: np.ndarray, znear_m: float) -> t
 def truncation(rects: np.ndarray, width_px: int, height_px: int) -> np.ndarray:
     """Share (N,) of each rectangle (N, 4) outside the image [0, W] x [0, H]."""
     r = np.asarray(rects, dtype=np.float64).reshape(-1, 4)
-    area = np.maximum(r[:, 2] - r[:, 0], 0) * np.maximum(r[:, 3] - r[:, 1], 0)
+    area = boxes.area(r)
     iw = np.clip(np.minimum(r[:, 2], width_px) - np.maximum(r[:, 0], 0), 0, None)
     ih = np.clip(np.minimum(r[:, 3], height_px) - np.maximum(r[:, 1], 0), 0, None)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from sensors.pipeline import StudySettings, run_study
-from sensors.scenario import load_scenario
+from harness.scenario import load_scenario
+from harness.study import StudySettings, run_study
 
 ITERATIONS = 200
 #: AP (vehicles, all sizes, IoU 0.5, test split) the trained RGB + radar model must reach.

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from harness.scenario import load_scenario, shipped_scenarios
 from rvd.cli import main
 from rvd.drive import open_drive
-from sensors.scenario import load_scenario, shipped_scenarios
 
 SCENARIOS = [p.stem for p in shipped_scenarios()]
 SEEDS = (1, 2, 3)

@@ -1,13 +1,15 @@
-"""The dataset schema: write/read round trip, atomicity, refusal of incomplete datasets."""
+"""The dataset schema: write/read round trip, atomicity, refusal of incomplete, corrupt and old datasets."""
 
 from __future__ import annotations
 
+import hashlib
 import json
+import shutil
 
 import numpy as np
 import pytest
 
-from rvd.dataset import DatasetWriter, FrameBoxes, open_dataset
+from rvd.dataset import VERSION, DatasetWriter, FrameBoxes, open_dataset
 from rvd.errors import DataError, UserError
 
 W, H = 32, 16
@@ -94,6 +96,76 @@ def test_existing_output_needs_force(tmp_path):
     with pytest.raises(UserError, match=r"mine\.txt"):
         _write(out, force=True)
     assert (out / "mine.txt").exists()
+
+
+def test_manifest_lists_every_file_with_the_drives_keys(tmp_path):
+    out = tmp_path / "ds"
+    manifest, _ = _write(out)
+    assert (manifest["format"], manifest["version"]) == ("rvd-dataset", VERSION) and VERSION == 2
+    on_disk = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()} - {"manifest.json"}
+    assert set(manifest["files"]) == on_disk
+    for rel, entry in manifest["files"].items():
+        data = (out / rel).read_bytes()
+        assert entry == {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}  # as a drive's
+    assert json.loads((out / "manifest.json").read_text()) == manifest
+
+
+def test_a_corrupt_array_is_refused_naming_the_file(tmp_path):
+    out = tmp_path / "ds"
+    _write(out)
+    f = out / "train" / "rgb.npy"
+    data = bytearray(f.read_bytes())
+    data[-5] ^= 0xFF  # same size: only its hash tells
+    f.write_bytes(bytes(data))
+    with pytest.raises(DataError, match=r"train/rgb\.npy: sha256 does not match the manifest"):
+        open_dataset(out, verify_checksums=True)
+    ds = open_dataset(out)  # the arrays are hashed when their split is opened
+    ds.split("val")
+    with pytest.raises(DataError, match=r"train/rgb\.npy: sha256 does not match the manifest"):
+        ds.split("train")
+
+
+def test_a_corrupt_json_file_is_refused_on_open(tmp_path):
+    out = tmp_path / "ds"
+    _write(out)
+    f = out / "test" / "labels.json"
+    f.write_text(f.read_text().replace('"A"', '"Z"'))
+    with pytest.raises(DataError, match=r"test/labels\.json: sha256 does not match the manifest"):
+        open_dataset(out)
+
+
+def test_a_dataset_of_the_old_version_is_refused_in_one_line(tmp_path):
+    out = tmp_path / "ds"
+    _write(out)
+    mpath = out / "manifest.json"
+    manifest = json.loads(mpath.read_text())
+    manifest["version"] = 1
+    manifest["files"] = {k: {"size_bytes": v["size"], "sha256": v["sha256"]} for k, v in manifest["files"].items()}
+    mpath.write_text(json.dumps(manifest, indent=2))
+    with pytest.raises(DataError) as err:
+        open_dataset(out)
+    message = str(err.value)
+    assert "\n" not in message and message.startswith(f"{mpath}: version: ")
+    assert "the dataset is of format version 1; this rvd reads version 2" in message
+    assert "size_bytes" in message and "rvd label --force" in message  # what changed, what to do
+
+
+def test_an_interrupted_dataset_is_only_a_partial_folder(tmp_path):
+    out = tmp_path / "ds"
+    writer = DatasetWriter(out, width_px=W, height_px=H)
+    with writer.split("train", 0):
+        pass
+    assert not out.exists() and (tmp_path / "ds.partial" / "train" / "rgb.npy").exists()
+    with pytest.raises(DataError, match=r"no such dataset \(an incomplete ds\.partial exists"):
+        open_dataset(out)
+    with pytest.raises(DataError, match="an incomplete dataset"):
+        open_dataset(tmp_path / "ds.partial")
+    _write(out)  # the next writer clears it
+    assert not (tmp_path / "ds.partial").exists() and open_dataset(out).manifest["splits"]["train"] == 3
+    shutil.rmtree(out)
+    writer = DatasetWriter(out, width_px=W, height_px=H)
+    writer.abort()
+    assert not out.exists() and not (tmp_path / "ds.partial").exists()
 
 
 def test_split_failure_leaves_no_temp_files(tmp_path):

@@ -21,9 +21,10 @@ from rvd.cli import main
 from rvd.dataset import open_dataset
 from rvd.errors import DataError
 from rvd.frame_selection import select_frames
-from rvd.labelling.pipeline import LabelSettings, Timings, label_drives
+from rvd.labelling.pipeline import STAGES, LabelSettings, label_drives
 from rvd.labelling.quality import label_quality
 from rvd.labelling.splits import split_sizes
+from rvd.timing import StageTimer
 from sensors.rig import RigConfig, build_rig
 
 RIG = build_rig(RigConfig(scale=0.25))  # A 320 x 240, dataset 160 x 64
@@ -88,8 +89,10 @@ def _write_drive(path: Path, *, detections: bool = True, truth: bool = True) -> 
 def labelled(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
     root = tmp_path_factory.mktemp("label")
     drive = _write_drive(root / "drive0")
-    timings = Timings()
+    timings = StageTimer()
     manifest = label_drives([drive], root / "ds", LabelSettings(), timings=timings)
+    assert tuple(timings.seconds) == STAGES and all(s > 0 for s in timings.seconds.values())
+    assert sum(timings.shares().values()) == pytest.approx(1.0)
     return drive, root / "ds", manifest
 
 
@@ -177,6 +180,23 @@ def test_drive_without_detections_fails_clearly(tmp_path):
         label_drives([drive], tmp_path / "ds")
     assert main(["label", str(drive), "--out", str(tmp_path / "ds2")]) == 1
     assert not (tmp_path / "ds" / "manifest.json").exists()
+    assert not (tmp_path / "ds.partial").exists() and not (tmp_path / "ds2.partial").exists()
+
+
+def test_label_command_writes_no_carriage_returns_into_a_log(labelled, tmp_path):
+    """Progress bars are for terminals: with stderr going to a file, nothing but lines reach it."""
+    import subprocess
+    import sys
+
+    drive, _, _ = labelled
+    log = tmp_path / "label.log"
+    with log.open("wb") as fh:
+        proc = subprocess.run([sys.executable, "-m", "rvd.cli", "label", str(drive), "--out", str(tmp_path / "ds")],
+                              stdout=fh, stderr=subprocess.STDOUT, check=False, timeout=120)
+    text = log.read_bytes()
+    assert proc.returncode == 0, text.decode()
+    assert b"\r" not in text
+    assert b"wrote " in text and b"time: read " in text  # the summary, and the stage shares of one timer
 
 
 def test_drive_without_truth_labels_and_quality_says_what_it_can(tmp_path):

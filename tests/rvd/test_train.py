@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import replace
 
@@ -28,6 +29,7 @@ from rvd.training import (
 )
 from rvd.training.augment import augment_frame
 from rvd.training.data import TrainSamples
+from rvd.training.loop import RUN_VERSION
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # see tests/rvd/conftest.py
 
@@ -170,8 +172,11 @@ def test_resume_after_kill_gives_the_weights_of_an_uninterrupted_run(tmp_path, s
 
     with pytest.raises(KeyboardInterrupt):
         train_source(source, tmp_path / "killed", cfg, category_ids=[1], progress=False, callback=kill_at_3)
-    assert not (tmp_path / "killed" / "model.pt").exists()
-    ckpt = torch.load(tmp_path / "killed" / "checkpoints" / "last.pt", weights_only=False)
+    # an unfinished run is RUN.partial: no RUN, so nothing can mistake it for a trained one
+    assert not (tmp_path / "killed").exists()
+    with pytest.raises(DataError, match=r"no such run \(an incomplete killed\.partial exists"):
+        load_trained_model(tmp_path / "killed")
+    ckpt = torch.load(tmp_path / "killed.partial" / "checkpoints" / "last.pt", weights_only=False)
     assert ckpt["iteration"] == 2
     # resumed with a worker process this time: batches are keyed, not drawn from the worker's state
     resumed = train_source(source, tmp_path / "killed", replace(cfg, num_workers=1), category_ids=[1],
@@ -180,6 +185,12 @@ def test_resume_after_kill_gives_the_weights_of_an_uninterrupted_run(tmp_path, s
     assert a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
+    assert not (tmp_path / "killed.partial").exists()
+    manifest = json.loads((tmp_path / "killed" / "manifest.json").read_text())
+    assert (manifest["format"], manifest["version"]) == ("rvd-run", RUN_VERSION)
+    assert {"run.json", "model.pt", "log.jsonl", "checkpoints/last.pt"} <= set(manifest["files"])
+    data = (tmp_path / "killed" / "model.pt").read_bytes()
+    assert manifest["files"]["model.pt"] == {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
     with pytest.raises(UserError, match=r"config\.optim\.lr: differs"):
         train_source(source, tmp_path / "killed", replace(cfg, optim=OptimConfig(lr=1e-2)), category_ids=[1],
                      progress=False)
@@ -225,8 +236,8 @@ def test_train_and_evaluate_commands(tmp_path, dataset, capsys):
         'iterations = 3\nbatch_size = 2\nnum_workers = 0\ncheckpoint_every = 2\nlog_every = 1\ndevice = "cpu"\n'
         f"[model]\ninput_width_px = {W}\ninput_height_px = {H}\n")
     run = tmp_path / "run"
-    assert main(["train", str(dataset), "--out", str(run), "--fusion", "add", "--config", str(cfg_path),
-                 "--no-progress"]) == 0
+    # with progress on (the default) but stderr not a terminal (captured): no bar, no carriage returns
+    assert main(["train", str(dataset), "--out", str(run), "--fusion", "add", "--config", str(cfg_path)]) == 0
     info = json.loads((run / "run.json").read_text())
     assert info["config"]["model"]["fusion"] == "add" and info["category_ids"] == [1]
     assert len(info["normalisation"]["radar_mean"]) == 2
@@ -242,7 +253,9 @@ def test_train_and_evaluate_commands(tmp_path, dataset, capsys):
     assert main(["evaluate", "--compare", str(run), str(run), "--split", "test", "--against", "truth",
                  "--plot", str(tmp_path / "cmp.png")]) == 0
     assert (tmp_path / "cmp.png").stat().st_size > 1000
-    capsys.readouterr()
+    captured = capsys.readouterr()
+    assert "\r" not in captured.err and "\r" not in captured.out
+    assert "trained add for 3 iterations" in captured.out
     assert main(["train", str(dataset), "--out", str(tmp_path / "r2"), "--config", str(tmp_path / "nope.toml")]) == 2
     assert "nope.toml" in capsys.readouterr().err
 
@@ -289,12 +302,46 @@ def test_training_on_cuda_follows_the_cpu_run_and_its_model_loads_anywhere(tmp_p
 def test_a_run_of_another_layout_version_is_refused_in_one_line(tmp_path, dataset, source, capsys):
     run = tmp_path / "old"
     train_source(source, run, tiny_config(iterations=1), category_ids=[1], progress=False)
+    # A run of version 2: the layout before manifests (run.json, model.pt, no manifest.json).
+    (run / "manifest.json").unlink()
     info = json.loads((run / "run.json").read_text())
-    info["version"] = 1  # a run of the layout before the first block after a stem lost its bn1
+    info["version"] = 2
     (run / "run.json").write_text(json.dumps(info))
     assert main(["evaluate", str(run), str(dataset), "--split", "test"]) == DataError.exit_code
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
-    assert "run.json: version: 1" in err and "train again" in err
-    with pytest.raises(DataError, match="version: 1"):  # resuming it is refused the same way
+    assert "run.json: version: the run is of format version 2; this rvd reads version 3" in err
+    assert "manifest.json" in err and "train again" in err  # what changed, and what to do
+    with pytest.raises(DataError, match="format version 2"):  # resuming it is refused the same way
         train_source(source, run, tiny_config(iterations=2), category_ids=[1], progress=False)
+    # A manifest of another version is refused by the manifest's version.
+    run2 = tmp_path / "old2"
+    train_source(source, run2, tiny_config(iterations=1), category_ids=[1], progress=False)
+    manifest = json.loads((run2 / "manifest.json").read_text())
+    manifest["version"] = 1
+    (run2 / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DataError, match=r"manifest\.json: version: the run is of format version 1;") as err:
+        load_trained_model(run2)
+    assert "\n" not in str(err.value)
+
+
+def test_a_run_is_verified_on_open_and_a_finished_one_is_not_retrained(tmp_path, source):
+    run = tmp_path / "run"
+    cfg = tiny_config(iterations=2)
+    final = train_source(source, run, cfg, category_ids=[1], progress=False)
+    before = final.read_bytes()
+    steps = []
+    assert train_source(source, run, cfg, category_ids=[1], progress=False,
+                        callback=lambda it, v: steps.append(it)) == final
+    assert steps == [] and final.read_bytes() == before  # complete as asked: left alone
+    # extended: reopened, trained on from its checkpoint, closed with a new manifest
+    train_source(source, run, replace(cfg, iterations=3), category_ids=[1], progress=False,
+                 callback=lambda it, v: steps.append(it))
+    assert steps == [3] and json.loads((run / "run.json").read_text())["config"]["iterations"] == 3
+    load_trained_model(run)
+    weights = run / "model.pt"
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    with pytest.raises(DataError, match=r"model\.pt: sha256 does not match the manifest"):
+        load_trained_model(run)

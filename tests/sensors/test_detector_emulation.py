@@ -161,8 +161,8 @@ def test_settings_validate() -> None:
 
 
 def test_a_frames_detections_do_not_depend_on_the_other_frames_given() -> None:
+    from harness.recording import detector_rng
     from sensors.detector_emulation import emulate_frames
-    from sensors.recorder import detector_rng
 
     rng = np.random.default_rng(3)
     n_frames = 40

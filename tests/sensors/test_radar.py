@@ -203,6 +203,22 @@ def test_stationary_clutter_has_minus_the_ego_radial_speed() -> None:
     assert 0.09 < res.std() < 0.15
 
 
+def test_the_radar_model_and_the_labelling_share_one_lever_arm() -> None:
+    """The velocity the model gives the radar (world frame) is, in the ego frame, what the labelling's
+    ego-motion subtraction assumes: v_s = v_ego + omega z x r_mount, written once."""
+    from rvd.labelling.radar_channels import radar_velocity_ego
+
+    w = world(np.zeros(0), np.zeros(0), ego_pose=(3.0, -1.0, 0.0, 0.7), ego_speed_mps=20.0, ego_yaw_rate_rad_s=0.3)
+    _, s_vel, _ = model().sensor_state(w)
+    np.testing.assert_allclose(s_vel, sensor_truth(w)[1], atol=1e-12)
+    yaw = w.ego_pose[3]
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    v_ego = R.T @ np.asarray(w.ego_velocity_mps)
+    in_ego = radar_velocity_ego(v_ego[None], [w.ego_yaw_rate_rad_s], RIG.radar.T_ego_from_sensor_array[:3, 3])[0]
+    np.testing.assert_allclose(R @ in_ego, s_vel, atol=1e-12)
+    assert abs(s_vel[1] - w.ego_velocity_mps[1]) > 0.1  # the lever arm is really there
+
+
 # --------------------------------------------------------------------------- rates
 
 
@@ -580,7 +596,7 @@ def test_settings_are_validated_with_the_key_named(tmp_path) -> None:
     with pytest.raises(ValueError, match=r"^actor_rcs_dbsm: unknown key 'tank'"):
         RadarSettings(actor_rcs_dbsm={"tank": 30.0})
     assert RadarSettings(actor_rcs_dbsm={"car": 12.0}).actor_rcs_table_dbsm()[0] == 12.0
-    from sensors.scenario import load_scenario
+    from harness.scenario import load_scenario
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\ndescription = ""\nseed = 1\nduration_s = 1.0\n[traffic]\nbackend = "highway-env"\n'
                    "[radar.long]\nhalf_fov_deg = 120.0\n")

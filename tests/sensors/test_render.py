@@ -138,7 +138,7 @@ def test_camera_settings_validate_and_load_from_toml():
     assert s.min_visibility == 0.25 and s.noise_sigma == (0.0, 1.0)
     with pytest.raises(ConfigError, match=r"x.toml: cameras.haze_m: unknown key"):
         from_dict(CameraSettings, {"haze_m": 3.0}, file="x.toml", prefix="cameras")
-    from sensors.scenario import load_scenario
+    from harness.scenario import load_scenario
 
     assert load_scenario("ci-tiny").cameras == CameraSettings()
 
@@ -308,6 +308,9 @@ def test_png_round_trip_and_quicklook(renderer, tmp_path):
     frame = renderer.render("camera_a", state_of([(1, CAR, (20.8, 0.0, 0.0), CAR_SIZE)]))
     write_png(tmp_path / "a.png", frame.rgb)
     assert np.array_equal(read_png(tmp_path / "a.png"), frame.rgb)
+    from rvd.drive import png_bytes
+
+    assert (tmp_path / "a.png").read_bytes() == png_bytes(frame.rgb)  # the drive's encoder, the same bytes
     write_quicklook(tmp_path / "q.png", frame)
     q = read_png(tmp_path / "q.png")
     x1, y1, x2, _ = frame.truth.boxes_xyxy_px[0].astype(int)

@@ -15,7 +15,7 @@ SECONDS = 4.0
 def test_same_seed_identical_other_seed_different() -> None:
     a = run_scenario("ci-tiny", SECONDS)
     b = run_scenario("ci-tiny", SECONDS, seed=None)
-    from sensors.scenario import load_scenario
+    from harness.scenario import load_scenario
     from sim import run_traffic
 
     s = load_scenario("ci-tiny")
@@ -83,7 +83,7 @@ def test_ego_and_traffic_stay_on_the_road() -> None:
 
 
 def test_static_world_is_built_for_the_horizon_not_the_duration() -> None:
-    from sensors.scenario import load_scenario
+    from harness.scenario import load_scenario
     from sim import run_traffic
 
     s = load_scenario("ci-tiny")

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sensors.scenario import load_scenario
+from harness.scenario import load_scenario
 from sim import TrafficRun, run_traffic
 from sim.state import wrap_angle
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from traffic_helpers import assert_runs_equal, run_scenario
 
-from sensors.scenario import load_scenario
+from harness.scenario import load_scenario
 from sim import TrafficError, run_traffic
 from sim.actors import CLASS_SIZE_RANGES_M, EGO_SIZE_M
 from sim.config import SumoConfig, TrafficConfig

@@ -19,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sensors.scenario import load_scenario
+from harness.scenario import load_scenario
 from sim import TrafficError
 from sim.config import SumoConfig, TrafficConfig
 from sim.sumo_backend import build_network, read_net, write_demand

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from traffic_helpers import run_scenario
 
+from harness.scenario import load_scenario, shipped_scenarios
 from rvd.cli import main
-from sensors.scenario import load_scenario, shipped_scenarios
 from sim.static_world import on_road
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sensors.scenario import load_scenario
+from harness.scenario import load_scenario
 from sim import TrafficRun, run_traffic
 
 _CACHE: dict[tuple[str, float, int | None], TrafficRun] = {}

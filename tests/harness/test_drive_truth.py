@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from harness.recording import record_drive
+from harness.scenario import RecordingSettings, Scenario, load_scenario
 from rvd import drive as rd
 from rvd import geometry
 from rvd.labelling.pipeline import LabelSettings, label_drives
-from sensors.recorder import RecordingSettings, record_drive
-from sensors.scenario import Scenario, load_scenario
 
 
 def _scenario(seconds: float, mode: str = "selected") -> Scenario:

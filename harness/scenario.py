@@ -16,17 +16,39 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from rvd import typed_config
 from rvd.errors import ConfigError, UserError
+from rvd.typed_config import FieldError, bounded, check_fields
 from sensors.clocks import ClockSettings
 from sensors.detector_emulation import DetectorSettings
 from sensors.egomotion import EgoMotionSettings
 from sensors.radar_config import RadarSettings
-from sensors.recorder import RecordingSettings
 from sensors.render.config import CameraSettings
 from sensors.rig import RigConfig
 from sim.config import EgoConfig, TrafficConfig, WorldConfig
+
+
+@dataclass(frozen=True)
+class RecordingSettings:
+    """``[recording]``: what the recorder renders and writes.
+
+    ``render_frames``: ``"all"`` renders every camera frame; ``"selected"`` only those
+    :func:`rvd.frame_selection.select_frames` keeps against the radar timestamps with
+    ``selection_max_offset_ms`` and ``selection_every`` (the values labelling will use; the paper's
+    10 ms and 5). Unrendered frames keep their timestamps; meta records the mode.
+    ``png_compression``: zlib level of the lossless PNGs (0-9; 1 is fast and near the smallest).
+    """
+
+    render_frames: Literal["all", "selected"] = "all"
+    selection_max_offset_ms: float = bounded(10.0, ge=0.0, le=1000.0)
+    selection_every: int = bounded(5, ge=1)
+    png_compression: int = bounded(1, ge=0, le=9)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
 
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
 
@@ -37,13 +59,13 @@ class Scenario:
 
     name: str
     description: str
-    seed: int
-    duration_s: float
+    seed: int = bounded(ge=0, lt=2**63)
+    duration_s: float = bounded(ge=0.1, le=36_000)
     traffic: TrafficConfig
     #: The world (network, demand, the ego's route, static world) is built for this many seconds;
     #: default: the scenario file's ``duration_s``. ``--seconds`` changes only how much of it is
     #: recorded, so runs no longer than the horizon are prefixes of one another (docs/scenarios.md).
-    world_horizon_s: float | None = None
+    world_horizon_s: float | None = bounded(None, ge=0.1, le=36_000)
     ego: EgoConfig = field(default_factory=EgoConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
     rig: RigConfig = field(default_factory=RigConfig)
@@ -56,16 +78,11 @@ class Scenario:
     source: str = field(default="", compare=False, metadata={"toml": False})
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not _NAME.match(self.name):
-            raise ValueError(f"name: must be lower-case letters, digits, '-' or '_', got {self.name!r}")
-        if not 0 <= self.seed < 2**63:
-            raise ValueError(f"seed: must be in [0, 2**63), got {self.seed}")
-        if not 0.1 <= self.duration_s <= 36_000.0:
-            raise ValueError(f"duration_s: must be in [0.1, 36000], got {self.duration_s}")
+            raise FieldError("name", f"must be lower-case letters, digits, '-' or '_', got {self.name!r}")
         if self.world_horizon_s is None:
             object.__setattr__(self, "world_horizon_s", float(self.duration_s))
-        if not 0.1 <= self.world_horizon_s <= 36_000.0:
-            raise ValueError(f"world_horizon_s: must be in [0.1, 36000], got {self.world_horizon_s}")
 
     @property
     def horizon_s(self) -> float:
@@ -81,10 +98,9 @@ class Scenario:
             changes["seed"] = int(seed)
         try:
             return dataclasses.replace(self, **changes)
-        except ValueError as exc:
-            key, _, reason = str(exc).partition(": ")
-            flag = {"duration_s": "--seconds", "seed": "--seed"}.get(key, key)
-            raise UserError(f"{flag}: {reason}") from None
+        except FieldError as exc:
+            flag = {"duration_s": "--seconds", "seed": "--seed"}.get(exc.field, exc.field)
+            raise UserError(f"{flag}: {exc.reason}") from None
 
     def resolve_path(self, relative: str) -> Path:
         """A path written in the scenario, relative to the scenario file's folder."""

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from harness.scenario import Scenario, load_scenario, scenarios_dir, shipped_scenarios
 from rvd.cli import main
 from rvd.errors import ConfigError, UserError
-from sensors.scenario import Scenario, load_scenario, scenarios_dir, shipped_scenarios
 
 SHIPPED = shipped_scenarios()
 
@@ -54,7 +54,7 @@ backend = "highway-env"
 @pytest.mark.parametrize(("text", "key", "reason"), [
     (BASE + "colour = 'red'\n", "traffic.colour", "unknown key"),
     (BASE.replace('seed = 1', 'seed = "one"'), "seed", "expected an integer, got str 'one'"),
-    (BASE.replace("duration_s = 5.0", "duration_s = -5.0"), "duration_s", "must be in [0.1, 36000], got -5.0"),
+    (BASE.replace("duration_s = 5.0", "duration_s = -5.0"), "duration_s", "must be >= 0.1, got -5.0"),
     (BASE.replace('seed = 1\n', ''), "seed", "required key is missing"),
     (BASE.replace('"highway-env"', '"carla"'), "traffic.backend", "must be one of 'sumo', 'highway-env'"),
     (BASE + "[rig]\nscale = 0.3\n", "rig.scale", "non-integer"),
@@ -92,7 +92,7 @@ def test_missing_net_file_is_named(tmp_path: Path) -> None:
 def test_overrides_are_validated() -> None:
     s = load_scenario("ci-tiny")
     assert s.with_overrides(seconds=3, seed=5).duration_s == 3.0
-    with pytest.raises(UserError, match=r"--seconds: must be in"):
+    with pytest.raises(UserError, match=r"--seconds: must be >= 0.1, got 0.0"):
         s.with_overrides(seconds=0)
 
 
@@ -106,7 +106,7 @@ def test_the_world_horizon_is_the_files_duration_and_seconds_leave_it(tmp_path: 
     path.write_text(BASE.replace("duration_s = 5.0", "duration_s = 5.0\nworld_horizon_s = 120.0"))
     assert load_scenario(path).horizon_s == 120.0
     path.write_text(BASE.replace("duration_s = 5.0", "duration_s = 5.0\nworld_horizon_s = 0.0"))
-    with pytest.raises(ConfigError, match=r"world_horizon_s: must be in \[0.1, 36000\]"):
+    with pytest.raises(ConfigError, match=r"world_horizon_s: must be >= 0.1, got 0.0"):
         load_scenario(path)
 
 

@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 
+from harness.scenario import load_scenario
 from rvd.errors import UserError
-from sensors.scenario import load_scenario
 from sim import TrafficError, TrafficRun, run_traffic
 from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from harness.scenario import load_scenario, shipped_scenarios
 from rvd.errors import UserError
-from sensors.scenario import load_scenario, shipped_scenarios
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -14,12 +14,13 @@ from typing import Any
 import numpy as np
 import pytest
 
+from harness.camera_stage import Shot
+from harness.recording import StageTimes, frames_to_render, record_drive
+from harness.scenario import RecordingSettings, load_scenario
 from rvd import geometry
 from rvd.drive import LABEL_CLASS_OF_ACTOR, SOURCE_ACTOR, open_drive
 from rvd.errors import UserError
 from rvd.frame_selection import select_frames
-from sensors.recorder import RecordingSettings, Shot, StageTimes, frames_to_render, record_drive
-from sensors.scenario import load_scenario
 from sim.state import ACTOR_CLASSES, TrafficRun, WorldState
 
 _UNIT_CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (0.0, 1.0)])
@@ -28,7 +29,7 @@ _UNIT_CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) fo
 class BoxCameras:
     """Paints each actor's projected 3D box as a flat rectangle, far to near; truth from the same boxes."""
 
-    def __init__(self, scenario: Any, rig: Any, traffic: TrafficRun) -> None:
+    def __init__(self, rig: Any, traffic: TrafficRun, settings: Any, seed: int) -> None:
         self.rig = rig
         self.renders = 0
 

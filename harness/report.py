@@ -59,6 +59,7 @@ def colour_radar_channels(radar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Range: a colour map over the pixels that hold a target, black elsewhere. Range rate:
     grey at 127 (0 m/s after ego-motion), red for receding, blue for approaching targets.
     """
+    # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
     import cv2
 
     rng, rate = radar[..., 0], radar[..., 1].astype(np.int16)
@@ -75,6 +76,7 @@ def colour_radar_channels(radar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _draw_boxes(image: np.ndarray, boxes_xyxy: np.ndarray, colour: tuple[int, int, int]) -> np.ndarray:
+    # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
     import cv2
 
     out = image.copy()
@@ -100,6 +102,7 @@ def example_frames(dataset: Dataset, split: str, path: Path, *, n: int = 3, cate
     Automatic labels are drawn in red, truth in blue, a model's detections (score >= 0.5)
     in yellow. The examples are the ``n`` frames of ``split`` with the most truth boxes.
     """
+    # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
     import cv2
 
     s = dataset.split(split)
@@ -130,9 +133,11 @@ def example_frames(dataset: Dataset, split: str, path: Path, *, n: int = 3, cate
 
 def label_size_histogram(dataset: Dataset, splits: Sequence[str], path: Path, *, category_id: int = 1) -> Path:
     """The paper's Fig. 9: how many labels of each height (px), automatic against true."""
+    # matplotlib loads only when a figure is drawn (a heavy import).
     import matplotlib
 
     matplotlib.use("Agg")
+    # matplotlib loads only when a figure is drawn (a heavy import).
     import matplotlib.pyplot as plt
 
     def heights(coco: Mapping[str, Any]) -> np.ndarray:

@@ -1,7 +1,7 @@
 """``rvd simulate SCENARIO --out DIR [--seconds S] [--seed N] [--force]``: record one drive.
 
 Runs the scenario's traffic, the cameras, the radar, the ego-motion estimate and the emulated
-labelling detector, and writes a Drive (docs/drive-format.md) with :mod:`sensors.recorder`.
+labelling detector, and writes a Drive (docs/drive-format.md) with :mod:`harness.recording`.
 An existing drive is replaced only with ``--force``; an interrupted run leaves only
 ``DIR.partial/`` (never a complete-looking drive), which the next run removes. A bad scenario or
 argument is one line on stderr and exit status 2.
@@ -14,9 +14,10 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from harness.recording import STAGES, StageTimes, record_drive
+from harness.scenario import load_scenario
 from rvd.errors import UserError
-from sensors.recorder import STAGES, StageTimes, record_drive
-from sensors.scenario import load_scenario
+from sim.errors import TrafficError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,8 +43,6 @@ def run(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(
             scenario, recording=dataclasses.replace(scenario.recording, render_frames=args.render_frames))
     times = StageTimes()
-    from sim.errors import TrafficError
-
     try:
         out = record_drive(scenario, args.out, force=args.force, progress=not args.quiet, times=times)
     except TrafficError as exc:

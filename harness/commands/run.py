@@ -1,11 +1,13 @@
-"""``rvd run [SCENARIO] [--out DIR]``: the main job, the whole study end to end (sensors.pipeline)."""
+"""``rvd run [SCENARIO] [--out DIR]``: the main job, the whole study end to end (harness.study)."""
 
 from __future__ import annotations
 
 import argparse
 
+from harness.report import ap_markdown_table
+from harness.scenario import load_scenario
 from rvd.errors import UserError
-from rvd.report import ap_markdown_table
+from rvd.typed_config import FieldError
 
 DEFAULT_SCENARIO = "ci-tiny"
 DEFAULT_OUT = "out/study"
@@ -31,16 +33,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sensors.pipeline import StudySettings, run_study, variants_from_text
-    from sensors.scenario import load_scenario
+    # The study loads torch, which `rvd --help` and the other commands never need.
+    from harness.study import StudySettings, run_study, variants_from_text
 
     scenario = load_scenario(args.scenario).with_overrides(seconds=args.seconds, seed=args.seed)
     try:
         settings = StudySettings(train_config=args.config, variants=variants_from_text(args.variants),
                                  iterations=args.iterations)
-    except ValueError as exc:
-        key, _, reason = str(exc).partition(": ")
-        raise UserError(f"--{key}: {reason}") from None
+    except FieldError as exc:
+        raise UserError(f"--{exc.field}: {exc.reason}") from None
     result = run_study(scenario, args.out, settings, force=args.force, progress=not args.quiet)
     print("\nTable I (label quality, vehicles):")
     print(ap_markdown_table(result.table_i, first_column="comparison"))

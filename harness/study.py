@@ -1,0 +1,217 @@
+"""The whole study end to end (``rvd run``): simulate, label, train the variants, evaluate, report.
+
+Stages, each writing into ``OUT`` and skipped when its output is already complete, so an
+interrupted run is resumed by running the same command again (training resumes from its
+last checkpoint)::
+
+    OUT/drive/                 the simulated drive (rvd simulate)
+    OUT/dataset/               the labelled dataset (rvd label)
+    OUT/dataset/label_quality/ Table I (rvd label-quality)
+    OUT/runs/<fusion>/         one training run per variant (rvd train), evaluated on the test
+                               split against the automatic labels and the truth (rvd evaluate)
+    OUT/report/report.md       the report (harness.report)
+
+This lives in the harness because it needs the simulator; every stage after the first is
+``rvd``'s own code, run exactly as the commands run it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harness.recording import record_drive
+from harness.report import example_frames, label_size_histogram, write_report
+from harness.scenario import Scenario
+from rvd.dataset import Dataset, open_dataset
+from rvd.drive import is_complete_drive, open_drive
+from rvd.errors import DataError, UserError
+from rvd.evaluation.coco import results_to_json
+from rvd.evaluation.plots import plot_compare_runs
+from rvd.evaluation.run_scoring import predict_split, score_detections
+from rvd.labelling.pipeline import label_drives
+from rvd.labelling.quality import COMPARISONS, label_quality, write_quality
+from rvd.training import train
+from rvd.training.config import TrainConfig, load_train_config
+from rvd.typed_config import FieldError
+
+FUSIONS: tuple[str, ...] = ("none", "concat", "add")
+VARIANT_TITLES = {"none": "RGB only", "concat": "RGB + radar, concatenation", "add": "RGB + radar, element-wise"}
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    """What ``rvd run`` does besides the scenario: the training config and the variants."""
+
+    train_config: str = "cpu"
+    variants: tuple[str, ...] = FUSIONS
+    iterations: int | None = None
+    split: str = "test"
+
+    def __post_init__(self) -> None:
+        unknown = [v for v in self.variants if v not in FUSIONS]
+        if unknown or not self.variants:
+            raise FieldError("variants", f"each must be one of {', '.join(FUSIONS)}, got {list(self.variants)}")
+        if self.iterations is not None and self.iterations < 1:
+            raise FieldError("iterations", f"must be >= 1, got {self.iterations}")
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    """Where everything went, and the numbers of the three tables."""
+
+    out: Path
+    report: Path
+    table_i: dict[str, dict[str, float | None]]
+    table_ii: dict[str, dict[str, dict[str, float | None]]]
+    table_iii: dict[str, dict[str, dict[str, float | None]]]
+    seconds: dict[str, float]
+
+
+@dataclass
+class _Evaluations:
+    """What the train-and-evaluate stage gathers over the variants, for the report."""
+
+    table_ii: dict[str, dict[str, dict[str, float | None]]] = field(default_factory=dict)
+    table_iii: dict[str, dict[str, dict[str, float | None]]] = field(default_factory=dict)
+    figures: dict[str, Path] = field(default_factory=dict)
+    configs: dict[str, Any] = field(default_factory=dict)
+    examples: list[dict[str, Any]] = field(default_factory=list)
+    compare: dict[str, dict[str, dict[str, Any]]] = field(default_factory=lambda: {"auto": {}, "truth": {}})
+
+
+def _say(message: str) -> None:
+    print(message, flush=True)
+
+
+def _check_drive_matches(drive_dir: Path, scenario_dict: dict[str, Any]) -> bool:
+    """Whether the complete drive in ``drive_dir`` was recorded from this very scenario (as run)."""
+    if not is_complete_drive(drive_dir):
+        return False
+    meta = open_drive(drive_dir).meta
+    if meta.get("scenario") != json.loads(json.dumps(scenario_dict)):
+        raise UserError(f"{drive_dir}: holds a drive of another scenario or seed; use another --out or --force")
+    return True
+
+
+def simulate_stage(scenario: Scenario, drive_dir: Path, *, progress: bool, say: Callable[[str], None]) -> None:
+    """1. The drive, recorded unless a complete drive of this very scenario is already there."""
+    if _check_drive_matches(drive_dir, scenario.to_dict()):
+        say(f"      {drive_dir}: complete, reused")
+    else:
+        record_drive(scenario, drive_dir, force=False, progress=progress)
+
+
+def label_stage(drive_dir: Path, dataset_dir: Path, split: str, say: Callable[[str], None]
+                ) -> tuple[Dataset, dict[str, dict[str, float | None]], dict[str, Path]]:
+    """2. The dataset (reused when complete) and Table I: (dataset, table I, label-quality figures)."""
+    try:
+        dataset = open_dataset(dataset_dir)
+        say(f"      {dataset_dir}: complete, reused")
+    except DataError:
+        label_drives([drive_dir], dataset_dir, force=dataset_dir.exists())
+        dataset = open_dataset(dataset_dir)
+    say("      frames: " + ", ".join(f"{k} {v}" for k, v in dataset.manifest["splits"].items()))
+    quality = label_quality(dataset, split)
+    quality_files = write_quality(quality, dataset_dir / "label_quality")
+    titles = {key: title for key, title, *_ in COMPARISONS}
+    table_i = {titles[key]: {s: c.ap for s, c in quality.curves[key]["vehicle"].items()} for key in titles}
+    return dataset, table_i, quality_files
+
+
+def train_evaluate_stage(fusion: str, config: TrainConfig, dataset_dir: Path, run_dir: Path, split: str,
+                         found: _Evaluations, *, progress: bool) -> None:
+    """3. One variant: train it (resuming), score it against the automatic labels and the truth."""
+    found.configs[fusion] = dataclasses.asdict(config)
+    train(dataset_dir, run_dir, config, progress=progress)
+    dets, cats = predict_split(run_dir, dataset_dir, split)
+    auto = score_detections(run_dir, dataset_dir, split, "auto", dets, cats)
+    truth = score_detections(run_dir, dataset_dir, split, "truth", dets, cats)
+    title = VARIANT_TITLES[fusion]
+    found.compare["auto"][title] = auto.curves["vehicle"]
+    found.compare["truth"][title] = truth.curves["vehicle"]
+    found.table_ii[title] = auto.table
+    found.table_iii[title] = truth.table
+    found.figures[f"PR curves, {title}, against the automatic labels"] = auto.out_dir / "pr.png"
+    found.figures[f"PR curves, {title}, against the truth"] = truth.out_dir / "pr.png"
+    if fusion == "concat" or not found.examples:
+        found.examples = results_to_json(dets.image_ids, dets.category_ids, dets.boxes_xyxy_px, dets.scores)
+
+
+def report_stage(scenario: Scenario, settings: StudySettings, out: Path, dataset: Dataset,
+                 table_i: dict[str, dict[str, float | None]], quality_files: dict[str, Path],
+                 found: _Evaluations) -> Path:
+    """4. The report with the paper's tables and figures; returns its path."""
+    report_dir = out / "report"
+    figures = dict(found.figures)
+    if "vehicle" in quality_files:
+        figures = {"Label quality PR curves (Table I)": quality_files["vehicle"], **figures}
+    for against, words in (("auto", "the automatic labels"), ("truth", "the truth")):
+        figures[f"The variants compared against {words} (cf. paper Figs. 7-8)"] = plot_compare_runs(
+            found.compare[against], report_dir / f"compare_{against}.png", title=f"vehicles, test split vs {words}")
+    figures["Example frames: image with labels (red), truth (blue) and detections (yellow); range; range rate"] = \
+        example_frames(dataset, settings.split, report_dir / "examples.png", detections=found.examples)
+    figures["Label sizes, automatic against true (paper Fig. 9)"] = label_size_histogram(
+        dataset, ("train", "val", "test"), report_dir / "label_sizes.png")
+    splits = dataset.manifest["splits"]
+    run_settings = {
+        "scenario": scenario.to_dict(), "scenario_file": scenario.source, "seed": scenario.seed,
+        "study": dataclasses.asdict(settings), "train_configs": found.configs,
+        "dataset": {"splits": splits, "statistics": dataset.statistics, "settings": dataset.settings},
+        "drive_meta": {k: v for k, v in open_drive(out / "drive").meta.items() if k != "scenario"},
+    }
+    notes = [f"Evaluated on the {settings.split} split ({splits.get(settings.split)} frames). "
+             "AP is VOC2012 at IoU 0.5; size categories by box area: small < 0.25 %, medium < 2.5 %, "
+             "large >= 2.5 % of the image.",
+             "The truth is the tight box of each actor's visible pixels from the renderer's instance pass, "
+             "cropped and scaled like the images: the simulation's counterpart of the paper's hand labels."]
+    return write_report(report_dir / "report.md", title=f"rvd study: {scenario.name}", settings=run_settings,
+                        table_i=table_i, table_ii=found.table_ii, table_iii=found.table_iii, figures=figures,
+                        notes=notes)
+
+
+def run_study(scenario: Scenario, out: str | Path, settings: StudySettings | None = None, *, force: bool = False,
+              progress: bool = True, say: Callable[[str], None] = _say) -> StudyResult:
+    """Run the study of ``scenario`` into ``out`` (the module docstring's stages, in order)."""
+    settings = settings or StudySettings()
+    # Every training config is read before anything runs, so a bad one fails in a second, not after simulating.
+    train_configs = {f: load_train_config(settings.train_config, fusion=f, iterations=settings.iterations)
+                     for f in settings.variants}
+    out = Path(out)
+    if force and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    seconds: dict[str, float] = {}
+    names = [f"simulate {scenario.name} ({scenario.duration_s:g} s, seed {scenario.seed})", "label",
+             *(f"train and evaluate: {VARIANT_TITLES[f]}" for f in settings.variants), "report"]
+
+    def timed(key: str, index: int, work: Callable[[], Any]) -> Any:
+        say(f"[{index + 1}/{len(names)}] {names[index]}")
+        t0 = time.perf_counter()
+        result = work()
+        seconds[key] = time.perf_counter() - t0
+        return result
+
+    drive_dir, dataset_dir = out / "drive", out / "dataset"
+    timed("simulate", 0, lambda: simulate_stage(scenario, drive_dir, progress=progress, say=say))
+    dataset, table_i, quality_files = timed("label", 1, lambda: label_stage(drive_dir, dataset_dir, settings.split,
+                                                                            say))
+    found = _Evaluations()
+    for k, fusion in enumerate(settings.variants):
+        timed(f"train+evaluate {fusion}", 2 + k, lambda f=fusion: train_evaluate_stage(
+            f, train_configs[f], dataset_dir, out / "runs" / f, settings.split, found, progress=progress))
+    report = timed("report", len(names) - 1,
+                   lambda: report_stage(scenario, settings, out, dataset, table_i, quality_files, found))
+    return StudyResult(out=out, report=report, table_i=table_i, table_ii=found.table_ii, table_iii=found.table_iii,
+                       seconds=seconds)
+
+
+def variants_from_text(text: str) -> Sequence[str]:
+    """``"none,concat"`` -> ("none", "concat")."""
+    return tuple(v.strip() for v in text.split(",") if v.strip())
