@@ -5,7 +5,7 @@ Subcommands come from two places:
 * rvd's own (label, label-quality, train, evaluate), listed in ``_BUILTIN_MODULES``;
 * the harness (scenarios, traffic, simulate, run), registered through the
   ``rvd.commands`` entry-point group in pyproject.toml, so that this package never
-  imports ``sim`` or ``sensors`` (DESIGN.md, Boundaries).
+  imports ``sim`` or ``sensors`` (docs/architecture.md, "The packages and the arrows").
 
 Each command module exposes ``register(subparsers)`` which adds one parser and sets
 ``func`` to a callable taking the parsed namespace and returning an exit code.

@@ -3,9 +3,9 @@
 Pure, vectorised functions over arrays; nothing mutates its input. The harness
 (``sensors``) uses these same functions, so the simulated sensors and the system
 under test agree by construction; they live in ``rvd`` because ``rvd`` may not
-import the harness (DESIGN.md, Boundaries).
+import the harness (docs/architecture.md, "The packages and the arrows").
 
-Frames (DESIGN.md, "Frames, units, time")
+Frames (docs/architecture.md, "Frames, units, time")
 -----------------------------------------
 world
     x and y on the ground, z up, metres. SUMO network coordinates as they are;

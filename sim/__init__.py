@@ -6,7 +6,7 @@ child process of its own (libsumo allows one simulation per process), so runs in
 parallel generation never collide. Failures raise :class:`~sim.errors.TrafficError` with one
 line. See docs/traffic.md.
 
-``sim`` imports neither ``sensors`` nor ``rvd`` (DESIGN.md, Boundaries); the backends'
+``sim`` imports none of the other packages (docs/architecture.md, "The packages and the arrows"); the backends'
 heavy imports (libsumo, highway-env) happen only when a run starts.
 """
 

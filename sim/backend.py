@@ -2,7 +2,7 @@
 ticks into a :class:`~sim.state.TrafficRun`.
 
 A backend (``sim.sumo_backend``, ``sim.highway_env_backend``) owns the simulator and its
-conversions to the world frame (DESIGN.md, Frames): it reports each tick as a
+conversions to the world frame (docs/architecture.md, "Frames, units, time"): it reports each tick as a
 :class:`Tick` whose poses are already footprint centres on the ground with yaw counter-
 clockwise from world +x. :func:`record_run` is backend-independent: it steps the backend,
 gathers actors by id over the run into (T, N) arrays and derives yaw rates. Heavy imports

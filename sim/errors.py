@@ -1,6 +1,6 @@
 """The one exception ``sim`` raises for a traffic run that cannot be made.
 
-``sim`` imports neither ``sensors`` nor ``rvd`` (DESIGN.md, Boundaries), so it has its own
+``sim`` imports neither ``sensors`` nor ``rvd`` (docs/architecture.md, "The packages and the arrows"), so it has its own
 exception; the ``rvd traffic`` command (``harness.commands.traffic``) turns it into
 ``rvd.errors.UserError``. The message is one line: what failed and, for SUMO, what SUMO said.
 """

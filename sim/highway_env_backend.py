@@ -12,7 +12,7 @@ pedestrians have no place on a motorway), and its length and width are written b
 the simulated vehicle (its bicycle model and collision shape; IDM's gaps are highway-env's,
 centre to centre).
 
-Frames (DESIGN.md): highway-env's y points to the right of the road, so world y = -y(hw),
+Frames (docs/architecture.md): highway-env's y points to the right of the road, so world y = -y(hw),
 yaw = -heading, and lanes are numbered from the left; ``[ego] start_lane`` counts from
 the right-most lane. Positions are highway-env's vehicle centre (its footprint centre).
 

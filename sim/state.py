@@ -1,6 +1,6 @@
 """The world state the traffic backends produce and the sensors sample.
 
-Frames and units follow :mod:`rvd.geometry`'s docstring (DESIGN.md): world frame x, y on
+Frames and units follow :mod:`rvd.geometry`'s docstring (docs/architecture.md): world frame x, y on
 the ground, z up, metres; poses are the centre of the actor's footprint on the ground
 and its heading ``yaw_rad`` (counter-clockwise from world x); velocities in m/s in the
 world frame. Time is int64 nanoseconds from the start of the drive.

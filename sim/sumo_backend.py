@@ -29,7 +29,7 @@ Motion: SUMO's sublane model (lane changes move sideways at <= 0.6 m/s, accelera
 1 m/s^2) and the Extended IDM for every vehicle; a route SUMO cannot use stops the run
 with a one-line :class:`~sim.errors.TrafficError` (no ``--ignore-route-errors``).
 
-Conversions (DESIGN.md): SUMO reports the front-bumper centre and an angle in degrees
+Conversions (docs/architecture.md, "Frames, units, time"): SUMO reports the front-bumper centre and an angle in degrees
 clockwise from north; the adapter gives the footprint centre ``front - L/2 (cos yaw, sin yaw)``
 and ``yaw = pi/2 - radians(angle)``; a vehicle's velocity is its footprint centre's
 displacement over the tick. libsumo allows one simulation per process: construct

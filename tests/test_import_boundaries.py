@@ -105,7 +105,7 @@ def test_there_is_no_import_cycle() -> None:
         path.append(m)
         for n in sorted(edges[m]):
             if state.get(n) == 1:
-                cycle = path[path.index(n):] + [n]
+                cycle = [*path[path.index(n):], n]
                 raise AssertionError("import cycle: " + " -> ".join(cycle))
             if n not in state:
                 visit(n)

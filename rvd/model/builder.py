@@ -1,4 +1,4 @@
-"""The one place a model configuration becomes a model (DESIGN.md: torchvision's ``ssd300_vgg16``)."""
+"""The one place a model configuration becomes a model (torchvision's ``ssd300_vgg16``; docs/architecture.md)."""
 
 from __future__ import annotations
 

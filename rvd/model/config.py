@@ -1,7 +1,7 @@
 """The model's configuration: frozen dataclasses, the ``[model]`` table of a training config.
 
 Loaded by :mod:`rvd.typed_config`; only :func:`rvd.model.builder.build_model` reads it, and it
-hands each part its own arguments (DESIGN.md: no module receives the whole config).
+hands each part its own arguments (docs/architecture.md, Conventions: no module receives the whole config).
 """
 
 from __future__ import annotations

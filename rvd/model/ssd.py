@@ -1,4 +1,4 @@
-"""The SSD detector (paper IV), assembled from parts passed in (DESIGN.md, torchvision's style)."""
+"""The SSD detector (paper IV), assembled from parts passed in (docs/architecture.md, Conventions)."""
 
 from __future__ import annotations
 
