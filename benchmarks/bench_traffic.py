@@ -28,8 +28,12 @@ import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
 
+import numpy as np
+
+from harness.drive_tables import actor_truth_table, static_world_table
 from harness.scenario import load_scenario, shipped_scenarios
-from sim import run_traffic
+from rvd.drive import npz_bytes
+from sim import TrafficRun, run_traffic
 from sim.backend import record_run
 
 
@@ -107,7 +111,7 @@ def main() -> None:
     names = args.scenarios or [p.stem for p in shipped_scenarios()]
     print(f"simulated {args.seconds:g} s per measurement, best of {args.repeat}; rates in simulated s per wall s")
     print(f"{'scenario':<14} {'backend':<11} {'bare':>8} {'adapter':>8} {'ratio':>6} {'ratio+w':>7} {'world_s':>8} "
-          f"{'end2end':>8}  actors")
+          f"{'end2end':>8} {'actors':>6} {'MB/min':>7} {'world MB':>8}")
     for name in names:
         s = load_scenario(name)
         sumo = s.traffic.backend == "sumo"
@@ -116,10 +120,20 @@ def main() -> None:
         run = run_traffic(s.traffic, s.ego, s.world, args.seconds, s.seed)
         e2e_s = time.perf_counter() - t0
         sec = args.seconds
+        actors_mb, world_mb = truth_size_mb(run)
         print(f"{name:<14} {s.traffic.backend:<11} {sec / bare_s:8.1f} {sec / step_s:8.1f} {step_s / bare_s:6.2f} "
-              f"{(step_s + world_s) / bare_s:7.2f} {world_s:8.2f} {sec / e2e_s:8.1f}  {len(run.actor_ids)}")
+              f"{(step_s + world_s) / bare_s:7.2f} {world_s:8.2f} {sec / e2e_s:8.1f} {len(run.actor_ids):6d} "
+              f"{actors_mb * 60.0 / sec:7.2f} {world_mb:8.2f}")
     print("adapter: record_run's stepping (without the static world); ratio = adapter / bare wall time;")
-    print("ratio+w: the same with the static world build (world_s seconds, once per run) included")
+    print("ratio+w: the same with the static world build (world_s seconds, once per run) included;")
+    print("MB/min: truth/actors.npz per simulated minute (every actor at every tick); world MB: truth/static_world.npz")
+
+
+def truth_size_mb(run: TrafficRun) -> tuple[float, float]:
+    """Bytes of the drive's new truth for ``run``, MB: the actor table and the static world table."""
+    actors = npz_bytes(actor_truth_table(run).arrays())
+    world = npz_bytes(static_world_table(run.static_world, np.zeros(len(run.static_world.object_kinds))).arrays())
+    return len(actors) / 1e6, len(world) / 1e6
 
 
 if __name__ == "__main__":
