@@ -1,10 +1,14 @@
-"""Atomic file writes: every file the project writes goes through here.
+"""Atomic file writes (every file the project writes goes through here), and the one JSON reader.
 
 A file is written under a temporary name in the same folder and renamed over its target
 with ``os.replace``, so a reader sees the old file or the whole new one, never a part;
 an interrupted writer leaves at most a ``.tmp`` file, which the next write replaces.
 (Renames are atomic against a killed process, which is what an interrupted run is; no
 fsync is done, so a power cut may still lose the newest files.)
+
+:func:`read_json` (a file) and :func:`parse_json` (bytes already read) are how rvd reads JSON:
+a missing file, bytes that are not UTF-8 and text that is not valid JSON are each a
+:class:`~rvd.errors.DataError` of one line naming the file.
 """
 
 from __future__ import annotations
@@ -12,14 +16,25 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from rvd.errors import DataError
+
+# The temporary names of _tmp_name (".stem.tmp-PID.suffix") and of memory-mapped arrays being built ("x.npy.tmp").
+_TEMPORARY = re.compile(r"^\..*\.tmp-\d+(\.[^.]*)?$|\.tmp$")
 
 
 def _tmp_name(path: Path) -> Path:
     # Keep the suffix last so that tools choosing a format by suffix (savefig, torch) still work.
     return path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+
+
+def is_temporary(name: str) -> bool:
+    """Whether a file name is one of the temporary names a write in progress uses (never a result)."""
+    return bool(_TEMPORARY.search(name))
 
 
 @contextlib.contextmanager
@@ -52,3 +67,40 @@ def write_json_atomic(path: str | Path, obj: Any, *, indent: int | None = None, 
     """``obj`` as JSON (compact unless ``indent``), written atomically."""
     text = json.dumps(obj, indent=indent, sort_keys=sort_keys, separators=None if indent else (",", ":"))
     return write_text_atomic(path, text)
+
+
+def parse_json(data: bytes | str, *, source: str | Path) -> Any:
+    """The JSON value in ``data`` (UTF-8 bytes or text) read from ``source``.
+
+    A :class:`DataError` naming ``source`` when the bytes are not UTF-8 or the text is not JSON.
+    """
+    if isinstance(data, bytes | bytearray | memoryview):
+        try:
+            text = bytes(data).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise DataError(f"{source}: not UTF-8 text (corrupt?): byte {exc.start}: {exc.reason}") from None
+    else:
+        text = data
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{source}: not valid JSON (corrupt?): {exc.msg} at line {exc.lineno} "
+                        f"column {exc.colno}") from None
+
+
+def read_json(path: str | Path, *, what: str | None = None) -> Any:
+    """The JSON value in the file at ``path``; every failure is one :class:`DataError` line naming it.
+
+    Missing (``what``, when given, is added: what the file is or how to make it, e.g.
+    ``"not a training run"``), a folder, unreadable, not UTF-8, not valid JSON.
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise DataError(f"{p}: missing" + (f": {what}" if what else "")) from None
+    except IsADirectoryError:
+        raise DataError(f"{p}: is a folder, not a JSON file") from None
+    except OSError as exc:
+        raise DataError(f"{p}: cannot be read: {exc.strerror or exc}") from None
+    return parse_json(data, source=p)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from rvd import geometry
+from rvd.atomic import parse_json
 from rvd.errors import DataError
 
 Matrix4 = tuple[tuple[float, float, float, float], ...]
@@ -281,11 +282,9 @@ def rig_from_dict(d: dict[str, Any], *, source: str = "calibration") -> Rig:
         raise DataError(f"{source}: {exc}") from None
 
 
-def rig_from_json(text: str, *, source: str = "calibration") -> Rig:
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{source}: not valid JSON: {exc}") from None
+def rig_from_json(text: str | bytes, *, source: str = "calibration") -> Rig:
+    """A rig from the JSON text (or UTF-8 bytes) of :func:`rig_to_json`; a DataError naming ``source`` otherwise."""
+    data = parse_json(text, source=source)
     if not isinstance(data, dict):
         raise DataError(f"{source}: expected a JSON object")
     return rig_from_dict(data, source=source)

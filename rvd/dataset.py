@@ -3,9 +3,9 @@
 ``rvd label`` writes a dataset; training reads it. Layout::
 
     DATASET/
-      manifest.json            written LAST: format "rvd-dataset", version 1, image size, classes,
+      manifest.json            written LAST: format "rvd-dataset", version 2, image size, classes,
                                split sizes, label statistics, settings, drives, seed, file list
-                               (size and sha256 of every other file)
+                               (``size`` and ``sha256`` of every other file, the drive's keys)
       train/ val/ test/
         rgb.npy                uint8 (N, H, W, 3)
         radar.npy              uint8 (N, H, W, 2): channel 0 range, 1 range rate (127 = 0 m/s, ego-compensated)
@@ -24,17 +24,18 @@ Image ids are unique across the whole dataset (1, 2, ... in the order frames are
 so the three splits' COCO files can be merged. Arrays are ``.npy`` so that training opens
 them with ``np.load(mmap_mode="r")`` and reads one frame without reading the rest.
 
-Every file is written under a temporary name in the same folder and renamed
-(``os.replace``); ``manifest.json`` is written last, so a dataset without it is
-incomplete and :func:`open_dataset` refuses it, naming the file.
+Written and read as a manifest-last folder (:mod:`rvd.manifest`, the drive's mechanism): every
+file goes into ``DATASET.partial/`` (arrays as memmaps under a ``.tmp`` name, renamed when the
+split is complete; JSON through a temporary name and ``os.replace``), ``manifest.json`` is written
+last and only then is the folder renamed to ``DATASET``. :func:`open_dataset` refuses a dataset
+without its manifest, of another version, or with a file missing or of another size, naming the
+file; it hashes the JSON files on open and each split's arrays when the split is opened.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import shutil
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,12 +46,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rvd import __version__
-from rvd.atomic import write_json_atomic
-from rvd.boxes import as_boxes, xywh_to_xyxy, xyxy_to_xywh
+from rvd.boxes import area, as_boxes, xywh_to_xyxy, xyxy_to_xywh
 from rvd.errors import DataError, UserError
+from rvd.manifest import MANIFEST, Folder, FolderKind, FolderWriter, open_folder
 
 FORMAT = "rvd-dataset"
-VERSION = 1
+VERSION = 2
+#: What changed in each version, for the message that refuses a dataset of another version.
+VERSION_HISTORY: dict[int, str] = {
+    1: "the first layout",
+    2: "the manifest lists each file's size and sha256 under the drive's keys (size, not size_bytes), every "
+       "file is checked on open, and the dataset is written through DATASET.partial/",
+}
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 #: The two label classes (paper III-A): 1 = vehicle (car, van, truck, bus, motorcycle),
 #: 2 = pedestrian or cyclist.
@@ -61,28 +68,20 @@ RADAR_CHANNELS: tuple[str, ...] = ("range", "range_rate")
 RANGE_RATE_ZERO_VALUE = 127
 DETECTION_KINDS: tuple[str, ...] = ("wide", "combined")
 
-MANIFEST = "manifest.json"
 _OWN_ENTRIES = frozenset({MANIFEST, *SPLITS, "truth", "detections", "label_quality"})
-_CHUNK = 1 << 22
+#: The dataset as a manifest-last folder (rvd.manifest): arrays are hashed when their split is opened,
+#: the rest on open; replacing a folder holding anything but a dataset's entries is refused.
+DATASET_KIND = FolderKind(FORMAT, VERSION, "dataset", VERSION_HISTORY,
+                          fix_old="label the drives again with this rvd (rvd label --force)",
+                          lazy_suffixes=(".npy",), entries=_OWN_ENTRIES)
 
 
 def _categories() -> list[dict[str, Any]]:
     return [dict(c) for c in CLASSES]
 
 
-# --------------------------------------------------------------------------- atomic writing
-
-
-def _tmp(path: Path) -> Path:
-    return path.with_name(path.name + ".tmp")
-
-
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with Path(path).open("rb") as fh:
-        while chunk := fh.read(_CHUNK):
-            h.update(chunk)
-    return h.hexdigest()
+def _compact_json(obj: Any) -> bytes:
+    return json.dumps(obj, separators=(",", ":")).encode()
 
 
 # --------------------------------------------------------------------------- per-frame boxes
@@ -141,11 +140,12 @@ def _plain(value: Any) -> Any:
 def coco_annotations(boxes: FrameBoxes, image_id: int, first_id: int) -> list[dict[str, Any]]:
     """COCO annotation dicts for one frame; ids ``first_id, first_id + 1, ...``."""
     xywh = xyxy_to_xywh(boxes.boxes_xyxy_px)
+    areas = area(boxes.boxes_xyxy_px)
     out = []
     for k in range(len(boxes)):
         ann: dict[str, Any] = {
             "id": first_id + k, "image_id": int(image_id), "category_id": int(boxes.category_ids[k]),
-            "bbox": [float(v) for v in xywh[k]], "area": float(xywh[k, 2] * xywh[k, 3]), "iscrowd": 0,
+            "bbox": [float(v) for v in xywh[k]], "area": float(areas[k]), "iscrowd": 0,
         }
         if boxes.scores is not None:
             ann["score"] = float(boxes.scores[k])
@@ -180,11 +180,11 @@ class SplitWriter:
         self._owner = owner
         self.name = name
         self.n_frames = n_frames
-        self.dir = owner.path / name
+        self.dir = owner.partial / name
         self.dir.mkdir(exist_ok=True)
         h, w = owner.height_px, owner.width_px
-        self._rgb_tmp = _tmp(self.dir / "rgb.npy")
-        self._radar_tmp = _tmp(self.dir / "radar.npy")
+        self._rgb_tmp = self.dir / "rgb.npy.tmp"
+        self._radar_tmp = self.dir / "radar.npy.tmp"
         self._rgb = np.lib.format.open_memmap(self._rgb_tmp, mode="w+", dtype=np.uint8, shape=(n_frames, h, w, 3))
         self._radar = np.lib.format.open_memmap(self._radar_tmp, mode="w+", dtype=np.uint8,
                                                 shape=(n_frames, h, w, len(RADAR_CHANNELS)))
@@ -252,13 +252,15 @@ class SplitWriter:
         self._rgb.flush()
         self._radar.flush()
         del self._rgb, self._radar
-        os.replace(self._rgb_tmp, self.dir / "rgb.npy")
-        os.replace(self._radar_tmp, self.dir / "radar.npy")
-        write_json_atomic(self.dir / "frames.json", self._frames)
-        write_json_atomic(self.dir / "labels.json", self._coco(self._labels, "automatic labels"))
-        write_json_atomic(self._owner.path / "truth" / f"{self.name}.json", self._coco(self._truth, "truth"))
+        folder = self._owner._folder
+        for array, tmp in (("rgb.npy", self._rgb_tmp), ("radar.npy", self._radar_tmp)):
+            os.replace(tmp, self.dir / array)
+            folder.record(f"{self.name}/{array}")
+        folder.put(f"{self.name}/frames.json", _compact_json(self._frames))
+        folder.put(f"{self.name}/labels.json", _compact_json(self._coco(self._labels, "automatic labels")))
+        folder.put(f"truth/{self.name}.json", _compact_json(self._coco(self._truth, "truth")))
         for kind, results in self._detections.items():
-            write_json_atomic(self._owner.path / "detections" / f"{self.name}_{kind}.json", results)
+            folder.put(f"detections/{self.name}_{kind}.json", _compact_json(results))
         self._closed = True
         self._owner._split_done(self.name, self._count)
 
@@ -286,46 +288,28 @@ class DatasetWriter:
     """Writes a dataset at ``path``: the splits one by one (:meth:`split`), then :meth:`finish`.
 
     ``width_px`` x ``height_px`` is the dataset image size (640 x 256 for the default rig).
-    An existing non-empty ``path`` is refused unless ``force``; with ``force`` an old dataset
-    there is removed (its manifest first, so it is never left looking complete), but a folder
-    holding anything that is not part of a dataset is refused rather than deleted.
+    Everything goes into ``path.partial/`` and is moved to ``path`` by :meth:`finish`, after the
+    manifest (:mod:`rvd.manifest`). An existing dataset at ``path`` is refused unless ``force``
+    (then it is replaced when the new one is complete); a folder holding anything that is not
+    part of a dataset is refused rather than replaced. :meth:`abort` drops what was written.
     """
 
     def __init__(self, path: str | Path, *, width_px: int, height_px: int, force: bool = False) -> None:
         if width_px <= 0 or height_px <= 0:
             raise ValueError(f"width_px: image size must be positive, got {width_px} x {height_px}")
-        self.path = Path(path)
+        self._folder = FolderWriter(path, DATASET_KIND, force=force)
+        self.path = self._folder.path
+        self.partial = self._folder.partial
         self.width_px = int(width_px)
         self.height_px = int(height_px)
-        self._prepare(force)
-        (self.path / "truth").mkdir(exist_ok=True)
-        (self.path / "detections").mkdir(exist_ok=True)
         self._image_id = 0
         self._split_sizes: dict[str, int] = {}
         self._finished = False
 
-    def _prepare(self, force: bool) -> None:
-        p = self.path
-        if p.exists() and not p.is_dir():
-            raise UserError(f"{p}: exists and is not a directory")
-        if not p.exists():
-            p.mkdir(parents=True)
-            return
-        entries = sorted(e.name for e in p.iterdir())
-        if not entries:
-            return
-        if not force:
-            raise UserError(f"{p}: already exists and is not empty; pass --force to overwrite it")
-        foreign = [e for e in entries if e not in _OWN_ENTRIES and not e.endswith(".tmp")]
-        if foreign:
-            raise UserError(f"{p}: --force refused: {foreign[0]!r} is not part of a dataset; not deleting it")
-        (p / MANIFEST).unlink(missing_ok=True)
-        for e in entries:
-            target = p / e
-            if target.is_dir():
-                shutil.rmtree(target)
-            else:
-                target.unlink(missing_ok=True)
+    def abort(self) -> None:
+        """Remove everything written; a dataset at ``path`` (if any) is untouched."""
+        self._finished = True
+        self._folder.abort()
 
     def _next_image_id(self) -> int:
         self._image_id += 1
@@ -352,22 +336,16 @@ class DatasetWriter:
         for name in SPLITS:
             if name not in self._split_sizes:
                 self.split(name, 0).close()
-        files = {}
-        for f in sorted(self.path.rglob("*")):
-            if f.is_file() and f.name != MANIFEST and not f.name.endswith(".tmp"):
-                rel = f.relative_to(self.path).as_posix()
-                files[rel] = {"size_bytes": f.stat().st_size, "sha256": sha256_file(f)}
-        manifest: dict[str, Any] = {
-            "format": FORMAT, "version": VERSION, "software_version": __version__,
+        content: dict[str, Any] = {
+            "software_version": __version__,
             "image_size": {"width_px": self.width_px, "height_px": self.height_px},
             "classes": _categories(),
             "radar_channels": list(RADAR_CHANNELS),
             "splits": {name: self._split_sizes[name] for name in SPLITS},
             "statistics": dict(statistics), "settings": dict(settings), "drives": list(drives), "seed": seed,
             **(dict(extra) if extra else {}),
-            "files": files,
         }
-        write_json_atomic(self.path / MANIFEST, manifest, indent=2)
+        manifest = self._folder.close(content)
         self._finished = True
         return manifest
 
@@ -375,31 +353,25 @@ class DatasetWriter:
 # --------------------------------------------------------------------------- reader
 
 
-def _load_json(path: Path) -> Any:
-    try:
-        with path.open(encoding="utf-8") as fh:
-            return json.load(fh)
-    except FileNotFoundError:
-        raise DataError(f"{path}: missing") from None
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: not valid JSON: {exc}") from None
-
-
 class DatasetSplit:
     """One split of a dataset: arrays as read-only memmaps and the labels, frame by frame.
 
-    ``rgb`` (N, H, W, 3) uint8 and ``radar`` (N, H, W, 2) uint8 memmaps; ``image_ids`` (N,)
-    int64; ``frames`` the per-frame records of frames.json. Frame ``i`` is the i-th in time
-    order; its labels come from ``labels_path`` (COCO).
+    ``rgb`` (N, H, W, 3) uint8 and ``radar`` (N, H, W, 2) uint8 memmaps (each hashed against the
+    manifest when the split is opened); ``image_ids`` (N,) int64; ``frames`` the per-frame records
+    of frames.json. Frame ``i`` is the i-th in time order; its labels come from ``labels_path`` (COCO).
     """
 
     def __init__(self, dataset: Dataset, name: str) -> None:
         self.name = name
+        self._folder = dataset._folder
         self.dir = dataset.path / name
         self.labels_path = self.dir / "labels.json"
         self.rgb: np.ndarray = self._load_array("rgb.npy", 3, dataset)
         self.radar: np.ndarray = self._load_array("radar.npy", len(RADAR_CHANNELS), dataset)
-        self.frames: list[dict[str, Any]] = _load_json(self.dir / "frames.json")
+        frames = self._folder.read_json(f"{name}/frames.json")
+        if not isinstance(frames, list):
+            raise DataError(f"{self.dir / 'frames.json'}: expected a list of frames")
+        self.frames: list[dict[str, Any]] = frames
         n = self.rgb.shape[0]
         if self.radar.shape[0] != n or len(self.frames) != n:
             raise DataError(f"{self.dir}: rgb.npy, radar.npy and frames.json disagree on the number of frames "
@@ -408,7 +380,7 @@ class DatasetSplit:
         self._labels: tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[list[str]]] | None = None
 
     def _load_array(self, name: str, channels: int, dataset: Dataset) -> np.ndarray:
-        path = self.dir / name
+        path = self._folder.file(f"{self.name}/{name}")  # hashed here, once: the arrays are the large files
         try:
             a = np.load(path, mmap_mode="r")
         except FileNotFoundError:
@@ -425,7 +397,7 @@ class DatasetSplit:
 
     def _grouped(self) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[list[str]]]:
         if self._labels is None:
-            coco = _load_json(self.labels_path)
+            coco = self._folder.read_json(f"{self.name}/labels.json")
             index = {int(i): k for k, i in enumerate(self.image_ids)}
             per: list[list[dict[str, Any]]] = [[] for _ in range(len(self))]
             for ann in coco.get("annotations", []):
@@ -461,13 +433,22 @@ class DatasetSplit:
 class Dataset:
     """An opened dataset (see the module docstring). Use :func:`open_dataset`."""
 
-    def __init__(self, path: Path, manifest: dict[str, Any]) -> None:
-        self.path = path
-        self.manifest = manifest
-        size = manifest["image_size"]
-        self.width_px = int(size["width_px"])
-        self.height_px = int(size["height_px"])
-        self.classes: list[dict[str, Any]] = list(manifest["classes"])
+    def __init__(self, folder: Folder) -> None:
+        self._folder = folder
+        self.path = folder.path
+        self.manifest = folder.manifest
+        mpath = self.path / MANIFEST
+        try:
+            size = self.manifest["image_size"]
+            self.width_px = int(size["width_px"])
+            self.height_px = int(size["height_px"])
+            self.classes: list[dict[str, Any]] = list(self.manifest["classes"])
+        except KeyError as exc:
+            raise DataError(f"{mpath}: {exc.args[0]}: missing") from None
+        except (TypeError, ValueError) as exc:
+            raise DataError(f"{mpath}: image_size: {exc}") from None
+        if "splits" not in self.manifest:
+            raise DataError(f"{mpath}: splits: missing")
         self._splits: dict[str, DatasetSplit] = {}
 
     @property
@@ -481,6 +462,15 @@ class Dataset:
         if name not in self._splits:
             self._splits[name] = DatasetSplit(self, name)
         return self._splits[name]
+
+    def labels_path(self, split: str) -> Path:
+        """The COCO file of the automatic labels of ``split`` (without opening its arrays)."""
+        self._check_split(split)
+        return self.path / split / "labels.json"
+
+    def _check_split(self, split: str) -> None:
+        if split not in SPLITS:
+            raise UserError(f"{self.path}: split: must be one of {', '.join(SPLITS)}, got {split!r}")
 
     def truth_path(self, split: str) -> Path:
         """The COCO truth file of ``split`` (for evaluation only)."""
@@ -506,34 +496,11 @@ class Dataset:
 
 
 def open_dataset(path: str | Path, *, verify_checksums: bool = False) -> Dataset:
-    """Open the dataset at ``path``.
+    """Open the dataset at ``path``, checked against its manifest (:mod:`rvd.manifest`).
 
     Refuses (:class:`DataError`, naming the file) a dataset without ``manifest.json``, of
-    another format or version, or with a listed file missing or of the wrong size; with
-    ``verify_checksums`` every file's sha256 is checked as well.
+    another format or version, or with a listed file missing or of the wrong size; the JSON
+    files are hashed now, each split's arrays when the split is opened (``verify_checksums``:
+    every file now).
     """
-    p = Path(path)
-    if not p.is_dir():
-        raise DataError(f"{p}: not a dataset directory (missing)")
-    mpath = p / MANIFEST
-    if not mpath.is_file():
-        raise DataError(f"{mpath}: missing: the dataset is incomplete (was `rvd label` interrupted?)")
-    manifest = _load_json(mpath)
-    if not isinstance(manifest, dict):
-        raise DataError(f"{mpath}: expected a JSON object")
-    if manifest.get("format") != FORMAT:
-        raise DataError(f"{mpath}: format: expected {FORMAT!r}, got {manifest.get('format')!r}")
-    if manifest.get("version") != VERSION:
-        raise DataError(f"{mpath}: version: expected {VERSION}, got {manifest.get('version')!r}")
-    for key in ("image_size", "classes", "splits", "files"):
-        if key not in manifest:
-            raise DataError(f"{mpath}: {key}: missing")
-    for rel, info in manifest["files"].items():
-        f = p / rel
-        if not f.is_file():
-            raise DataError(f"{f}: missing (listed in manifest.json)")
-        if f.stat().st_size != info["size_bytes"]:
-            raise DataError(f"{f}: size {f.stat().st_size} bytes does not match the manifest's {info['size_bytes']}")
-        if verify_checksums and sha256_file(f) != info["sha256"]:
-            raise DataError(f"{f}: sha256 does not match the manifest")
-    return Dataset(p, manifest)
+    return Dataset(open_folder(path, DATASET_KIND, verify_all=verify_checksums))

@@ -22,7 +22,8 @@ A drive is one directory, documented field by field in docs/drive-format.md::
 
 Writing: :class:`DriveWriter` writes into ``DRIVE.partial/`` (each file to a temporary name, then
 ``os.replace``), writes the manifest last and only then renames the folder to ``DRIVE``. An interrupted
-run leaves at most a ``.partial`` folder, which the next writer removes. Arrays go into ``.npz`` files
+run leaves at most a ``.partial`` folder, which the next writer removes. (The mechanism is
+:mod:`rvd.manifest`'s, shared with datasets and training runs.) Arrays go into ``.npz`` files
 written with fixed zip timestamps (and no creation time anywhere), so the same content gives the same
 bytes: the same scenario and seed give an identical drive, file for file.
 
@@ -39,13 +40,8 @@ evaluation and is never used by labelling or training.
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import io
-import json
-import os
 import re
-import shutil
 import zipfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -55,9 +51,18 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from rvd import __version__
-from rvd.atomic import write_bytes_atomic
 from rvd.calibration import Rig, rig_from_json, rig_to_json
-from rvd.errors import DataError, UserError
+from rvd.errors import DataError
+from rvd.manifest import (
+    MANIFEST,  # noqa: F401 - the drive's names of the shared mechanism, imported from here by others
+    PARTIAL_SUFFIX,  # noqa: F401
+    Folder,
+    FolderKind,
+    FolderWriter,
+    is_complete,
+    json_bytes,
+    open_folder,
+)
 
 DRIVE_FORMAT = "rvd-drive"
 DRIVE_VERSION = 2
@@ -67,8 +72,10 @@ VERSION_HISTORY: dict[int, str] = {
     2: "truth/ gained every actor at every tick, the static world, the radar's noise-free values and merges, "
        "and the cameras' contrast and perceivable flags",
 }
-MANIFEST = "manifest.json"
-PARTIAL_SUFFIX = ".partial"
+#: The drive as a manifest-last folder (rvd.manifest): images are hashed when read, the rest on open.
+DRIVE_KIND = FolderKind(DRIVE_FORMAT, DRIVE_VERSION, "drive", VERSION_HISTORY,
+                        fix_old="record it again with this rvd (rvd simulate)", lazy_suffixes=(".png",),
+                        markers=("meta.json",))
 
 #: The two detection classes (the paper labels vehicles and pedestrians/cyclists).
 LABEL_CLASSES: dict[int, str] = {1: "vehicle", 2: "pedestrian_cyclist"}
@@ -92,7 +99,8 @@ NOT_MEASURED = -1.0
 # Zip entries get this date so that .npz bytes do not depend on when they were written.
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_]*$")
-_PNG_COMPRESSION = 1  # lossless either way; level 1 is several times faster than the default 3
+#: zlib level of the PNGs rvd writes: lossless either way; level 1 is several times faster than the default 3.
+PNG_COMPRESSION = 1
 
 
 # --------------------------------------------------------------------------------------------------
@@ -657,23 +665,6 @@ def _check_classes(class_id: np.ndarray) -> None:
 # Bytes: deterministic encodings.
 # --------------------------------------------------------------------------------------------------
 
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return dataclasses.asdict(value)
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
-
-def json_bytes(data: Any) -> bytes:
-    """JSON with sorted keys, two-space indent, no NaN, a final newline (deterministic)."""
-    return (json.dumps(data, indent=2, sort_keys=True, allow_nan=False, default=_json_default) + "\n").encode()
-
-
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     """An ``.npz`` (uncompressed zip of ``.npy``) whose bytes depend only on the arrays.
 
@@ -699,9 +690,10 @@ def npy_bytes(array: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def png_bytes(rgb: np.ndarray, compression: int = _PNG_COMPRESSION) -> bytes:
+def png_bytes(rgb: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
     """Lossless PNG of an (H, W, 3) uint8 RGB image (stored as RGB; OpenCV's BGR order is undone).
 
+    The one PNG encoder of the project: drive frames, the renderer's files, plots and figures.
     ``compression`` is the zlib level (0-9); every level is lossless.
     """
     import cv2
@@ -709,6 +701,8 @@ def png_bytes(rgb: np.ndarray, compression: int = _PNG_COMPRESSION) -> bytes:
     img = np.asarray(rgb)
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"rgb: expected (H, W, 3) uint8, got {img.shape} {img.dtype}")
+    if not 0 <= int(compression) <= 9:
+        raise ValueError(f"compression: must be a zlib level in [0, 9], got {compression}")
     ok, enc = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]),
                            [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
     if not ok:
@@ -716,8 +710,15 @@ def png_bytes(rgb: np.ndarray, compression: int = _PNG_COMPRESSION) -> bytes:
     return enc.tobytes()
 
 
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
+def png_rgb(data: bytes, *, source: str | Path = "<png>") -> np.ndarray:
+    """The (H, W, 3) uint8 RGB image of PNG bytes (the inverse of :func:`png_bytes`); a DataError naming
+    ``source`` when they are not an image."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise DataError(f"{source}: not a valid PNG")
+    return np.ascontiguousarray(img[..., ::-1])
 
 
 def frame_path(camera: str, index: int) -> str:
@@ -731,7 +732,7 @@ def frame_path(camera: str, index: int) -> str:
 
 def is_complete_drive(path: str | Path) -> bool:
     """Whether ``path`` is a folder holding a drive manifest (it may still be corrupt)."""
-    return (Path(path) / MANIFEST).is_file()
+    return is_complete(path)
 
 
 class DriveWriter:
@@ -748,27 +749,13 @@ class DriveWriter:
     """
 
     def __init__(self, path: str | Path, *, force: bool = False) -> None:
-        self.path = Path(path)
-        if self.path.name.endswith(PARTIAL_SUFFIX):
-            raise UserError(f"{self.path}: a drive's name may not end with {PARTIAL_SUFFIX}")
-        if self.path.exists():
-            if not self.path.is_dir():
-                raise UserError(f"{self.path}: exists and is not a folder")
-            looks_like_drive = is_complete_drive(self.path) or (self.path / "meta.json").is_file()
-            if any(self.path.iterdir()) and not looks_like_drive:
-                raise UserError(f"{self.path}: exists and is not a drive; refusing to replace it")
-            if looks_like_drive and not force:
-                raise UserError(f"{self.path}: a drive exists here (use --force to replace it)")
+        self._folder = FolderWriter(path, DRIVE_KIND, force=force)
+        self.path = self._folder.path
+        self.partial = self._folder.partial
         self.force = force
-        self.partial = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
-        if self.partial.exists():
-            shutil.rmtree(self.partial)
-        self.partial.mkdir(parents=True)
-        self._files: dict[str, dict[str, Any]] = {}
         self._rig: Rig | None = None
         self._timestamps: dict[str, int] = {}
         self._rendered: dict[str, list[int]] = {}
-        self._closed = False
 
     # -- context manager --------------------------------------------------------------------------
     def __enter__(self) -> DriveWriter:
@@ -777,20 +764,18 @@ class DriveWriter:
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         if exc_type is not None:
             self.abort()
-        elif not self._closed:
+        elif not self._folder.closed:
             self.close()
 
     def abort(self) -> None:
         """Remove everything written; the drive at ``path`` (if any) is untouched."""
-        self._closed = True
-        shutil.rmtree(self.partial, ignore_errors=True)
+        self._folder.abort()
 
     # -- files ------------------------------------------------------------------------------------
     def _put(self, relpath: str, data: bytes) -> None:
-        if self._closed:
+        if self._folder.closed:
             raise RuntimeError("DriveWriter: already closed")
-        write_bytes_atomic(self.partial / relpath, data)
-        self._files[relpath] = {"size": len(data), "sha256": _sha256(data)}
+        self._folder.put(relpath, data)
 
     def write_meta(self, meta: Mapping[str, Any]) -> None:
         """``meta.json``: the given mapping plus ``format``, ``version`` and ``software_version``.
@@ -870,10 +855,10 @@ class DriveWriter:
     # -- finish -----------------------------------------------------------------------------------
     def close(self) -> Path:
         """Write the rendered-frame lists and the manifest, then move the drive into place."""
-        if self._closed:
+        if self._folder.closed:
             raise RuntimeError("DriveWriter: already closed")
         for required in ("meta.json", "calibration.json"):
-            if required not in self._files:
+            if required not in self._folder.files:
                 raise ValueError(f"{required}: was not written")
         assert self._rig is not None
         for cam in self._rig.cameras:
@@ -884,17 +869,7 @@ class DriveWriter:
             if rendered.size and rendered[-1] >= n:
                 raise ValueError(f"cameras/{name}: frame {rendered[-1]} written but only {n} timestamps")
             self._put(f"cameras/{name}/rendered.npy", npy_bytes(rendered))
-        manifest = {"format": DRIVE_FORMAT, "version": DRIVE_VERSION,
-                    "files": {k: self._files[k] for k in sorted(self._files)}}
-        write_bytes_atomic(self.partial / MANIFEST, json_bytes(manifest))
-        self._closed = True
-        if self.path.exists():
-            old = self.path.with_name(f".{self.path.name}.old-{os.getpid()}")
-            os.replace(self.path, old)
-            os.replace(self.partial, self.path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(self.partial, self.path)
+        self._folder.close()
         return self.path
 
 
@@ -905,17 +880,22 @@ class DriveWriter:
 class Drive:
     """A drive on disk, verified against its manifest. Use :func:`open_drive`."""
 
-    def __init__(self, path: Path, manifest: dict[str, Any]) -> None:
+    def __init__(self, folder: Folder) -> None:
+        path = folder.path
         self.path = path
-        self.manifest = manifest
-        self._files: dict[str, dict[str, Any]] = manifest["files"]
+        self._folder = folder
+        self.manifest = folder.manifest
+        self._files: dict[str, dict[str, Any]] = folder.files
         self._cache: dict[str, Any] = {}
-        self.meta: dict[str, Any] = json.loads(self._read("meta.json"))
+        meta = folder.read_json("meta.json")
+        if not isinstance(meta, dict):
+            raise DataError(f"{path / 'meta.json'}: expected a JSON object")
+        self.meta: dict[str, Any] = meta
         if self.meta.get("format") != DRIVE_FORMAT:
             raise DataError(f"{path / 'meta.json'}: format: expected {DRIVE_FORMAT!r}, got {self.meta.get('format')!r}")
         if self.meta.get("version") != DRIVE_VERSION:
-            raise DataError(_version_message(path / "meta.json", self.meta.get("version")))
-        self.rig: Rig = rig_from_json(self._read("calibration.json").decode(),
+            raise DataError(DRIVE_KIND.version_message(path / "meta.json", self.meta.get("version")))
+        self.rig: Rig = rig_from_json(self._read("calibration.json"),
                                       source=str(path / "calibration.json"))
 
     def __repr__(self) -> str:
@@ -927,19 +907,7 @@ class Drive:
 
     def _read(self, relpath: str) -> bytes:
         """The verified bytes of one file (DataError naming it if missing or not as in the manifest)."""
-        full = self.path / relpath
-        entry = self._files.get(relpath)
-        if entry is None:
-            raise DataError(f"{full}: not in the drive's manifest")
-        try:
-            data = full.read_bytes()
-        except FileNotFoundError:
-            raise DataError(f"{full}: missing (listed in the manifest)") from None
-        if len(data) != entry["size"]:
-            raise DataError(f"{full}: size {len(data)} bytes, the manifest says {entry['size']} (truncated?)")
-        if _sha256(data) != entry["sha256"]:
-            raise DataError(f"{full}: sha256 does not match the manifest (corrupt)")
-        return data
+        return self._folder.read_bytes(relpath)
 
     def _npy(self, relpath: str) -> np.ndarray:
         if relpath not in self._cache:
@@ -989,17 +957,12 @@ class Drive:
 
     def frame(self, name: str, i: int) -> np.ndarray:
         """Frame ``i`` of camera ``name``: (H, W, 3) uint8 RGB."""
-        import cv2
-
         self._check_camera(name)
         rel = frame_path(name, int(i))
         if rel not in self._files:
             raise DataError(f"{self.path}: camera {name} has no image for frame {i} "
                             f"(rendering: {self.meta.get('rendering', {}).get('mode', '?')})")
-        img = cv2.imdecode(np.frombuffer(self._read(rel), dtype=np.uint8), cv2.IMREAD_COLOR)
-        if img is None:
-            raise DataError(f"{self.path / rel}: not a valid PNG")
-        return np.ascontiguousarray(img[..., ::-1])
+        return png_rgb(self._read(rel), source=self.path / rel)
 
     def iter_frames(self, name: str) -> Iterator[tuple[int, np.ndarray]]:
         """(index, RGB image) for every rendered frame of camera ``name``, in order."""
@@ -1057,11 +1020,7 @@ class Drive:
 
 def _version_message(file: Path, version: Any) -> str:
     """One line refusing a drive of another format version, naming both versions."""
-    newer = isinstance(version, int) and version > DRIVE_VERSION
-    what = VERSION_HISTORY.get(DRIVE_VERSION, "")
-    fix = "use the rvd that wrote it, or a newer one" if newer else "record it again with this rvd (rvd simulate)"
-    return (f"{file}: version: the drive is of format version {version!r}; this rvd reads version {DRIVE_VERSION}"
-            f" ({what}): {fix}")
+    return DRIVE_KIND.version_message(file, version)
 
 
 def open_drive(path: str | Path) -> Drive:
@@ -1070,39 +1029,4 @@ def open_drive(path: str | Path) -> Drive:
     Raises :class:`DataError` naming the file when the drive is missing, incomplete (no manifest),
     truncated or corrupt.
     """
-    p = Path(path)
-    if not p.is_dir():
-        partial = p.with_name(p.name + PARTIAL_SUFFIX)
-        hint = f" (an incomplete {partial.name} exists: the run that wrote it was interrupted)" \
-            if partial.exists() else ""
-        raise DataError(f"{p}: no such drive{hint}")
-    if p.name.endswith(PARTIAL_SUFFIX):
-        raise DataError(f"{p}: an incomplete drive (its writer was interrupted)")
-    mpath = p / MANIFEST
-    try:
-        manifest = json.loads(mpath.read_text())
-    except FileNotFoundError:
-        raise DataError(f"{mpath}: missing: the drive is incomplete") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"{mpath}: not valid JSON (corrupt): {exc}") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != DRIVE_FORMAT:
-        raise DataError(f"{mpath}: format: expected {DRIVE_FORMAT!r}")
-    if manifest.get("version") != DRIVE_VERSION:
-        raise DataError(_version_message(mpath, manifest.get("version")))
-    files = manifest.get("files")
-    if not isinstance(files, dict):
-        raise DataError(f"{mpath}: files: expected an object")
-    for relpath, entry in files.items():
-        full = p / relpath
-        try:
-            size = full.stat().st_size
-        except FileNotFoundError:
-            raise DataError(f"{full}: missing (listed in the manifest)") from None
-        if size != entry.get("size"):
-            raise DataError(f"{full}: size {size} bytes, the manifest says {entry.get('size')} (truncated?)")
-    drive = Drive(p, manifest)
-    # Hash every non-image file now (they are small); images are hashed as they are read.
-    for relpath in files:
-        if not relpath.endswith(".png"):
-            drive._read(relpath)
-    return drive
+    return Drive(open_folder(path, DRIVE_KIND))

@@ -17,9 +17,9 @@ Both print the table and write ``{"<category>": {"all", "small", "medium", "larg
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
+from rvd.atomic import read_json
 from rvd.errors import DataError, UserError
 
 
@@ -108,12 +108,9 @@ def _compare(args: argparse.Namespace) -> int:
         if p.is_dir():
             label = p.name
             p = p / "eval" / f"{args.split}-{args.against}" / "curves.json"
-        try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise DataError(f"{p}: missing (run `rvd evaluate RUN DATASET` first)") from None
-        except json.JSONDecodeError as exc:
-            raise DataError(f"{p}: not valid JSON: {exc}") from None
+        data = read_json(p, what="run `rvd evaluate RUN DATASET` first")
+        if not isinstance(data, dict):
+            raise DataError(f"{p}: expected an object of PR curves by category")
         for name, by_size in data.items():
             runs.setdefault(name, {})[label] = {s: PRCurve.from_json(c) for s, c in by_size.items()}
     for name, by_run in runs.items():

@@ -6,14 +6,16 @@ See docs/labelling.md for the rules and docs/dataset-format.md for what is writt
 from __future__ import annotations
 
 import argparse
-import sys
 import time
+from typing import Any
 
 from rvd.errors import UserError
 from rvd.labelling.combine import CombineSettings
 from rvd.labelling.crop import CropSettings
-from rvd.labelling.pipeline import LabelSettings, Timings, format_manifest_statistics, label_drives
+from rvd.labelling.pipeline import STAGES, LabelSettings, format_manifest_statistics, label_drives
 from rvd.labelling.radar_channels import RadarChannelSettings
+from rvd.progress import progress
+from rvd.timing import StageTimer
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -51,17 +53,27 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(f"rvd label: {exc}") from None
     t0 = time.perf_counter()
-    timings = Timings()
+    timings = StageTimer(STAGES)
+    bars: dict[str, Any] = {}
 
-    def progress(split: str, done: int, total: int) -> None:
-        if not args.quiet and sys.stderr.isatty():
-            print(f"\r{split}: {done}/{total}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+    def on_frame(split: str, done: int, total: int) -> None:
+        if split not in bars:
+            bars[split] = progress(total=total, desc=f"label {split}", unit="frame", enabled=not args.quiet)
+        bars[split].update(1)
+        if done >= total:
+            bars[split].close()
 
-    manifest = label_drives(args.drives, args.out, settings, force=args.force, timings=timings, progress=progress)
+    try:
+        manifest = label_drives(args.drives, args.out, settings, force=args.force, timings=timings,
+                                progress=on_frame)
+    finally:
+        for bar in bars.values():
+            bar.close()
     if not args.quiet:
         n = sum(manifest["splits"].values())
         dt = time.perf_counter() - t0
         print(f"wrote {args.out}: {n} frames of {manifest['image_size']['width_px']}x"
               f"{manifest['image_size']['height_px']} from {len(manifest['drives'])} drive(s) in {dt:.1f} s")
         print(format_manifest_statistics(manifest))
+        print(f"time: {timings.summary(dt)}")
     return 0

@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rvd import boxes as bx
+
 #: Size categories, in table order.
 SIZE_CATEGORIES: tuple[str, ...] = ("all", "small", "medium", "large")
 #: Upper bound (exclusive) of "small", as a fraction of the image area (paper V-B: 0.25 %).
@@ -91,10 +93,6 @@ def voc2012_ap(recall: ArrayLike, precision: ArrayLike) -> float:
     return float(np.sum((r[i + 1] - r[i]) * p[i + 1]))
 
 
-def _areas(b: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.maximum(b[:, 2] - b[:, 0], 0.0) * np.maximum(b[:, 3] - b[:, 1], 0.0)
-
-
 def best_truth(det_image: NDArray[np.int64], det_boxes: NDArray[np.float64], gt_image: NDArray[np.int64],
                gt_boxes: NDArray[np.float64], n_images: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """For each detection the highest IoU with a truth box of its image, and that box's index.
@@ -130,8 +128,8 @@ def best_truth(det_image: NDArray[np.int64], det_boxes: NDArray[np.float64], gt_
     np.maximum(ih, 0.0, out=ih)
     inter = iw
     inter *= ih
-    union = np.repeat(_areas(det_boxes), n_pairs)
-    union += _areas(gt_boxes)[gt_of_pair]
+    union = np.repeat(bx.area(det_boxes), n_pairs)
+    union += bx.area(gt_boxes)[gt_of_pair]
     union -= inter
     iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
     has = n_pairs > 0
@@ -215,8 +213,8 @@ def evaluate_arrays(truth: Any, detections: Any, *, category_ids: Iterable[int] 
     gt_img = np.array([img_index[i] for i in truth.ann_image_ids.tolist()], dtype=np.int64)
     det_img = _index_of(truth.image_ids, detections.image_ids)
     cats = sorted(truth.categories) if category_ids is None else [int(c) for c in category_ids]
-    det_frac = _areas(detections.boxes_xyxy_px) / image_area[det_img] if det_img.size else np.zeros(0)
-    gt_frac = _areas(truth.ann_boxes_xyxy_px) / image_area[gt_img] if gt_img.size else np.zeros(0)
+    det_frac = bx.area(detections.boxes_xyxy_px) / image_area[det_img] if det_img.size else np.zeros(0)
+    gt_frac = bx.area(truth.ann_boxes_xyxy_px) / image_area[gt_img] if gt_img.size else np.zeros(0)
     out: dict[int, dict[str, PRCurve]] = {}
     for c in cats:
         dm = detections.category_ids == c

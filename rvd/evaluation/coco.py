@@ -10,7 +10,6 @@ fields out of the dicts, so a million results take about a second.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rvd.atomic import read_json
+from rvd.boxes import xyxy_to_xywh
 from rvd.errors import DataError
 
 
@@ -152,16 +153,7 @@ def parse_results(data: Any, *, source: str = "<results>") -> CocoDetections:
 
 
 def _load(path: str | Path) -> Any:
-    p = Path(path)
-    try:
-        with p.open(encoding="utf-8") as fh:
-            return json.load(fh)
-    except FileNotFoundError:
-        raise DataError(f"{p}: missing") from None
-    except IsADirectoryError:
-        raise DataError(f"{p}: is a directory, not a JSON file") from None
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{p}: not valid JSON: {exc}") from None
+    return read_json(path)
 
 
 def load_truth_json(path: str | Path) -> dict[str, Any]:
@@ -188,8 +180,7 @@ def load_results(path: str | Path) -> CocoDetections:
 
 def results_to_json(image_ids: Any, category_ids: Any, boxes_xyxy_px: Any, scores: Any) -> list[dict[str, Any]]:
     """COCO result dicts from arrays (D,), (D,), (D, 4) xyxy px, (D,)."""
-    b = np.asarray(boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
-    xywh = np.column_stack([b[:, 0], b[:, 1], b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]]).round(3).tolist()
+    xywh = xyxy_to_xywh(boxes_xyxy_px).round(3).tolist()
     return [{"image_id": i, "category_id": c, "bbox": bb, "score": s}
             for i, c, bb, s in zip(np.asarray(image_ids).tolist(), np.asarray(category_ids).tolist(), xywh,
                                    np.asarray(scores, dtype=np.float64).tolist(), strict=True)]

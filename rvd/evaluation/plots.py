@@ -5,7 +5,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
-from rvd.atomic import atomic_path
+import numpy as np
+
+from rvd.atomic import write_bytes_atomic
+from rvd.drive import png_bytes
 from rvd.evaluation.ap import SIZE_CATEGORIES, PRCurve
 
 _COLOURS = {"all": "black", "small": "tab:red", "medium": "tab:orange", "large": "tab:blue"}
@@ -21,10 +24,20 @@ def _figure():
     return plt
 
 
+def figure_rgb(fig, dpi: float) -> np.ndarray:
+    """A matplotlib figure drawn at ``dpi`` as an (H, W, 3) uint8 RGB image (Agg canvas)."""
+    fig.set_dpi(dpi)
+    fig.canvas.draw()
+    return np.ascontiguousarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+
+
+def save_figure_png(fig, path: str | Path, *, dpi: float = 120) -> Path:
+    """Write a figure as PNG, atomically, through the project's one PNG encoder (:func:`rvd.drive.png_bytes`)."""
+    return write_bytes_atomic(path, png_bytes(figure_rgb(fig, dpi)))
+
+
 def _save(fig, path: str | Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    return Path(path)
+    return save_figure_png(fig, path, dpi=120)
 
 
 def _label(name: str, curve: PRCurve) -> str:

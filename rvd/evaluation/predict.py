@@ -9,6 +9,7 @@ import torch
 
 from rvd.evaluation.coco import CocoDetections
 from rvd.model.ssd import SSD
+from rvd.progress import progress as progress_bar
 from rvd.training.data import EvalSamples, FrameSource, Normalisation, make_loader
 
 
@@ -28,13 +29,10 @@ def predict_source(model: SSD, source: FrameSource, normalisation: Normalisation
     batches = [list(range(s, min(s + batch_size, len(source)))) for s in range(0, len(source), batch_size)]
     loader = make_loader(EvalSamples(source, size), batches, num_workers=num_workers,
                          pin_memory=device.type == "cuda", seed=0)
-    if progress:
-        from tqdm import tqdm
-
-        loader = tqdm(loader, total=len(batches), desc="evaluate", unit="batch")
+    batch_iter = progress_bar(loader, total=len(batches), desc="evaluate", unit="batch", enabled=progress)
     img, cat, boxes, scores = [], [], [], []
     with torch.no_grad():
-        for batch in loader:
+        for batch in batch_iter:
             b = batch.to(device)
             rgb, radar = normalisation.apply(b.rgb, b.radar if model.uses_radar else None)
             for k, det in enumerate(model.detect(rgb, radar)):

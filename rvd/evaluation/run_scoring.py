@@ -57,7 +57,7 @@ def score_detections(run_dir: str | Path, dataset_path: str | Path, split: str, 
     from rvd.evaluation.plots import plot_pr_curves
 
     ds = open_dataset(dataset_path)
-    truth_path = ds.split(split).labels_path if against == "auto" else ds.truth_path(split)
+    truth_path = ds.labels_path(split) if against == "auto" else ds.truth_path(split)
     truth = load_truth(truth_path)
     try:
         by_id = evaluate_arrays(truth, detections, category_ids=category_ids)

@@ -10,6 +10,7 @@ class, size and source), :mod:`~rvd.labelling.pipeline` (``label_drives``) and
 
 from __future__ import annotations
 
-from rvd.labelling.pipeline import LabelSettings, Timings, label_drives
+from rvd.labelling.pipeline import STAGES, LabelSettings, Timings, label_drives
+from rvd.timing import StageTimer
 
-__all__ = ["LabelSettings", "Timings", "label_drives"]
+__all__ = ["STAGES", "LabelSettings", "StageTimer", "Timings", "label_drives"]

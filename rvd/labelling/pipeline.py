@@ -24,9 +24,7 @@ detections before the score threshold are written as COCO results (``detections/
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,7 +48,11 @@ from rvd.labelling.crop import Crop, CropSettings, crop_image, transform_boxes
 from rvd.labelling.radar_channels import RadarChannelSettings, compensate_range_rate, radar_channels
 from rvd.labelling.splits import PAPER_FRACTIONS, check_fractions, split_indices
 from rvd.labelling.stats import LabelCounter, format_statistics, merge
+from rvd.timing import StageTimer
 from rvd.typed_config import to_dict
+
+#: The stages ``label_drives`` times, in order.
+STAGES: tuple[str, ...] = ("read", "combine", "radar", "crop", "write")
 
 
 @dataclass(frozen=True)
@@ -78,19 +80,8 @@ class LabelSettings:
             raise ValueError(f"truth_min_visibility: must be in [0, 1], got {self.truth_min_visibility}")
 
 
-class Timings:
-    """Seconds spent per stage (for the benchmark): ``with timings("radar"): ...``."""
-
-    def __init__(self) -> None:
-        self.seconds: dict[str, float] = {}
-
-    @contextmanager
-    def __call__(self, stage: str):
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
+#: The former name of the stage timer (benchmarks/bench_label.py imports it): :class:`rvd.timing.StageTimer`.
+Timings = StageTimer
 
 
 @dataclass
@@ -197,21 +188,21 @@ def _truth_boxes(drive: Drive, camera: str, i: int, crop: Crop, settings: LabelS
 
 
 def _label_frame(plan: _DrivePlan, pos: int, rig: Rig, crop: Crop, settings: LabelSettings,
-                 timings: Timings, counter: LabelCounter, split_writer: Any) -> None:
+                 timings: StageTimer, counter: LabelCounter, split_writer: Any) -> None:
     drive = plan.drive
     a, b = rig.camera_a.name, rig.camera_b.name
     i = int(plan.frames[pos])
-    with timings("read"):
+    with timings.stage("read"):
         rgb_full = drive.frame(a, i)
         det_a = _detections(drive.detections(a), i)
         jb = int(plan.b_frames[pos])
         det_b = _detections(drive.detections(b), jb) if jb >= 0 else None
-    with timings("combine"):
+    with timings.stage("combine"):
         labels = combine_detections(rig, det_a, det_b, settings.combine)
         unthresholded = combine_detections(rig, det_a, det_b,
                                            dataclasses.replace(settings.combine, score_threshold=0.0))
         wide = wide_only(rig, det_a)
-    with timings("radar"):
+    with timings.stage("radar"):
         scans = drive.radar_scans()
         if scans.n_scans:
             s = int(plan.scan_of_frame[pos])
@@ -220,14 +211,14 @@ def _label_frame(plan: _DrivePlan, pos: int, rig: Rig, crop: Crop, settings: Lab
                                    crop.transform, settings.radar)
         else:
             radar = radar_channels(rig, [], [], [], crop.transform, settings.radar)
-    with timings("crop"):
+    with timings.stage("crop"):
         rgb = crop_image(rgb_full, crop)
         dropped: dict[str, int] = {}
         label_boxes = _to_frame_boxes(labels, crop, settings, "labels_outside_crop", dropped)
         detections = {"wide": _to_frame_boxes(wide, crop, settings, "_wide", {}),
                       "combined": _to_frame_boxes(unthresholded, crop, settings, "_combined", {})}
         truth = _truth_boxes(drive, a, i, crop, settings) if plan.info["has_truth"] else None
-    with timings("write"):
+    with timings.stage("write"):
         split_writer.add(rgb, radar, drive=plan.name, frame_index=i,
                          t_ns=int(drive.camera_timestamps_ns(a)[i]), labels=label_boxes, truth=truth,
                          detections=detections)
@@ -236,15 +227,16 @@ def _label_frame(plan: _DrivePlan, pos: int, rig: Rig, crop: Crop, settings: Lab
 
 
 def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: LabelSettings | None = None, *,
-                 force: bool = False, timings: Timings | None = None,
+                 force: bool = False, timings: StageTimer | None = None,
                  progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
     """Label the drives into a dataset at ``out`` (module docstring); returns the manifest.
 
     ``force`` replaces an existing dataset at ``out``; ``timings`` collects seconds per stage
-    (read, combine, radar, crop, write); ``progress(split, done, total)`` is called per frame.
+    (:data:`STAGES`: read, combine, radar, crop, write); ``progress(split, done, total)`` is called
+    per frame. An error while labelling leaves no dataset (nor a partial one) behind.
     """
     settings = settings or LabelSettings()
-    timings = timings or Timings()
+    timings = timings if timings is not None else StageTimer(STAGES)
     paths = [Path(p) for p in drive_paths]
     if not paths:
         raise UserError("label: no drives given")
@@ -256,31 +248,35 @@ def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: L
     rig, crop = _check_rigs(plans)
     writer = DatasetWriter(out, width_px=crop.out_width_px, height_px=crop.out_height_px, force=force)
     image_area = crop.out_width_px * crop.out_height_px
-    split_stats: dict[str, dict[str, Any]] = {}
-    for split in SPLITS:
-        n = sum(int(p.splits[split].size) for p in plans)
-        counter = LabelCounter(image_area)
-        with writer.split(split, n) as sw:
-            done = 0
-            for plan in plans:
-                for pos in plan.splits[split]:
-                    _label_frame(plan, int(pos), rig, crop, settings, timings, counter, sw)
-                    done += 1
-                    if progress is not None:
-                        progress(split, done, n)
-        split_stats[split] = counter.as_dict()
-    statistics = {"all": merge(split_stats.values()), **split_stats}
-    settings_out = {
-        **to_dict(settings),
-        "range_rate_zero_value": 127,
-        "range_rate_scale_per_mps": settings.radar.range_rate_scale,
-        "crop_rows_px": [crop.top_px, crop.bottom_px], "downscale_factor": crop.factor,
-        "camera_a_size_px": [rig.camera_a.image_size.width_px, rig.camera_a.image_size.height_px],
-        "joint_region_box_px": [float(v) for v in rig.joint_region_box()],
-    }
-    seeds = [p.info["seed"] for p in plans]
-    return writer.finish(statistics=statistics, settings=settings_out, drives=[p.info for p in plans],
-                         seed=seeds[0] if len(seeds) == 1 else None, extra={"drive_seeds": seeds})
+    try:
+        split_stats: dict[str, dict[str, Any]] = {}
+        for split in SPLITS:
+            n = sum(int(p.splits[split].size) for p in plans)
+            counter = LabelCounter(image_area)
+            with writer.split(split, n) as sw:
+                done = 0
+                for plan in plans:
+                    for pos in plan.splits[split]:
+                        _label_frame(plan, int(pos), rig, crop, settings, timings, counter, sw)
+                        done += 1
+                        if progress is not None:
+                            progress(split, done, n)
+            split_stats[split] = counter.as_dict()
+        statistics = {"all": merge(split_stats.values()), **split_stats}
+        settings_out = {
+            **to_dict(settings),
+            "range_rate_zero_value": 127,
+            "range_rate_scale_per_mps": settings.radar.range_rate_scale,
+            "crop_rows_px": [crop.top_px, crop.bottom_px], "downscale_factor": crop.factor,
+            "camera_a_size_px": [rig.camera_a.image_size.width_px, rig.camera_a.image_size.height_px],
+            "joint_region_box_px": [float(v) for v in rig.joint_region_box()],
+        }
+        seeds = [p.info["seed"] for p in plans]
+        return writer.finish(statistics=statistics, settings=settings_out, drives=[p.info for p in plans],
+                             seed=seeds[0] if len(seeds) == 1 else None, extra={"drive_seeds": seeds})
+    except BaseException:  # an interrupted or failed labelling leaves nothing behind
+        writer.abort()
+        raise
 
 
 def format_manifest_statistics(manifest: Mapping[str, Any]) -> str:

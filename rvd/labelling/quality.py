@@ -18,7 +18,6 @@ of each actor's visible pixels, cropped and scaled like the images.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from rvd.atomic import write_json_atomic
+from rvd.atomic import read_json, write_json_atomic
 from rvd.dataset import SPLITS, Dataset
 from rvd.errors import DataError
 from rvd.evaluation.ap import SIZE_CATEGORIES, PRCurve, pr_curves_coco
+from rvd.evaluation.plots import save_figure_png
 
 #: (key, title, reference, detections) per row of Table I.
 COMPARISONS: tuple[tuple[str, str, str, str], ...] = (
@@ -66,12 +66,7 @@ class QualityResult:
 
 
 def _load(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataError(f"{path}: missing (was the dataset written by `rvd label`?)") from None
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: not valid JSON: {exc}") from None
+    return read_json(path, what="was the dataset written by `rvd label`?")
 
 
 def _merge_coco(parts: list[dict[str, Any]]) -> dict[str, Any]:
@@ -174,11 +169,8 @@ def plot_quality(result: QualityResult, path: str | Path, class_name: str = "veh
             ax.text(0.5, 0.5, "no reference boxes", ha="center", va="center", transform=ax.transAxes)
     fig.suptitle(f"Label quality, {class_name}, split {result.split}", fontsize=10)
     fig.tight_layout()
-    p = Path(path)
-    tmp = p.with_name(p.stem + ".tmp" + p.suffix)
-    fig.savefig(tmp, dpi=110, format="png")
+    p = save_figure_png(fig, path, dpi=110)
     plt.close(fig)
-    tmp.replace(p)
     return p
 
 

@@ -73,14 +73,11 @@ class RadarChannelSettings:
 def radar_velocity_ego(velocity_mps: ArrayLike, yaw_rate_rad_s: ArrayLike, radar_position_ego_m: ArrayLike,
                        ) -> NDArray[np.float64]:
     """The radar's velocity (N, 3) m/s, ego frame: ``v + omega z x r`` for ego velocities (N, 3)
-    and yaw rates (N,) at a radar mounted at ``radar_position_ego_m`` (3,)."""
+    and yaw rates (N,) at a radar mounted at ``radar_position_ego_m`` (3,)
+    (:func:`rvd.geometry.point_velocity_on_rigid_body`, the lever arm the radar model uses too)."""
     v = np.asarray(velocity_mps, dtype=np.float64).reshape(-1, 3)
     w = np.asarray(yaw_rate_rad_s, dtype=np.float64).reshape(-1)
-    r = np.asarray(radar_position_ego_m, dtype=np.float64)
-    out = v.copy()
-    out[:, 0] -= w * r[1]
-    out[:, 1] += w * r[0]
-    return out
+    return geometry.point_velocity_on_rigid_body(v, w, radar_position_ego_m)
 
 
 def compensate_range_rate(rig: Rig, azimuth_rad: ArrayLike, range_rate_mps: ArrayLike, scan_t_ns: ArrayLike,

@@ -8,9 +8,17 @@ A run folder::
       checkpoints/last.pt  model, optimiser, RNG states, iteration (every checkpoint_every and at the end)
       model.pt             final weights (state_dict), written when training completes
       log.jsonl            iteration, loss, cls, box, positives, images/s
+      manifest.json        written LAST: format, version and every other file's size and sha256
 
-Running ``train`` on a folder that has run.json resumes from its last checkpoint; the
-config must match (iterations may grow). Because batches are keyed by (seed, iteration,
+A run is a manifest-last folder (:mod:`rvd.manifest`, the drive's and the dataset's mechanism):
+while it trains it is ``RUN.partial/``; when training completes, model.pt and the manifest are
+written and the folder is renamed to ``RUN``. Reading a run (:func:`read_run`,
+:func:`load_trained_model`) checks it against its manifest; a run of another version, or of the
+layout before manifests, is refused in one line naming its version.
+
+Running ``train`` into ``RUN`` carries on in ``RUN.partial/`` from its last checkpoint; the config
+must match (iterations may grow: a complete run is then reopened and extended; with the same
+iterations a complete run is left as it is). Because batches are keyed by (seed, iteration,
 slot) (:mod:`rvd.training.data`) and the checkpoint holds the optimiser and RNG states, a
 run killed and resumed reaches the same weights as one never interrupted (on the CPU,
 bit for bit; CUDA kernels are not all deterministic).
@@ -19,6 +27,7 @@ bit for bit; CUDA kernels are not all deterministic).
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -28,11 +37,13 @@ from typing import Any
 import torch
 
 from rvd import __version__
-from rvd.atomic import atomic_path, write_json_atomic
+from rvd.atomic import read_json
 from rvd.errors import DataError, UserError
 from rvd.host_memory import retain_freed_memory
+from rvd.manifest import FolderKind, FolderWriter, is_complete, json_bytes, open_folder, partial_path, reopen
 from rvd.model import build_loss, build_model
 from rvd.model.ssd import SSD
+from rvd.progress import progress as progress_bar
 from rvd.training.checkpoint import load_checkpoint, save_checkpoint
 from rvd.training.config import TrainConfig
 from rvd.training.data import (
@@ -47,9 +58,18 @@ from rvd.training.data import (
 from rvd.typed_config import from_dict, to_dict
 
 RUN_FORMAT = "rvd-run"
-# 2: the first block after a stem reuses the stem's BN-ReLU (no bn1), weights channels-last.
-# A run of another version has weights this code's model does not take.
-RUN_VERSION = 2
+RUN_VERSION = 3
+#: What changed in each version, for the message that refuses a run of another version.
+RUN_VERSION_HISTORY: dict[int, str] = {
+    1: "the first layout",
+    2: "the first block after a stem reuses the stem's BN-ReLU (no bn1), weights channels-last",
+    3: "a finished run has manifest.json, written last, with every file's size and sha256; an unfinished one is "
+       "RUN.partial/",
+}
+#: The run as a manifest-last folder (rvd.manifest): the weights are hashed when loaded, the rest on open.
+RUN_KIND = FolderKind(RUN_FORMAT, RUN_VERSION, "run", RUN_VERSION_HISTORY,
+                      fix_old="train again into a new folder (rvd run: --force)", lazy_suffixes=(".pt",),
+                      markers=("run.json",))
 
 
 @dataclass(frozen=True)
@@ -71,41 +91,42 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def read_run(run_dir: str | Path) -> RunInfo:
-    """Parse RUN/run.json (DataError naming the file if it is missing or malformed)."""
-    p = Path(run_dir) / "run.json"
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError(f"{p}: missing: not a training run") from None
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{p}: not valid JSON: {exc}") from None
+def _parse_run_json(p: Path, data: Any, run_dir: Path) -> RunInfo:
+    """RunInfo of the run.json ``data`` read from ``p`` (DataError naming it if malformed)."""
+    if not isinstance(data, dict):
+        raise DataError(f"{p}: expected a JSON object")
     if data.get("format") != RUN_FORMAT:
         raise DataError(f"{p}: format: expected {RUN_FORMAT!r}, got {data.get('format')!r}")
     if data.get("version") != RUN_VERSION:
-        raise DataError(f"{p}: version: {data.get('version')!r}, this rvd reads runs of version {RUN_VERSION} "
-                        "(the model's layout changed): train again into a new folder (rvd run: --force)")
+        raise DataError(RUN_KIND.version_message(p, data.get("version")))
     try:
         config = from_dict(TrainConfig, data["config"], file=str(p), prefix="config")
         norm = Normalisation.from_json(data["normalisation"])
         cats = tuple(int(c) for c in data["category_ids"])
     except KeyError as exc:
         raise DataError(f"{p}: {exc.args[0]}: missing") from None
-    return RunInfo(Path(run_dir), config, norm, cats, dict(data.get("dataset", {})))
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{p}: {exc}") from None
+    return RunInfo(run_dir, config, norm, cats, dict(data.get("dataset", {})))
+
+
+def read_run(run_dir: str | Path) -> RunInfo:
+    """Open the complete run at ``run_dir``, checked against its manifest, and parse its run.json
+    (DataError naming the file if it is missing, incomplete, of another version or malformed)."""
+    folder = open_folder(run_dir, RUN_KIND)
+    return _parse_run_json(folder.path / "run.json", folder.read_json("run.json"), folder.path)
 
 
 def load_trained_model(run_dir: str | Path, *, device: torch.device | None = None) -> tuple[SSD, RunInfo]:
-    """The run's model (final weights, else the last checkpoint), in eval mode, and its RunInfo."""
-    info = read_run(run_dir)
+    """The complete run's model (its final weights, hashed against the manifest), in eval mode, and its RunInfo."""
+    folder = open_folder(run_dir, RUN_KIND)
+    info = _parse_run_json(folder.path / "run.json", folder.read_json("run.json"), folder.path)
     model = build_model(info.config.model)
-    final = Path(run_dir) / "model.pt"
-    if final.is_file():
-        try:
-            model.load_state_dict(torch.load(final, map_location="cpu", weights_only=True))
-        except Exception as exc:
-            raise DataError(f"{final}: not loadable into this run's model: {str(exc).splitlines()[0]}") from None
-    else:
-        load_checkpoint(Path(run_dir) / "checkpoints" / "last.pt", model=model, restore_rng=False)
+    final = folder.file("model.pt")
+    try:
+        model.load_state_dict(torch.load(final, map_location="cpu", weights_only=True))
+    except Exception as exc:
+        raise DataError(f"{final}: not loadable into this run's model: {str(exc).splitlines()[0]}") from None
     model.to(device or torch.device("cpu")).eval()
     return model, info
 
@@ -154,49 +175,81 @@ def training_step(model: SSD, loss_fn: torch.nn.Module, optimizer: torch.optim.O
     return losses
 
 
+def _check_resumable(info: RunInfo, config: TrainConfig, run_json: Path) -> None:
+    if _comparable(info.config) != _comparable(config):
+        key = _first_difference(_comparable(info.config), _comparable(config))
+        raise UserError(f"{run_json}: config.{key}: differs from the run being resumed; use a new --out")
+
+
+def _start_run(run: Path, source: FrameSource, config: TrainConfig, category_ids: Sequence[int],
+               dataset_info: dict[str, Any] | None) -> tuple[FolderWriter | None, Normalisation]:
+    """The writer of the run's partial folder (None: the run is complete as asked) and its normalisation.
+
+    A complete run is left alone with the same iterations and reopened to be extended otherwise; a
+    ``RUN.partial/`` with run.json is resumed; a run of an older layout is refused by its version;
+    else a new run is started (its normalisation computed, run.json written).
+    """
+    partial = partial_path(run)
+    if is_complete(run):
+        info = read_run(run)  # checked against its manifest; another version is refused here
+        _check_resumable(info, config, run / "run.json")
+        if info.config.iterations == config.iterations:
+            return None, info.normalisation
+        writer = reopen(run, RUN_KIND)
+        shutil.rmtree(writer.partial / "eval", ignore_errors=True)  # scores of weights about to change
+    elif (run / "run.json").is_file():  # no manifest: a run of the layout before manifests (or foreign)
+        _parse_run_json(run / "run.json", read_json(run / "run.json"), run)  # refuses another version
+        raise DataError(f"{run / 'manifest.json'}: missing: the run is incomplete (train again into a new folder)")
+    elif (partial / "run.json").is_file():
+        writer = FolderWriter(run, RUN_KIND, resume=True)
+    else:
+        writer = FolderWriter(run, RUN_KIND)
+        norm = compute_normalisation(source.rgb, source.radar)
+        writer.put("run.json", json_bytes({
+            "format": RUN_FORMAT, "version": RUN_VERSION, "software_version": __version__,
+            "config": to_dict(config), "category_ids": [int(c) for c in category_ids],
+            "classes": list(config.model.classes), "normalisation": norm.to_json(),
+            "dataset": dataset_info or {}, "train_frames": len(source),
+        }))
+        return writer, norm
+    run_json = writer.partial / "run.json"
+    data = read_json(run_json)
+    info = _parse_run_json(run_json, data, run)
+    _check_resumable(info, config, run_json)
+    if info.config.iterations != config.iterations:  # a run may be extended
+        data["config"]["iterations"] = config.iterations
+        writer.put("run.json", json_bytes(data))
+    return writer, info.normalisation
+
+
 def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, *, category_ids: Sequence[int],
                  dataset_info: dict[str, Any] | None = None, progress: bool = True,
                  callback: Callable[[int, dict[str, float]], None] | None = None) -> Path:
-    """Train on ``source`` into ``run_dir`` (created, or resumed if it holds run.json); returns model.pt.
+    """Train on ``source`` into ``run_dir`` (created, resumed or extended: module docstring); returns model.pt.
 
     ``category_ids[k]`` is the dataset category of model class k + 1. ``callback(iteration,
-    losses)`` is called after every step (the iteration just completed, 1-based).
+    losses)`` is called after every step (the iteration just completed, 1-based). ``progress``
+    shows a bar (:func:`rvd.progress.progress`: only when stderr is a terminal).
     """
     run = Path(run_dir)
     if len(source) == 0:
         raise UserError(f"{run}: the training split is empty")
+    writer, norm = _start_run(run, source, config, category_ids, dataset_info)
+    if writer is None:  # complete, with the iterations asked for
+        return run / "model.pt"
     if config.torch_threads:
         torch.set_num_threads(config.torch_threads)
     if config.retain_host_memory:
         retain_freed_memory()
     device = resolve_device(config.device)
-    run_json = run / "run.json"
-    if run_json.is_file():
-        info = read_run(run)
-        if _comparable(info.config) != _comparable(config):
-            key = _first_difference(_comparable(info.config), _comparable(config))
-            raise UserError(f"{run_json}: config.{key}: differs from the run being resumed; use a new --out")
-        norm = info.normalisation
-        if info.config.iterations != config.iterations:  # a run may be extended
-            data = json.loads(run_json.read_text(encoding="utf-8"))
-            data["config"]["iterations"] = config.iterations
-            write_json_atomic(run_json, data, indent=2)
-    else:
-        run.mkdir(parents=True, exist_ok=True)
-        norm = compute_normalisation(source.rgb, source.radar)
-        write_json_atomic(run_json, {
-            "format": RUN_FORMAT, "version": RUN_VERSION, "software_version": __version__,
-            "config": to_dict(config), "category_ids": [int(c) for c in category_ids],
-            "classes": list(config.model.classes), "normalisation": norm.to_json(),
-            "dataset": dataset_info or {}, "train_frames": len(source),
-        }, indent=2)
+    work = writer.partial
 
     torch.manual_seed(config.seed)
     model = build_model(config.model)
     loss_fn = build_loss(config.model, model)
     model.to(device)
     optimizer = make_optimizer(model, config)
-    ckpt = run / "checkpoints" / "last.pt"
+    ckpt = work / "checkpoints" / "last.pt"
     start = 0
     if ckpt.is_file():
         start = int(load_checkpoint(ckpt, model=model, optimizer=optimizer)["iteration"])
@@ -215,13 +268,9 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
     workers = config.num_workers if start < config.iterations else 0
     loader = make_loader(samples, IterationBatches(start, config.iterations, config.batch_size),
                          num_workers=workers, pin_memory=device.type == "cuda", seed=config.seed)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=config.iterations, initial=start, desc=f"train {config.model.fusion}", unit="it",
-                   dynamic_ncols=True)
-    log = (run / "log.jsonl").open("a", encoding="utf-8")
+    bar = progress_bar(total=config.iterations, initial=start, desc=f"train {config.model.fusion}", unit="it",
+                       enabled=progress)
+    log = (work / "log.jsonl").open("a", encoding="utf-8")
     model.train()
     it = start
     t_last, n_last = time.perf_counter(), 0
@@ -238,10 +287,8 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
                 t_last, n_last = now, 0
                 log.write(json.dumps({"iteration": it, **values}) + "\n")
                 log.flush()
-                if bar is not None:
-                    bar.set_postfix(loss=f"{values['loss']:.3f}", img_s=f"{values['images_per_s']:.1f}")
-            if bar is not None:
-                bar.update(1)
+                bar.set_postfix(loss=f"{values['loss']:.3f}", img_s=f"{values['images_per_s']:.1f}")
+            bar.update(1)
             if it % config.checkpoint_every == 0 or it == config.iterations:
                 save_checkpoint(ckpt, iteration=it, model=model, optimizer=optimizer,
                                 extra={"config": to_dict(config)})
@@ -249,12 +296,11 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
                 callback(it, values)
     finally:
         log.close()
-        if bar is not None:
-            bar.close()
-    final = run / "model.pt"
-    with atomic_path(final) as tmp:
+        bar.close()
+    with writer.writing("model.pt") as tmp:
         torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, tmp)
-    return final
+    writer.close()  # the manifest last, then RUN.partial -> RUN
+    return run / "model.pt"
 
 
 def class_category_ids(dataset: Any, classes: Sequence[str], where: str) -> list[int]:
