@@ -23,10 +23,13 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
-from rvd.atomic import atomic_path, write_bytes_atomic, write_text_atomic
+from rvd.atomic import read_json, write_bytes_atomic, write_text_atomic
 from rvd.dataset import RANGE_RATE_ZERO_VALUE, Dataset
+from rvd.drive import png_bytes
+from rvd.evaluation.plots import save_figure_png
 
 APTable = Mapping[str, Mapping[str, float | None]]
 SIZES: tuple[str, ...] = ("all", "small", "medium", "large")
@@ -59,8 +62,6 @@ def colour_radar_channels(radar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Range: a colour map over the pixels that hold a target, black elsewhere. Range rate:
     grey at 127 (0 m/s after ego-motion), red for receding, blue for approaching targets.
     """
-    # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
-    import cv2
 
     rng, rate = radar[..., 0], radar[..., 1].astype(np.int16)
     has_target = rng > 0
@@ -76,8 +77,6 @@ def colour_radar_channels(radar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _draw_boxes(image: np.ndarray, boxes_xyxy: np.ndarray, colour: tuple[int, int, int]) -> np.ndarray:
-    # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
-    import cv2
 
     out = image.copy()
     for x1, y1, x2, y2 in np.asarray(boxes_xyxy).reshape(-1, 4):
@@ -102,11 +101,9 @@ def example_frames(dataset: Dataset, split: str, path: Path, *, n: int = 3, cate
     Automatic labels are drawn in red, truth in blue, a model's detections (score >= 0.5)
     in yellow. The examples are the ``n`` frames of ``split`` with the most truth boxes.
     """
-    # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
-    import cv2
 
     s = dataset.split(split)
-    truth = json.loads(dataset.truth_path(split).read_text())
+    truth = read_json(dataset.truth_path(split))
     truth_by_image = _truth_boxes_by_image(truth, category_id)
     det_by_image: dict[int, list[list[float]]] = {}
     for d in detections or []:
@@ -125,26 +122,22 @@ def example_frames(dataset: Dataset, split: str, path: Path, *, n: int = 3, cate
         rng, rate = colour_radar_channels(np.asarray(s.radar[i]))
         tiles.append(np.concatenate([img, rng, rate], axis=0))
     sheet = np.concatenate([np.pad(t, ((0, 0), (2, 2), (0, 0)), constant_values=255) for t in tiles], axis=1)
-    ok, png = cv2.imencode(".png", np.ascontiguousarray(sheet[..., ::-1]))
-    if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
-    return write_bytes_atomic(path, png.tobytes())
+    return write_bytes_atomic(path, png_bytes(np.ascontiguousarray(sheet)))
 
 
 def label_size_histogram(dataset: Dataset, splits: Sequence[str], path: Path, *, category_id: int = 1) -> Path:
     """The paper's Fig. 9: how many labels of each height (px), automatic against true."""
-    # matplotlib loads only when a figure is drawn (a heavy import).
+    # matplotlib loads only when a figure is drawn (a heavy import); Agg before pyplot, for no display.
     import matplotlib
 
     matplotlib.use("Agg")
-    # matplotlib loads only when a figure is drawn (a heavy import).
     import matplotlib.pyplot as plt
 
     def heights(coco: Mapping[str, Any]) -> np.ndarray:
         return np.array([a["bbox"][3] for a in coco.get("annotations", []) if a["category_id"] == category_id])
 
-    auto = np.concatenate([heights(json.loads(dataset.split(s).labels_path.read_text())) for s in splits])
-    true = np.concatenate([heights(json.loads(dataset.truth_path(s).read_text())) for s in splits])
+    auto = np.concatenate([heights(read_json(dataset.split(s).labels_path)) for s in splits])
+    true = np.concatenate([heights(read_json(dataset.truth_path(s))) for s in splits])
     top = max(float(np.max(auto, initial=1.0)), float(np.max(true, initial=1.0)))
     bins = np.geomspace(1.0, max(top, 2.0) * 1.01, 25)
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=120)
@@ -156,8 +149,7 @@ def label_size_histogram(dataset: Dataset, splits: Sequence[str], path: Path, *,
     ax.set_title("Label sizes, automatic against true (cf. paper Fig. 9)")
     ax.legend()
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+    save_figure_png(fig, path, dpi=120)
     plt.close(fig)
     return path
 
