@@ -19,8 +19,52 @@ import argparse
 import dataclasses
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+
+def _time_frame_sets(renderer: Any, run: Any, names: list[str], times_ns: list[int], offsets_ns: dict[str, int]
+                     ) -> tuple[dict[str, list[float]], dict[str, list[float]], dict[str, int], list[float], dict]:
+    """Render every camera at each time (full frames with truth), then once more bare (colour only).
+
+    Returns (full render seconds per camera, bare render seconds per camera, boxes per camera,
+    seconds per frame set, the last frame set's frames by camera).
+    """
+    per_camera = {name: [] for name in names}
+    bare = {name: [] for name in names}
+    boxes = dict.fromkeys(names, 0)
+    set_times = []
+    frames = {}
+    for t in times_ns:
+        t_set = time.perf_counter()
+        for name in names:
+            state = run.state_at(min(t + offsets_ns[name], run.duration_ns))
+            t1 = time.perf_counter()
+            frames[name] = renderer.render(name, state)
+            per_camera[name].append(time.perf_counter() - t1)
+            boxes[name] += len(frames[name].truth)
+        set_times.append(time.perf_counter() - t_set)
+        # The baseline: one bare colour render of the scene exactly as the last frame left it, per camera.
+        for name in names:
+            state = run.state_at(min(t + offsets_ns[name], run.duration_ns))
+            renderer.render(name, state)  # poses the nodes and the camera for this camera
+            t1 = time.perf_counter()
+            renderer._renderer.render(renderer._scene)
+            bare[name].append(time.perf_counter() - t1)
+    return per_camera, bare, boxes, set_times, frames
+
+
+def _print_table(names: list[str], per_camera: dict[str, list[float]], bare: dict[str, list[float]],
+                 boxes: dict[str, int], set_times: list[float], n_times: int) -> None:
+    """Per camera: full fps and ms, bare ms, their ratio and boxes per frame; then frame sets per second."""
+    print(f"{'camera':<14}{'full fps':>10}{'full ms':>10}{'bare ms':>10}{'ratio':>8}{'boxes/frame':>13}")
+    for name in names:
+        full_ms, bare_ms = 1e3 * np.median(per_camera[name]), 1e3 * np.median(bare[name])
+        print(f"{name:<14}{1e3 / full_ms:10.2f}{full_ms:10.1f}{bare_ms:10.1f}{full_ms / bare_ms:8.2f}"
+              f"{boxes[name] / n_times:13.1f}")
+    print(f"frame sets ({'+'.join(names)} with truth): {1.0 / np.median(set_times):.2f} per second "
+          f"(median of {len(set_times)})")
 
 
 def main() -> int:
@@ -61,35 +105,8 @@ def main() -> int:
     for name in names:
         renderer.render(name, run.state_at(times_ns[0]))
 
-    per_camera = {name: [] for name in names}
-    bare = {name: [] for name in names}
-    boxes = dict.fromkeys(names, 0)
-    set_times = []
-    frames = {}
-    for t in times_ns:
-        t_set = time.perf_counter()
-        for name in names:
-            state = run.state_at(min(t + offsets_ns[name], run.duration_ns))
-            t1 = time.perf_counter()
-            frames[name] = renderer.render(name, state)
-            per_camera[name].append(time.perf_counter() - t1)
-            boxes[name] += len(frames[name].truth)
-        set_times.append(time.perf_counter() - t_set)
-        # The baseline: one bare colour render of the scene exactly as the last frame left it, per camera.
-        for name in names:
-            state = run.state_at(min(t + offsets_ns[name], run.duration_ns))
-            renderer.render(name, state)  # poses the nodes and the camera for this camera
-            t1 = time.perf_counter()
-            renderer._renderer.render(renderer._scene)
-            bare[name].append(time.perf_counter() - t1)
-
-    print(f"{'camera':<14}{'full fps':>10}{'full ms':>10}{'bare ms':>10}{'ratio':>8}{'boxes/frame':>13}")
-    for name in names:
-        full_ms, bare_ms = 1e3 * np.median(per_camera[name]), 1e3 * np.median(bare[name])
-        print(f"{name:<14}{1e3 / full_ms:10.2f}{full_ms:10.1f}{bare_ms:10.1f}{full_ms / bare_ms:8.2f}"
-              f"{boxes[name] / len(times_ns):13.1f}")
-    print(f"frame sets ({'+'.join(names)} with truth): {1.0 / np.median(set_times):.2f} per second "
-          f"(median of {len(set_times)})")
+    per_camera, bare, boxes, set_times, frames = _time_frame_sets(renderer, run, names, times_ns, offsets_ns)
+    _print_table(names, per_camera, bare, boxes, set_times, len(times_ns))
     if args.save is not None:
         args.save.mkdir(parents=True, exist_ok=True)
         for name, frame in frames.items():

@@ -376,6 +376,19 @@ def open_folder(path: str | Path, kind: FolderKind, *, verify_all: bool = False)
     manifest), of another format or version, or holds a missing, truncated or corrupt file.
     """
     p = Path(path)
+    _check_location(p, kind)
+    manifest = _read_manifest(p, kind)
+    files = manifest["files"]
+    _check_listed(p, kind, files)
+    folder = Folder(p, kind, manifest)
+    for relpath in files:
+        if verify_all or not kind.is_lazy(relpath):
+            folder.verify(relpath)
+    return folder
+
+
+def _check_location(p: Path, kind: FolderKind) -> None:
+    """Refuse a path that is not a folder (naming an interrupted one beside it) or is an interrupted one."""
     what = kind.what
     if not p.is_dir():
         partial = partial_path(p)
@@ -384,6 +397,11 @@ def open_folder(path: str | Path, kind: FolderKind, *, verify_all: bool = False)
         raise DataError(f"{p}: no such {what}{hint}")
     if p.name.endswith(PARTIAL_SUFFIX):
         raise DataError(f"{p}: an incomplete {what} (its writer was interrupted)")
+
+
+def _read_manifest(p: Path, kind: FolderKind) -> dict[str, Any]:
+    """The folder's manifest, checked for its format, version and a ``files`` object."""
+    what = kind.what
     mpath = p / MANIFEST
     if not mpath.is_file():
         _refuse_old_layout(p, kind)
@@ -393,14 +411,19 @@ def open_folder(path: str | Path, kind: FolderKind, *, verify_all: bool = False)
         raise DataError(f"{mpath}: format: expected {kind.format!r}, got {found!r}")
     if manifest.get("version") != kind.version:
         raise DataError(kind.version_message(mpath, manifest.get("version")))
-    files = manifest.get("files")
-    if not isinstance(files, dict):
+    if not isinstance(manifest.get("files"), dict):
         raise DataError(f"{mpath}: files: expected an object of {{\"size\", \"sha256\"}} entries")
+    return manifest
+
+
+def _check_listed(p: Path, kind: FolderKind, files: Mapping[str, Any]) -> None:
+    """Every listed file: a path inside the folder, a well-formed entry, present with the listed size."""
+    mpath = p / MANIFEST
     for relpath, entry in files.items():
         try:
             _check_relpath(relpath)
         except ValueError:
-            raise DataError(f"{mpath}: files: {relpath!r} is not a path inside the {what}") from None
+            raise DataError(f"{mpath}: files: {relpath!r} is not a path inside the {kind.what}") from None
         if not (isinstance(entry, dict) and isinstance(entry.get("size"), int)
                 and isinstance(entry.get("sha256"), str)):
             raise DataError(f"{mpath}: files.{relpath}: expected {{\"size\": <bytes>, \"sha256\": <hex>}}")
@@ -411,11 +434,6 @@ def open_folder(path: str | Path, kind: FolderKind, *, verify_all: bool = False)
             raise DataError(f"{full}: missing (listed in the manifest)") from None
         if size != entry["size"]:
             raise DataError(f"{full}: size {size} bytes, the manifest says {entry['size']} (truncated?)")
-    folder = Folder(p, kind, manifest)
-    for relpath in files:
-        if verify_all or not kind.is_lazy(relpath):
-            folder.verify(relpath)
-    return folder
 
 
 def _refuse_old_layout(p: Path, kind: FolderKind) -> None:

@@ -314,43 +314,63 @@ def _describe(value: Any) -> str:
 
 
 def _convert(tp: Any, value: Any, file: str, key: str) -> Any:
+    """``value`` (from the file) as the field type ``tp``: a union, a Literal, a dataclass, a tuple,
+    a mapping or a scalar, each checked by its own converter."""
     origin = get_origin(tp)
     if origin in (typing.Union, types.UnionType):
-        options = get_args(tp)
-        if value is None and type(None) in options:
-            return None
-        non_none = [t for t in options if t is not type(None)]
-        if len(non_none) == 1:
-            return _convert(non_none[0], value, file, key)
-        for option in non_none:
-            try:
-                return _convert(option, value, file, key)
-            except ConfigError:
-                continue
-        raise ConfigError(file, key, f"got {_describe(value)}, which fits none of {tp}")
+        return _convert_union(tp, value, file, key)
     if origin is Literal:
-        allowed = get_args(tp)
-        if value not in allowed or isinstance(value, bool) != isinstance(allowed[0], bool):
-            choices = ", ".join(repr(a) for a in allowed)
-            raise ConfigError(file, key, f"must be one of {choices}, got {_describe(value)}")
-        return value
+        return _convert_literal(tp, value, file, key)
     if dataclasses.is_dataclass(tp):
         return _build(tp, value, file, key)
     if origin is tuple:
-        args = get_args(tp)
-        if not isinstance(value, list):
-            raise ConfigError(file, key, f"expected an array, got {_describe(value)}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, file, f"{key}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(file, key, f"expected an array of {len(args)} values, got {len(value)}")
-        pairs = enumerate(zip(args, value, strict=True))
-        return tuple(_convert(a, v, file, f"{key}[{i}]") for i, (a, v) in pairs)
+        return _convert_tuple(tp, value, file, key)
     if origin in (dict, Mapping):
         _key_type, value_type = get_args(tp)
         if not isinstance(value, Mapping):
             raise ConfigError(file, key, f"expected a table, got {_describe(value)}")
         return {str(k): _convert(value_type, v, file, f"{key}.{k}") for k, v in value.items()}
+    return _convert_scalar(tp, value, file, key)
+
+
+def _convert_union(tp: Any, value: Any, file: str, key: str) -> Any:
+    """None where the union allows it, else the first of its other types that ``value`` fits."""
+    options = get_args(tp)
+    if value is None and type(None) in options:
+        return None
+    non_none = [t for t in options if t is not type(None)]
+    if len(non_none) == 1:
+        return _convert(non_none[0], value, file, key)
+    for option in non_none:
+        try:
+            return _convert(option, value, file, key)
+        except ConfigError:
+            continue
+    raise ConfigError(file, key, f"got {_describe(value)}, which fits none of {tp}")
+
+
+def _convert_literal(tp: Any, value: Any, file: str, key: str) -> Any:
+    allowed = get_args(tp)
+    if value not in allowed or isinstance(value, bool) != isinstance(allowed[0], bool):
+        choices = ", ".join(repr(a) for a in allowed)
+        raise ConfigError(file, key, f"must be one of {choices}, got {_describe(value)}")
+    return value
+
+
+def _convert_tuple(tp: Any, value: Any, file: str, key: str) -> tuple:
+    """An array as ``tuple[T, ...]`` (any length) or ``tuple[A, B, ...]`` (exactly that many)."""
+    args = get_args(tp)
+    if not isinstance(value, list):
+        raise ConfigError(file, key, f"expected an array, got {_describe(value)}")
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_convert(args[0], v, file, f"{key}[{i}]") for i, v in enumerate(value))
+    if len(value) != len(args):
+        raise ConfigError(file, key, f"expected an array of {len(args)} values, got {len(value)}")
+    pairs = enumerate(zip(args, value, strict=True))
+    return tuple(_convert(a, v, file, f"{key}[{i}]") for i, (a, v) in pairs)
+
+
+def _convert_scalar(tp: Any, value: Any, file: str, key: str) -> Any:
     if tp in (float, int):
         # The same type and finiteness check as check_fields (a NaN never gets past the loader).
         try:

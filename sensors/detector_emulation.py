@@ -139,8 +139,9 @@ def emulate_detections(frames: np.ndarray, frame_index: np.ndarray, boxes_xyxy_p
     pedestrian/cyclist, ``visibility`` (N,) in [0, 1]. Optional clutter (C rows): boxes (C, 4) of
     static roadside objects in view and their frame indices (C,), where some false positives land.
     Image size ``width_px`` x ``height_px``. Vectorised over all frames; deterministic in ``rng``.
+    The steps: the true detections (:func:`_true_detections`), the false positives
+    (:func:`_false_positives`), both merged and ordered by frame.
     """
-    s = settings
     frames = np.asarray(frames, dtype=np.int64)
     fi = np.asarray(frame_index, dtype=np.int64)
     boxes = np.asarray(boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
@@ -148,8 +149,40 @@ def emulate_detections(frames: np.ndarray, frame_index: np.ndarray, boxes_xyxy_p
     vis = np.asarray(visibility, dtype=np.float64)
     if not (fi.shape[0] == boxes.shape[0] == cls.shape[0] == vis.shape[0]):
         raise ValueError("frame_index: truth arrays must have the same number of rows")
+    tp = _true_detections(fi, boxes, cls, vis, width_px, height_px, settings, rng)
+    clutter = None
+    if clutter_boxes_xyxy_px is not None and clutter_frame_index is not None and len(clutter_frame_index):
+        clutter = (np.asarray(clutter_frame_index, dtype=np.int64),
+                   np.asarray(clutter_boxes_xyxy_px, dtype=np.float64).reshape(-1, 4))
+    fp = _false_positives(frames, clutter, width_px, height_px, settings, rng)
 
-    # True detections.
+    # Merge, ordered by frame (stable: true detections first within a frame).
+    order = np.argsort(np.concatenate([tp.frame_index, fp.frame_index]), kind="stable")
+
+    def merged(name: str) -> np.ndarray:
+        return np.concatenate([getattr(tp, name), getattr(fp, name)])[order]
+
+    det = Detections(frames=frames, frame_index=merged("frame_index"), boxes_xyxy_px=merged("boxes_xyxy_px"),
+                     p_object=merged("p_object"), class_id=merged("class_id"),
+                     p_class_given_object=merged("p_class_given_object"))
+    return EmulatedDetections(detections=det, truth_row=merged("truth_row").astype(np.int64))
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """Detections of one kind (true or false), (M,) each (boxes (M, 4)), with their truth rows (-1: none)."""
+
+    frame_index: np.ndarray
+    boxes_xyxy_px: np.ndarray
+    p_object: np.ndarray
+    class_id: np.ndarray
+    p_class_given_object: np.ndarray
+    truth_row: np.ndarray
+
+
+def _true_detections(fi: np.ndarray, boxes: np.ndarray, cls: np.ndarray, vis: np.ndarray, width_px: int,
+                     height_px: int, s: DetectorSettings, rng: np.random.Generator) -> _Rows:
+    """The truth rows the detector finds: noisy boxes, some with the other class, and their confidences."""
     h = boxes[:, 3] - boxes[:, 1]
     w = boxes[:, 2] - boxes[:, 0]
     found = rng.random(fi.shape[0]) < s.p_detect(h, vis)
@@ -163,8 +196,13 @@ def emulate_detections(frames: np.ndarray, frame_index: np.ndarray, boxes_xyxy_p
     z = np.clip((bh - s.height_50_px) / s.height_scale_px, -3.0, 3.0)
     tp_p_obj = _sigmoid(s.tp_logit_mean + s.tp_logit_per_scale * z + s.logit_std * rng.standard_normal(rows.size))
     tp_p_cls = 0.5 + 0.5 * np.where(confused, rng.beta(1.5, 3.0, rows.size), rng.beta(5.0, 1.5, rows.size))
+    return _Rows(frame_index=fi[rows], boxes_xyxy_px=tp_boxes, p_object=tp_p_obj, class_id=tp_cls,
+                 p_class_given_object=tp_p_cls, truth_row=rows)
 
-    # False positives: a Poisson count per image, some on clutter.
+
+def _false_positives(frames: np.ndarray, clutter: tuple[np.ndarray, np.ndarray] | None, width_px: int,
+                     height_px: int, s: DetectorSettings, rng: np.random.Generator) -> _Rows:
+    """A Poisson count per image, anywhere, some on clutter ((frame indices (C,), boxes (C, 4)) or None)."""
     counts = rng.poisson(s.fp_per_image, frames.size)
     fp_frame = np.repeat(frames, counts)
     n_fp = fp_frame.size
@@ -178,9 +216,8 @@ def emulate_detections(frames: np.ndarray, frame_index: np.ndarray, boxes_xyxy_p
     on_clutter = rng.random(n_fp) < s.fp_clutter_fraction
     pick = rng.random(n_fp)
     jitter = rng.standard_normal((n_fp, 4)) * 0.1
-    if clutter_boxes_xyxy_px is not None and clutter_frame_index is not None and len(clutter_frame_index):
-        cfi = np.asarray(clutter_frame_index, dtype=np.int64)
-        cbox = np.asarray(clutter_boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
+    if clutter is not None:
+        cfi, cbox = clutter
         order = np.argsort(cfi, kind="stable")
         cfi, cbox = cfi[order], cbox[order]
         lo = np.searchsorted(cfi, fp_frame, side="left")
@@ -194,20 +231,8 @@ def emulate_detections(frames: np.ndarray, frame_index: np.ndarray, boxes_xyxy_p
     fp_cls = np.where(fp_vehicle, VEHICLE, PEDESTRIAN_CYCLIST)
     fp_p_obj = _sigmoid(s.fp_logit_mean + s.logit_std * rng.standard_normal(n_fp))
     fp_p_cls = 0.5 + 0.5 * rng.beta(2.0, 2.0, n_fp)
-
-    # Merge, ordered by frame (stable: true detections first within a frame).
-    all_frame = np.concatenate([fi[rows], fp_frame])
-    order = np.argsort(all_frame, kind="stable")
-    truth_row = np.concatenate([rows, np.full(n_fp, -1, dtype=np.int64)])[order]
-    det = Detections(
-        frames=frames,
-        frame_index=all_frame[order],
-        boxes_xyxy_px=np.concatenate([tp_boxes, fp_boxes])[order],
-        p_object=np.concatenate([tp_p_obj, fp_p_obj])[order],
-        class_id=np.concatenate([tp_cls, fp_cls])[order],
-        p_class_given_object=np.concatenate([tp_p_cls, fp_p_cls])[order],
-    )
-    return EmulatedDetections(detections=det, truth_row=truth_row.astype(np.int64))
+    return _Rows(frame_index=fp_frame, boxes_xyxy_px=fp_boxes, p_object=fp_p_obj, class_id=fp_cls,
+                 p_class_given_object=fp_p_cls, truth_row=np.full(n_fp, -1, dtype=np.int64))
 
 
 def emulate_frames(frames: np.ndarray, frame_index: np.ndarray, boxes_xyxy_px: np.ndarray, class_id: np.ndarray,

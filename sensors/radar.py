@@ -65,7 +65,7 @@ import numpy as np
 
 from rvd import geometry
 from rvd.calibration import RadarMounting
-from sensors.radar_config import RadarSettings
+from sensors.radar_config import BeamSettings, RadarSettings
 from sim.state import ROADSIDE_KINDS, StaticWorld, WorldState
 from sim.streams import Stream, stream_rng
 
@@ -211,6 +211,100 @@ def _nearest_box_points(sensor_xy: np.ndarray, pose: np.ndarray, size_m: np.ndar
     return points, offset, np.nan_to_num(half_across)
 
 
+@dataclass(frozen=True)
+class _Sensor:
+    """The radar in the world frame at scan time: position (3,), velocity (3,), R_world_from_radar (3, 3)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    R_world_from_radar: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """Step 1's reflection points, world frame, (C,) each: boxes (actors, then static boxes), then static points.
+
+    ``own_box`` the box of each point (-1: a static point); ``box_pose`` (B, 4) and ``box_half`` (B,)
+    the boxes' poses and half-widths across the line of sight; ``actor_velocity`` (A, 3).
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    rcs: np.ndarray
+    source: np.ndarray
+    obj: np.ndarray
+    moving: np.ndarray
+    own_box: np.ndarray
+    n_actor: int
+    actor_velocity: np.ndarray
+    box_pose: np.ndarray
+    box_half: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Returns:
+    """Steps 2 and 3's returns (ghosts included) inside either beam's coverage, (N,) each, noise-free.
+
+    ``box_range_m`` (B,) the slant range of each box's reflection point (before the coverage cull).
+    """
+
+    range_m: np.ndarray
+    azimuth_rad: np.ndarray
+    range_rate_mps: np.ndarray
+    rcs: np.ndarray
+    source: np.ndarray
+    obj: np.ndarray
+    moving: np.ndarray
+    own_box: np.ndarray
+    box_range_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class _BeamTargets:
+    """One beam's reported targets (T,) each, ordered by range; ``candidate`` the row in :class:`_Returns`
+    of each target's own return (-1: a false alarm); ``merged`` (scan rows (J,), returns (J,)) of the
+    returns merged into a reported target, None when none was merged."""
+
+    range_m: np.ndarray
+    azimuth_rad: np.ndarray
+    range_rate_mps: np.ndarray
+    amplitude_db: np.ndarray
+    candidate: np.ndarray
+    merged: tuple[np.ndarray, np.ndarray] | None
+
+
+def _assemble_scan(t_ns: int, beams: Sequence[_BeamTargets], ret: _Returns) -> RadarScan:
+    """The scan of the beams' targets, beam after beam, with their truth from ``ret``."""
+    r_out, az_out, rr_out, amp_out, cand = (
+        np.concatenate([getattr(bt, name) for bt in beams])
+        for name in ("range_m", "azimuth_rad", "range_rate_mps", "amplitude_db", "candidate"))
+    beam_out = np.repeat(np.arange(len(beams), dtype=np.int64), [bt.range_m.shape[0] for bt in beams])
+    # Truth of each row: its own return's noise-free values; a false alarm's are what it reports.
+    real = np.flatnonzero(cand >= 0)
+    c_real = cand[real]
+    true_r, true_az, true_rr = r_out.copy(), az_out.copy(), rr_out.copy()
+    true_r[real], true_az[real] = ret.range_m[c_real], ret.azimuth_rad[c_real]
+    true_rr[real] = ret.range_rate_mps[c_real]
+    truth_source = np.full(cand.shape[0], TRUTH_FALSE_ALARM, dtype=np.int64)
+    truth_source[real] = ret.source[c_real]
+    truth_object = np.full(cand.shape[0], -1, dtype=np.int64)
+    truth_object[real] = ret.obj[c_real]
+    merged = [bt.merged for bt in beams if bt.merged is not None]
+    m_row = np.concatenate([m[0] for m in merged]) if merged else np.zeros(0, dtype=np.int64)
+    m_cand = np.concatenate([m[1] for m in merged]) if merged else np.zeros(0, dtype=np.int64)
+    if m_row.shape[0] > 1:
+        order = np.argsort(m_row, kind="stable")
+        m_row, m_cand = m_row[order], m_cand[order]
+    return RadarScan(t_ns=t_ns, beam=beam_out, range_m=r_out, azimuth_rad=az_out,
+                     range_rate_mps=rr_out, amplitude_db=amp_out, truth_source=truth_source,
+                     truth_object=truth_object, true_range_m=true_r, true_azimuth_rad=true_az,
+                     true_range_rate_mps=true_rr, merged_target=m_row,
+                     merged_truth_source=ret.source[m_cand].astype(np.int64),
+                     merged_truth_object=ret.obj[m_cand].astype(np.int64), merged_true_range_m=ret.range_m[m_cand],
+                     merged_true_azimuth_rad=ret.azimuth_rad[m_cand],
+                     merged_true_range_rate_mps=ret.range_rate_mps[m_cand])
+
+
 class RadarModel:
     """The radar of :mod:`sensors.radar` for one rig and one static world.
 
@@ -319,11 +413,22 @@ class RadarModel:
 
     def scan(self, world: WorldState, rng: np.random.Generator) -> RadarScan:
         """One scan of ``world`` at ``world.t_ns`` (see the module docstring for each step)."""
-        st = self.settings
-        s_pos, s_vel, R_wr = self.sensor_state(world)
-        s_xy = s_pos[:2]
+        sensor = _Sensor(*self.sensor_state(world))
+        cands = self._candidates(world, sensor.position[:2])  # 1.
+        returns = self._polar_returns(cands, sensor, rng)  # 2. and 3.
+        shadowed = self._shadowed(cands, returns, sensor)  # 4. (the beam-independent geometry)
+        burst = self.in_dropout_burst(world.t_ns)
+        beams: list[_BeamTargets] = []
+        n_rows = 0
+        for b, beam in enumerate(self.settings.beams):  # 4. to 8., per beam
+            beams.append(self._beam_targets(b, beam, returns, shadowed, burst, sensor, n_rows, rng))
+            n_rows += beams[-1].candidate.shape[0]
+        return _assemble_scan(int(world.t_ns), beams, returns)
 
-        # 1. Candidates: actor boxes, static boxes, static points (culled to the radar's reach).
+    # ------------------------------------------------------------------ steps
+
+    def _candidates(self, world: WorldState, s_xy: np.ndarray) -> _Candidates:
+        """Step 1: actor boxes, static boxes, static points (culled to the radar's reach), world frame."""
         a_pose = np.asarray(world.pose, dtype=np.float64).reshape(-1, 4)
         a_size = np.asarray(world.size_m, dtype=np.float64).reshape(-1, 3)
         a_vel = np.asarray(world.velocity_mps, dtype=np.float64).reshape(-1, 3)
@@ -341,33 +446,39 @@ class RadarModel:
         near = (d[:, 0] ** 2 + d[:, 1] ** 2) < self._cull_range_m ** 2
         pts = self._static_points[near]
 
-        positions = np.concatenate([box_points, pts])
-        velocities = np.concatenate([box_vel, np.zeros_like(pts)])
-        rcs = np.concatenate([self._actor_rcs[np.asarray(world.classes, dtype=np.int64)], self._static_box_rcs,
-                              self._static_point_rcs[near]])
-        source = np.concatenate([np.asarray(world.actor_ids, dtype=np.int64),
-                                 np.full(self._static_box_object.shape[0] + pts.shape[0], TRUTH_STATIC_CLUTTER)])
-        obj = np.concatenate([np.asarray(world.actor_ids, dtype=np.int64), self._static_box_object,
-                              self._static_point_object[near]])
-        speed = np.linalg.norm(a_vel, axis=1)
-        moving = np.zeros(positions.shape[0], dtype=bool)
-        moving[:n_actor] = speed > st.moving_speed_mps
+        ids = np.asarray(world.actor_ids, dtype=np.int64)
+        moving = np.zeros(n_box + pts.shape[0], dtype=bool)
+        moving[:n_actor] = np.linalg.norm(a_vel, axis=1) > self.settings.moving_speed_mps
         # The box that casts no shadow on a return: its own (-1: none).
-        own_box = np.full(positions.shape[0], -1, dtype=np.int64)
+        own_box = np.full(n_box + pts.shape[0], -1, dtype=np.int64)
         own_box[:n_box] = np.arange(n_box)
+        return _Candidates(
+            positions=np.concatenate([box_points, pts]),
+            velocities=np.concatenate([box_vel, np.zeros_like(pts)]),
+            rcs=np.concatenate([self._actor_rcs[np.asarray(world.classes, dtype=np.int64)], self._static_box_rcs,
+                                self._static_point_rcs[near]]),
+            source=np.concatenate([ids, np.full(self._static_box_object.shape[0] + pts.shape[0],
+                                                TRUTH_STATIC_CLUTTER)]),
+            obj=np.concatenate([ids, self._static_box_object, self._static_point_object[near]]),
+            moving=moving, own_box=own_box, n_actor=n_actor, actor_velocity=a_vel,
+            box_pose=box_pose, box_half=box_half)
 
+    def _polar_returns(self, cands: _Candidates, sensor: _Sensor, rng: np.random.Generator) -> _Returns:
+        """Steps 2 and 3: the ghosts, every return's range, azimuth and range rate, culled to the beams' coverage."""
+        st = self.settings
+        s_pos, n_actor, n_box = sensor.position, cands.n_actor, cands.box_pose.shape[0]
         # 2. Mirror ghosts through guard rails (actor returns only), in Cartesian form.
-        m_idx, m_pos, m_vel = self._mirror_ghosts(s_xy, box_points[:n_actor], a_vel, rng)
-        positions = np.concatenate([positions, m_pos])
-        velocities = np.concatenate([velocities, m_vel])
+        m_idx, m_pos, m_vel = self._mirror_ghosts(s_pos[:2], cands.positions[:n_actor], cands.actor_velocity, rng)
+        positions = np.concatenate([cands.positions, m_pos])
+        velocities = np.concatenate([cands.velocities, m_vel])
 
         # 3. Polar measurement geometry.
         rel = positions - s_pos
         rng_m = np.linalg.norm(rel, axis=1)
-        local = rel @ R_wr
+        local = rel @ sensor.R_world_from_radar
         az = np.arctan2(local[:, 1], local[:, 0])
         with np.errstate(invalid="ignore", divide="ignore"):
-            rr = np.einsum("ij,ij->i", rel, velocities - s_vel) / rng_m
+            rr = np.einsum("ij,ij->i", rel, velocities - sensor.velocity) / rng_m
         rr = np.nan_to_num(rr)
 
         # Double-bounce ghosts: same azimuth, twice range and range rate.
@@ -376,112 +487,94 @@ class RadarModel:
         az = np.concatenate([az, az[dbl]])
         rr = np.concatenate([rr, 2.0 * rr[dbl]])
         ghost_src = np.concatenate([m_idx, dbl])
-        rcs = np.concatenate([rcs, rcs[ghost_src] - st.ghost_loss_db])
-        source = np.concatenate([source, np.full(ghost_src.shape[0], TRUTH_GHOST)])
-        obj = np.concatenate([obj, obj[ghost_src]])
-        moving = np.concatenate([moving, np.zeros(ghost_src.shape[0], dtype=bool)])
-        own_box = np.concatenate([own_box, ghost_src])
+        rcs = np.concatenate([cands.rcs, cands.rcs[ghost_src] - st.ghost_loss_db])
+        source = np.concatenate([cands.source, np.full(ghost_src.shape[0], TRUTH_GHOST)])
+        obj = np.concatenate([cands.obj, cands.obj[ghost_src]])
+        moving = np.concatenate([cands.moving, np.zeros(ghost_src.shape[0], dtype=bool)])
+        own_box = np.concatenate([cands.own_box, ghost_src])
         # Only returns inside either beam's coverage go on (the rest cannot be reported).
         hf, mr = self._half_fov, self._max_range
         abs_az = np.abs(az)
         cover = (((abs_az <= hf[0]) & (rng_m <= mr[0])) | ((abs_az <= hf[1]) & (rng_m <= mr[1]))) & (
             rng_m >= st.min_range_m)
-        b_range = rng_m[:n_box]
         c = np.flatnonzero(cover)
-        rng_m, az, rr, rcs, source, obj, moving, own_box = (
-            x[c] for x in (rng_m, az, rr, rcs, source, obj, moving, own_box))
-        n = rng_m.shape[0]
+        return _Returns(range_m=rng_m[c], azimuth_rad=az[c], range_rate_mps=rr[c], rcs=rcs[c], source=source[c],
+                        obj=obj[c], moving=moving[c], own_box=own_box[c], box_range_m=rng_m[:n_box])
 
-        # 4. Shadowing: a nearer box covering the return's azimuth (beam independent geometry).
-        shadowed = np.zeros(n, dtype=bool)
-        if n_box and n:
-            b_rel = box_pose[:, :2] - s_xy
-            b_local = np.column_stack([b_rel, np.zeros(n_box)]) @ R_wr
-            b_az = np.arctan2(b_local[:, 1], b_local[:, 0])
-            b_half_ang = np.arctan2(box_half, np.maximum(np.hypot(b_rel[:, 0], b_rel[:, 1]), 1e-6))
-            # Occluders that can reach into the coverage; own_box is re-indexed to them.
-            occ = np.flatnonzero((b_range < mr.max()) & (np.abs(b_az) - b_half_ang < hf.max()))
-            lookup = np.full(n_box + 1, -1, dtype=np.int64)
-            lookup[occ] = np.arange(occ.shape[0])
-            own = lookup[own_box]  # own_box == -1 reads lookup[-1] == -1
-            covers = (np.abs(az[:, None] - b_az[occ][None, :]) < b_half_ang[occ][None, :]) & (
-                b_range[occ][None, :] + st.shadow_margin_m < rng_m[:, None])
-            has_own = own >= 0
-            covers[np.flatnonzero(has_own), own[has_own]] = False
-            shadowed = covers.any(axis=1)
+    def _shadowed(self, cands: _Candidates, ret: _Returns, sensor: _Sensor) -> np.ndarray:
+        """Step 4's shadowing, (N,) bool: a nearer box (not the return's own) covers the return's azimuth."""
+        n_box, n = cands.box_pose.shape[0], ret.range_m.shape[0]
+        if not (n_box and n):
+            return np.zeros(n, dtype=bool)
+        hf, mr, b_range = self._half_fov, self._max_range, ret.box_range_m
+        b_rel = cands.box_pose[:, :2] - sensor.position[:2]
+        b_local = np.column_stack([b_rel, np.zeros(n_box)]) @ sensor.R_world_from_radar
+        b_az = np.arctan2(b_local[:, 1], b_local[:, 0])
+        b_half_ang = np.arctan2(cands.box_half, np.maximum(np.hypot(b_rel[:, 0], b_rel[:, 1]), 1e-6))
+        # Occluders that can reach into the coverage; own_box is re-indexed to them.
+        occ = np.flatnonzero((b_range < mr.max()) & (np.abs(b_az) - b_half_ang < hf.max()))
+        lookup = np.full(n_box + 1, -1, dtype=np.int64)
+        lookup[occ] = np.arange(occ.shape[0])
+        own = lookup[ret.own_box]  # own_box == -1 reads lookup[-1] == -1
+        covers = (np.abs(ret.azimuth_rad[:, None] - b_az[occ][None, :]) < b_half_ang[occ][None, :]) & (
+            b_range[occ][None, :] + self.settings.shadow_margin_m < ret.range_m[:, None])
+        has_own = own >= 0
+        covers[np.flatnonzero(has_own), own[has_own]] = False
+        return covers.any(axis=1)
 
-        burst = self.in_dropout_burst(world.t_ns)
-        beams = st.beams
-        out: list[tuple[np.ndarray, ...]] = []  # per beam: the reported rows (range, az, rr, amp, candidate)
-        merged_row: list[np.ndarray] = []  # per beam: the returns merged into a reported row: its row ...
-        merged_cand: list[np.ndarray] = []  # ... and the merged return's candidate index
-        n_rows = 0
-        for b, beam in enumerate(beams):
-            half_fov, max_range = self._half_fov[b], self._max_range[b]
-            in_cov = (np.abs(az) <= half_fov) & (rng_m <= max_range)
-            with np.errstate(divide="ignore"):
-                snr = (st.threshold_snr_db + (rcs - 10.0) + 40.0 * np.log10(beam.detection_range_m / rng_m)
-                       - beam.edge_loss_db * (az / half_fov) ** 2)
-            amp = snr + st.rcs_fluctuation_db * rng.standard_normal(n)
-            keep = in_cov & (amp > st.threshold_snr_db)
-            keep &= ~(moving & (rng.random(n) < st.dropout_probability))
-            keep &= ~(shadowed & (rng.random(n) >= st.shadowed_detection_probability))
-            if burst:
-                keep &= rng.random(n) >= st.dropout_bursts.drop_probability
-            idx = np.flatnonzero(keep)
-            kept, owner, t_rng, t_az, t_rr, t_amp = self._merge(rng_m[idx], az[idx], rr[idx], amp[idx],
-                                                                beam.range_resolution_m,
-                                                                np.deg2rad(beam.azimuth_resolution_deg))
-            k = kept.shape[0]
-            t_rng = t_rng + st.range_noise_m * rng.standard_normal(k)
-            t_az = t_az + np.deg2rad(beam.azimuth_noise_deg) * rng.standard_normal(k)
-            t_rr = t_rr + st.range_rate_noise_mps * rng.standard_normal(k)
-            ok = (np.abs(t_az) <= half_fov) & (t_rng <= max_range) & (t_rng >= st.min_range_m)
-            fa = self._false_alarms(beam.false_alarms_per_scan, half_fov, max_range, R_wr, s_vel, rng)
-            # The last column: the row's position among this beam's detections (-1: a false alarm).
-            cols = self._select((np.concatenate([t_rng[ok], fa[0]]), np.concatenate([t_az[ok], fa[1]]),
-                                 np.concatenate([t_rr[ok], fa[2]]), np.concatenate([t_amp[ok], fa[3]]),
-                                 np.concatenate([kept[ok], np.full(fa[0].shape[0], -1, dtype=np.int64)])),
-                                beam.max_targets)
-            det = cols[4]
-            real = np.flatnonzero(det >= 0)
-            if k < idx.shape[0]:  # some returns were merged: those merged into a reported row
-                row_of_det = np.full(idx.shape[0], -1, dtype=np.int64)
-                row_of_det[det[real]] = n_rows + real
-                j = np.flatnonzero((owner != np.arange(owner.shape[0])) & (owner >= 0))  # not lost in a chain
-                target = row_of_det[owner[j]]
-                reported = target >= 0
-                merged_row.append(target[reported])
-                merged_cand.append(idx[j[reported]])
-            cand = np.full(det.shape[0], -1, dtype=np.int64)
-            cand[real] = idx[det[real]]
-            out.append((*cols[:4], cand))
-            n_rows += det.shape[0]
-        r_out, az_out, rr_out, amp_out, cand = (np.concatenate([o[i] for o in out]) for i in range(5))
-        beam_out = np.repeat(np.arange(len(beams), dtype=np.int64), [o[0].shape[0] for o in out])
-        # Truth of each row: its own return's noise-free values; a false alarm's are what it reports.
-        real = np.flatnonzero(cand >= 0)
-        c_real = cand[real]
-        true_r, true_az, true_rr = r_out.copy(), az_out.copy(), rr_out.copy()
-        true_r[real], true_az[real], true_rr[real] = rng_m[c_real], az[c_real], rr[c_real]
-        truth_source = np.full(cand.shape[0], TRUTH_FALSE_ALARM, dtype=np.int64)
-        truth_source[real] = source[c_real]
-        truth_object = np.full(cand.shape[0], -1, dtype=np.int64)
-        truth_object[real] = obj[c_real]
-        m_row = np.concatenate(merged_row) if merged_row else np.zeros(0, dtype=np.int64)
-        m_cand = np.concatenate(merged_cand) if merged_cand else np.zeros(0, dtype=np.int64)
-        if m_row.shape[0] > 1:
-            order = np.argsort(m_row, kind="stable")
-            m_row, m_cand = m_row[order], m_cand[order]
-        return RadarScan(t_ns=int(world.t_ns), beam=beam_out, range_m=r_out, azimuth_rad=az_out,
-                         range_rate_mps=rr_out, amplitude_db=amp_out, truth_source=truth_source,
-                         truth_object=truth_object, true_range_m=true_r, true_azimuth_rad=true_az,
-                         true_range_rate_mps=true_rr, merged_target=m_row,
-                         merged_truth_source=source[m_cand].astype(np.int64),
-                         merged_truth_object=obj[m_cand].astype(np.int64), merged_true_range_m=rng_m[m_cand],
-                         merged_true_azimuth_rad=az[m_cand], merged_true_range_rate_mps=rr[m_cand])
+    def _detect(self, b: int, beam: BeamSettings, ret: _Returns, shadowed: np.ndarray, burst: bool,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Step 4 for beam ``b``: (the detected returns' positions (D,) into ``ret``, their amplitudes (N,))."""
+        st = self.settings
+        rng_m, az, n = ret.range_m, ret.azimuth_rad, ret.range_m.shape[0]
+        half_fov = self._half_fov[b]
+        in_cov = (np.abs(az) <= half_fov) & (rng_m <= self._max_range[b])
+        with np.errstate(divide="ignore"):
+            snr = (st.threshold_snr_db + (ret.rcs - 10.0) + 40.0 * np.log10(beam.detection_range_m / rng_m)
+                   - beam.edge_loss_db * (az / half_fov) ** 2)
+        amp = snr + st.rcs_fluctuation_db * rng.standard_normal(n)
+        keep = in_cov & (amp > st.threshold_snr_db)
+        keep &= ~(ret.moving & (rng.random(n) < st.dropout_probability))
+        keep &= ~(shadowed & (rng.random(n) >= st.shadowed_detection_probability))
+        if burst:
+            keep &= rng.random(n) >= st.dropout_bursts.drop_probability
+        return np.flatnonzero(keep), amp
 
-    # ------------------------------------------------------------------ steps
+    def _beam_targets(self, b: int, beam: BeamSettings, ret: _Returns, shadowed: np.ndarray, burst: bool,
+                      sensor: _Sensor, first_row: int, rng: np.random.Generator) -> _BeamTargets:
+        """Steps 4 to 8 for beam ``b``, whose targets start at row ``first_row`` of the scan."""
+        st = self.settings
+        half_fov, max_range = self._half_fov[b], self._max_range[b]
+        idx, amp = self._detect(b, beam, ret, shadowed, burst, rng)  # 4.
+        kept, owner, t_rng, t_az, t_rr, t_amp = self._merge(  # 5.
+            ret.range_m[idx], ret.azimuth_rad[idx], ret.range_rate_mps[idx], amp[idx], beam.range_resolution_m,
+            np.deg2rad(beam.azimuth_resolution_deg))
+        k = kept.shape[0]
+        t_rng = t_rng + st.range_noise_m * rng.standard_normal(k)  # 6.
+        t_az = t_az + np.deg2rad(beam.azimuth_noise_deg) * rng.standard_normal(k)
+        t_rr = t_rr + st.range_rate_noise_mps * rng.standard_normal(k)
+        ok = (np.abs(t_az) <= half_fov) & (t_rng <= max_range) & (t_rng >= st.min_range_m)
+        fa = self._false_alarms(beam.false_alarms_per_scan, half_fov, max_range, sensor.R_world_from_radar,
+                                sensor.velocity, rng)  # 7.
+        # The last column: the row's position among this beam's detections (-1: a false alarm).
+        cols = self._select((np.concatenate([t_rng[ok], fa[0]]), np.concatenate([t_az[ok], fa[1]]),  # 8.
+                             np.concatenate([t_rr[ok], fa[2]]), np.concatenate([t_amp[ok], fa[3]]),
+                             np.concatenate([kept[ok], np.full(fa[0].shape[0], -1, dtype=np.int64)])),
+                            beam.max_targets)
+        det = cols[4]
+        real = np.flatnonzero(det >= 0)
+        merged = None
+        if k < idx.shape[0]:  # some returns were merged: those merged into a reported row
+            row_of_det = np.full(idx.shape[0], -1, dtype=np.int64)
+            row_of_det[det[real]] = first_row + real
+            j = np.flatnonzero((owner != np.arange(owner.shape[0])) & (owner >= 0))  # not lost in a chain
+            target = row_of_det[owner[j]]
+            reported = target >= 0
+            merged = (target[reported], idx[j[reported]])
+        cand = np.full(det.shape[0], -1, dtype=np.int64)
+        cand[real] = idx[det[real]]
+        return _BeamTargets(range_m=cols[0], azimuth_rad=cols[1], range_rate_mps=cols[2], amplitude_db=cols[3],
+                            candidate=cand, merged=merged)
 
     def _mirror_ghosts(self, s_xy: np.ndarray, points: np.ndarray, vel: np.ndarray, rng: np.random.Generator
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

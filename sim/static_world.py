@@ -253,6 +253,37 @@ def _guard_rails(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(poses), np.concatenate(sizes)
 
 
+def _place_kind(kind: str, road: RoadGeometry, per_km: float, occ: _Occupancy, rng: np.random.Generator
+                ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Objects of ``kind`` drawn along the roadside at ``per_km``, kept where ``occ`` is free (and
+    then marked taken, one after the other): (poses (M, 4), sizes (M, 3)), or None when none was drawn."""
+    spec = ROADSIDE_SPECS[kind]
+    xy, heading, _ = _sample_along(road.roadside, per_km, rng)
+    k = len(xy)
+    if k == 0:
+        return None
+    lo = np.array([r[0] for r in spec.size_m])
+    hi = np.array([r[1] for r in spec.size_m])
+    size = lo + rng.random((k, 3)) * (hi - lo)
+    if kind == "tree":
+        size[:, 1] = size[:, 0]  # round crowns
+    gap = rng.uniform(spec.gap_m[0], spec.gap_m[1], size=k)
+    yaw = heading if spec.along_road else rng.uniform(-np.pi, np.pi, size=k)
+    # distance from the road edge to the centre: the gap plus half the extent across the road
+    across = 0.5 * size[:, 1] if spec.along_road else 0.5 * size[:, 0]
+    out = gap + across
+    right = np.stack([np.sin(heading), -np.cos(heading)], axis=1)
+    centre = xy + out[:, None] * right
+    pose = np.column_stack([centre, np.zeros(k), yaw])
+    corners = box_corners(pose, size)
+    keep = np.zeros(k, dtype=bool)
+    for i in range(k):  # sequential: each accepted object blocks the next ones
+        if occ.free(corners[i]):
+            keep[i] = True
+            occ.fill([corners[i]])
+    return pose[keep], size[keep]
+
+
 def build_static_world(road: RoadGeometry, config: WorldConfig, rng: np.random.Generator) -> StaticWorld:
     """The :class:`StaticWorld` of ``road``, roadside objects drawn with ``rng``.
 
@@ -281,34 +312,12 @@ def build_static_world(road: RoadGeometry, config: WorldConfig, rng: np.random.G
         occ.fill(list(box_corners(gp[keep], gs[keep])))
 
     for kind in _PLACE_ORDER:
-        per_km = float(getattr(config, _DENSITY_FIELD[kind]))
-        spec = ROADSIDE_SPECS[kind]
-        xy, heading, _ = _sample_along(road.roadside, per_km, rng)
-        k = len(xy)
-        if k == 0:
+        placed = _place_kind(kind, road, float(getattr(config, _DENSITY_FIELD[kind])), occ, rng)
+        if placed is None:
             continue
-        lo = np.array([r[0] for r in spec.size_m])
-        hi = np.array([r[1] for r in spec.size_m])
-        size = lo + rng.random((k, 3)) * (hi - lo)
-        if kind == "tree":
-            size[:, 1] = size[:, 0]  # round crowns
-        gap = rng.uniform(spec.gap_m[0], spec.gap_m[1], size=k)
-        yaw = heading if spec.along_road else rng.uniform(-np.pi, np.pi, size=k)
-        # distance from the road edge to the centre: the gap plus half the extent across the road
-        across = 0.5 * size[:, 1] if spec.along_road else 0.5 * size[:, 0]
-        out = gap + across
-        right = np.stack([np.sin(heading), -np.cos(heading)], axis=1)
-        centre = xy + out[:, None] * right
-        pose = np.column_stack([centre, np.zeros(k), yaw])
-        corners = box_corners(pose, size)
-        keep = np.zeros(k, dtype=bool)
-        for i in range(k):  # sequential: each accepted object blocks the next ones
-            if occ.free(corners[i]):
-                keep[i] = True
-                occ.fill([corners[i]])
-        kinds.append(np.full(int(keep.sum()), ROADSIDE_KINDS.index(kind), dtype=np.int64))
-        poses.append(pose[keep])
-        sizes.append(size[keep])
+        kinds.append(np.full(placed[0].shape[0], ROADSIDE_KINDS.index(kind), dtype=np.int64))
+        poses.append(placed[0])
+        sizes.append(placed[1])
 
     object_pose = np.concatenate(poses) if poses else np.zeros((0, 4))
     object_pose[:, 3] = (object_pose[:, 3] + np.pi) % (2 * np.pi) - np.pi

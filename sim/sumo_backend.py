@@ -362,19 +362,33 @@ def write_demand(n: _Net, traffic: TrafficConfig, ego: EgoConfig, horizon_s: flo
     the grid, its carriageway's chain on the motorway); an origin/destination pair without a
     path is drawn again (up to 8 times) and otherwise dropped, so SUMO is never handed an
     impossible trip. Each trip draws from a generator of its own, and arrival times from their
-    stream's, so the demand of the first T seconds does not depend on ``horizon_s``."""
+    stream's, so the demand of the first T seconds does not depend on ``horizon_s``.
+
+    The parts, in the file's order: the vehicle types (:func:`_write_types`); the ego's route and
+    departure (:func:`_write_ego`); the vehicles' trips per stream (:func:`_vehicle_trips`); the
+    pedestrians (:func:`_pedestrian_walks`); then every trip sorted by departure time."""
     cfg = traffic.sumo
     assert cfg is not None
     seed = int(seed)
     root = ET.Element("routes")
+    types = _write_types(root, cfg, ego, seed)
+    # The ego first, so nothing takes its place at t = 0.
+    planner = _TripPlanner(n, cfg)
+    _write_ego(root, n, cfg, ego, horizon_s, seed, planner)
+    trips = _vehicle_trips(n, traffic, horizon_s, seed, types, planner) + _pedestrian_walks(n, cfg, horizon_s, seed)
+    # Creation order breaks ties between equal departure times.
+    for _, _, el in sorted(((t, order, el) for order, (t, el) in enumerate(trips)), key=lambda e: (e[0], e[1])):
+        root.append(el)
+    ET.ElementTree(root).write(path)
+    return types
+
+
+def _write_types(root: ET.Element, cfg: SumoConfig, ego: EgoConfig, seed: int) -> dict[str, tuple[int, np.ndarray]]:
+    """The ego's vType, ``_VARIANTS`` sizes per vehicle class and (with pedestrians) per pedestrian."""
     types: dict[str, tuple[int, np.ndarray]] = {}
     ET.SubElement(root, "vType", {**_attr(id="ego", vClass="passenger", length=EGO_SIZE_M[0], width=EGO_SIZE_M[1],
                                           height=EGO_SIZE_M[2], maxSpeed=float(max(ego.target_speed_mps, 0.5)),
                                           speedFactor=1.0, speedDev=0.0, minGap=2.5, sigma=0.0), **_DRIVER})
-    # Cyclists have no place on the motorway's carriageway; pedestrians come from pedestrians_per_hour.
-    allowed = [c for c in _VCLASS if not (cfg.network == "highway" and c == "bicycle")]
-    p = class_probabilities(traffic.class_mix, allowed) \
-        if any(traffic.class_mix.weights()[c] > 0 for c in allowed) else None
     size_rng = stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_TYPES)
     for cname, (vclass, vmax, gap) in _VCLASS.items():
         for k in range(_VARIANTS):
@@ -397,44 +411,52 @@ def write_demand(n: _Net, traffic: TrafficConfig, ego: EgoConfig, horizon_s: flo
             types[tid] = (CLASS_INDEX["pedestrian"], size)
             ET.SubElement(root, "vType", _attr(id=tid, vClass="pedestrian", length=float(size[0]),
                                                width=float(size[1]), height=float(size[2])))
+    return types
 
-    # The ego first, so nothing takes its place at t = 0.
+
+def _write_ego(root: ET.Element, n: _Net, cfg: SumoConfig, ego: EgoConfig, horizon_s: float, seed: int,
+               planner: _TripPlanner) -> None:
+    """The ego's vehicle: a route long enough for the drive, departing at t = 0 (its place taken on a grid)."""
     need_m = ego.start_offset_m + ego.target_speed_mps * horizon_s * 1.3 + 300.0
     route, pos = _ego_route(n, cfg, need_m, ego.start_offset_m, seed)
     first = route[0]
     lanes = [ln for ln in first.getLanes() if ln.allows("passenger")]
     lane = lanes[min(ego.start_lane, len(lanes) - 1)]
     pos = max(pos, EGO_SIZE_M[0] + 0.5)
-    entries: list[tuple[float, int, ET.Element]] = []
     ego_el = ET.Element("vehicle", _attr(id="ego", type="ego", depart=0.0, departLane=lane.getIndex(),
                                          departPos=pos, departSpeed="max"))
     ET.SubElement(ego_el, "route", edges=" ".join(e.getID() for e in route))
     root.append(ego_el)
+    if cfg.network != "highway":
+        planner.place(f"{first.getID()}_{lane.getIndex()}", pos, EGO_SIZE_M[0])
 
-    span_m = (cfg.length_m if cfg.network == "highway" else 1.5 * cfg.grid_blocks * cfg.block_length_m)
-    travel_s = span_m / (0.8 * cfg.speed_limit_mps)
-    router = _Router(n)
-    classes_all = list(ACTOR_CLASSES)
 
-    # On a grid the vehicles of t = 0 get explicit, non-overlapping places along the first 60 % of
-    # an edge: SUMO's random_free also puts them at an edge's very end (too fast for the junction
-    # just ahead: EIDM then crosses it at up to 1.7 x its speed limit) or with a long body reaching
-    # back into the junction behind (bent: yaw and centre jump while it straightens out).
-    occupied: dict[str, list[tuple[float, float]]] = {}
+class _TripPlanner:
+    """Origins, destinations and routes of the vehicles' trips, and their places at t = 0.
 
-    def place(lane_id: str, front: float, length: float) -> bool:
+    On a grid the vehicles of t = 0 get explicit, non-overlapping places along the first 60 % of
+    an edge: SUMO's random_free also puts them at an edge's very end (too fast for the junction
+    just ahead: EIDM then crosses it at up to 1.7 x its speed limit) or with a long body reaching
+    back into the junction behind (bent: yaw and centre jump while it straightens out).
+    """
+
+    def __init__(self, n: _Net, cfg: SumoConfig) -> None:
+        self._n, self._cfg = n, cfg
+        self._router = _Router(n)
+        self._occupied: dict[str, list[tuple[float, float]]] = {}
+
+    def place(self, lane_id: str, front: float, length: float) -> bool:
+        """Take [front - length, front] on the lane, unless it overlaps (with a gap) a place taken."""
         back = front - length
-        if any(front + _PLACE_GAP_M > b and back - _PLACE_GAP_M < f for b, f in occupied.get(lane_id, [])):
+        if any(front + _PLACE_GAP_M > b and back - _PLACE_GAP_M < f for b, f in self._occupied.get(lane_id, [])):
             return False
-        occupied.setdefault(lane_id, []).append((back, front))
+        self._occupied.setdefault(lane_id, []).append((back, front))
         return True
 
-    if cfg.network != "highway":
-        place(f"{first.getID()}_{lane.getIndex()}", pos, EGO_SIZE_M[0])
-
-    def od(rng: np.random.Generator, vclass: str, length: float, initial: bool) -> tuple | None:
+    def od(self, rng: np.random.Generator, vclass: str, length: float, initial: bool) -> tuple | None:
         """(route edges, depart lane index or None, depart position or None), or None."""
-        if cfg.network == "highway":
+        n = self._n
+        if self._cfg.network == "highway":
             chain = _highway_chain(n, "f" if rng.random() < 0.5 else "b")  # one carriageway per trip
             start = int(rng.integers(len(chain))) if initial else 0
             return tuple(chain[start:]), None, None
@@ -447,7 +469,7 @@ def write_demand(n: _Net, traffic: TrafficConfig, ego: EgoConfig, horizon_s: flo
             dst = dst_pool[int(rng.integers(len(dst_pool)))]
             if dst.getToNode() == src.getFromNode() and len(dst_pool) > 1:
                 continue  # straight back out where it came in
-            edges = router.path(src, dst, vclass)
+            edges = self._router.path(src, dst, vclass)
             if edges is None:
                 continue
             if not initial:
@@ -459,11 +481,24 @@ def write_demand(n: _Net, traffic: TrafficConfig, ego: EgoConfig, horizon_s: flo
                 continue
             ln = lanes[0] if vclass == "bicycle" else lanes[int(rng.integers(len(lanes)))]
             front = float(rng.uniform(lo, hi))
-            if place(ln.getID(), front, length):
+            if self.place(ln.getID(), front, length):
                 return edges, ln.getIndex(), front
         return None
 
-    order = 0  # creation order breaks ties between equal departure times
+
+def _vehicle_trips(n: _Net, traffic: TrafficConfig, horizon_s: float, seed: int,
+                   types: dict[str, tuple[int, np.ndarray]], planner: _TripPlanner) -> list[tuple[float, ET.Element]]:
+    """(departure time, vehicle element) of every vehicle trip, stream after stream, in creation order."""
+    cfg = traffic.sumo
+    assert cfg is not None
+    # Cyclists have no place on the motorway's carriageway; pedestrians come from pedestrians_per_hour.
+    allowed = [c for c in _VCLASS if not (cfg.network == "highway" and c == "bicycle")]
+    p = class_probabilities(traffic.class_mix, allowed) \
+        if any(traffic.class_mix.weights()[c] > 0 for c in allowed) else None
+    span_m = (cfg.length_m if cfg.network == "highway" else 1.5 * cfg.grid_blocks * cfg.block_length_m)
+    travel_s = span_m / (0.8 * cfg.speed_limit_mps)
+    classes_all = list(ACTOR_CLASSES)
+    trips: list[tuple[float, ET.Element]] = []
     for stream, rate_ph, fixed, prefix in ((_STREAM_VEHICLES, cfg.vehicles_per_hour, None, "v"),
                                            (_STREAM_BICYCLES, cfg.bicycles_per_hour, "bicycle", "c")):
         if rate_ph <= 0 or (fixed is None and p is None) or (fixed == "bicycle" and cfg.network == "highway"):
@@ -476,7 +511,7 @@ def write_demand(n: _Net, traffic: TrafficConfig, ego: EgoConfig, horizon_s: flo
             cls = fixed or classes_all[int(rng.choice(len(classes_all), p=p))]
             tid = f"{cls}_{int(rng.integers(_VARIANTS))}"
             initial = k < n0
-            trip = od(rng, _VCLASS[cls][0], float(types[tid][1][0]), initial)
+            trip = planner.od(rng, _VCLASS[cls][0], float(types[tid][1][0]), initial)
             if trip is None:
                 continue  # no path (or no place) for this class: never hand SUMO an impossible trip
             edges, lane_index, front = trip
@@ -488,34 +523,33 @@ def write_demand(n: _Net, traffic: TrafficConfig, ego: EgoConfig, horizon_s: flo
             el = ET.Element("vehicle", {**_attr(id=f"{prefix}{k}", type=tid, depart=t), "departLane": depart_lane,
                                         "departSpeed": "max", "departPos": depart_pos})
             ET.SubElement(el, "route", edges=" ".join(e.getID() for e in edges))
-            entries.append((t, order, el))
-            order += 1
+            trips.append((t, el))
+    return trips
 
-    if cfg.pedestrians_per_hour > 0 and len(n.walk_edges) >= 2:
-        rate = cfg.pedestrians_per_hour / 3600.0
-        n0 = int(stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_PEDESTRIANS, 2**32 + 1).poisson(rate * 300.0))
-        times = [0.0] * n0 + _arrival_times(seed, _STREAM_PEDESTRIANS, rate, horizon_s + 5.0)
-        for k, t in enumerate(times):
-            rng = _trip_rng(seed, _STREAM_PEDESTRIANS, k)
-            tid = f"pedestrian_{int(rng.integers(_VARIANTS))}"
-            for _ in range(_OD_TRIES):
-                a, b = rng.choice(len(n.walk_edges), size=2, replace=False)
-                src, dst = n.walk_edges[a], n.walk_edges[b]
-                if n.net.getShortestPath(src, dst, vClass="pedestrian", ignoreDirection=True)[0]:
-                    break
-            else:
-                continue
-            person = ET.Element("person", _attr(id=f"p{k}", type=tid, depart=t,
-                                                departPos="random" if k < n0 else "0"))
-            ET.SubElement(person, "walk", attrib={"from": src.getID(), "to": dst.getID()})
-            entries.append((t, order, person))
-            order += 1
 
-    entries.sort(key=lambda e: (e[0], e[1]))
-    for _, _, el in entries:
-        root.append(el)
-    ET.ElementTree(root).write(path)
-    return types
+def _pedestrian_walks(n: _Net, cfg: SumoConfig, horizon_s: float, seed: int) -> list[tuple[float, ET.Element]]:
+    """(departure time, person element) of every pedestrian, in creation order (none without sidewalks)."""
+    if not (cfg.pedestrians_per_hour > 0 and len(n.walk_edges) >= 2):
+        return []
+    rate = cfg.pedestrians_per_hour / 3600.0
+    n0 = int(stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_PEDESTRIANS, 2**32 + 1).poisson(rate * 300.0))
+    times = [0.0] * n0 + _arrival_times(seed, _STREAM_PEDESTRIANS, rate, horizon_s + 5.0)
+    walks: list[tuple[float, ET.Element]] = []
+    for k, t in enumerate(times):
+        rng = _trip_rng(seed, _STREAM_PEDESTRIANS, k)
+        tid = f"pedestrian_{int(rng.integers(_VARIANTS))}"
+        for _ in range(_OD_TRIES):
+            a, b = rng.choice(len(n.walk_edges), size=2, replace=False)
+            src, dst = n.walk_edges[a], n.walk_edges[b]
+            if n.net.getShortestPath(src, dst, vClass="pedestrian", ignoreDirection=True)[0]:
+                break
+        else:
+            continue
+        person = ET.Element("person", _attr(id=f"p{k}", type=tid, depart=t,
+                                            departPos="random" if k < n0 else "0"))
+        ET.SubElement(person, "walk", attrib={"from": src.getID(), "to": dst.getID()})
+        walks.append((t, person))
+    return walks
 
 
 # ----------------------------------------------------------------------------- static world

@@ -29,10 +29,10 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import torch
 
@@ -244,12 +244,48 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
     device = resolve_device(config.device)
     work = writer.partial
 
+    t = _restore(config, work / "checkpoints" / "last.pt", device)
+    start = t.start
+    size = (config.model.input_width_px, config.model.input_height_px)
+    samples = TrainSamples(source, config.augment, size, seed=config.seed, batch_size=config.batch_size)
+    # A finished run resumed (rvd run again) starts no loader workers at all.
+    workers = config.num_workers if start < config.iterations else 0
+    loader = make_loader(samples, IterationBatches(start, config.iterations, config.batch_size),
+                         num_workers=workers, pin_memory=device.type == "cuda", seed=config.seed)
+    bar = progress_bar(total=config.iterations, initial=start, desc=f"train {config.model.fusion}", unit="it",
+                       enabled=progress)
+    log = (work / "log.jsonl").open("a", encoding="utf-8")
+    try:
+        _run_steps(t, loader, config, norm, log, bar, callback)
+    finally:
+        log.close()
+        bar.close()
+    with writer.writing("model.pt") as tmp:
+        torch.save({k: v.detach().cpu() for k, v in t.model.state_dict().items()}, tmp)
+    writer.close()  # the manifest last, then RUN.partial -> RUN
+    return run / "model.pt"
+
+
+@dataclass
+class _Training:
+    """What one training run steps: the model, its loss and optimiser on ``device``, the checkpoint
+    file and the iteration it starts after (0, or the checkpoint's)."""
+
+    model: SSD
+    loss_fn: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    ckpt: Path
+    start: int
+    device: torch.device
+
+
+def _restore(config: TrainConfig, ckpt: Path, device: torch.device) -> _Training:
+    """The model, loss and optimiser from the seed, then from ``ckpt`` where it exists, all on ``device``."""
     torch.manual_seed(config.seed)
     model = build_model(config.model)
     loss_fn = build_loss(config.model, model)
     model.to(device)
     optimizer = make_optimizer(model, config)
-    ckpt = work / "checkpoints" / "last.pt"
     start = 0
     if ckpt.is_file():
         start = int(load_checkpoint(ckpt, model=model, optimizer=optimizer)["iteration"])
@@ -262,45 +298,36 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
                 st[k] = v.to(device)
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
-    size = (config.model.input_width_px, config.model.input_height_px)
-    samples = TrainSamples(source, config.augment, size, seed=config.seed, batch_size=config.batch_size)
-    # A finished run resumed (rvd run again) starts no loader workers at all.
-    workers = config.num_workers if start < config.iterations else 0
-    loader = make_loader(samples, IterationBatches(start, config.iterations, config.batch_size),
-                         num_workers=workers, pin_memory=device.type == "cuda", seed=config.seed)
-    bar = progress_bar(total=config.iterations, initial=start, desc=f"train {config.model.fusion}", unit="it",
-                       enabled=progress)
-    log = (work / "log.jsonl").open("a", encoding="utf-8")
+    return _Training(model=model, loss_fn=loss_fn, optimizer=optimizer, ckpt=ckpt, start=start, device=device)
+
+
+def _run_steps(t: _Training, loader: Iterable[Batch], config: TrainConfig, norm: Normalisation, log: TextIO,
+               bar: Any, callback: Callable[[int, dict[str, float]], None] | None) -> None:
+    """The training steps of ``loader``'s batches: log every ``log_every``, checkpoint every ``checkpoint_every``
+    (and both after the last iteration)."""
+    model = t.model
     model.train()
-    it = start
+    it = t.start
     t_last, n_last = time.perf_counter(), 0
-    try:
-        for host_batch in loader:
-            batch = host_batch.to(device)
-            losses = training_step(model, loss_fn, optimizer, norm, batch)
-            it += 1
-            n_last += batch.rgb.shape[0]
-            values = {k: float(v.detach()) for k, v in losses.items()}
-            if it % config.log_every == 0 or it == config.iterations:
-                now = time.perf_counter()
-                values["images_per_s"] = n_last / max(now - t_last, 1e-9)
-                t_last, n_last = now, 0
-                log.write(json.dumps({"iteration": it, **values}) + "\n")
-                log.flush()
-                bar.set_postfix(loss=f"{values['loss']:.3f}", img_s=f"{values['images_per_s']:.1f}")
-            bar.update(1)
-            if it % config.checkpoint_every == 0 or it == config.iterations:
-                save_checkpoint(ckpt, iteration=it, model=model, optimizer=optimizer,
-                                extra={"config": to_dict(config)})
-            if callback is not None:
-                callback(it, values)
-    finally:
-        log.close()
-        bar.close()
-    with writer.writing("model.pt") as tmp:
-        torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, tmp)
-    writer.close()  # the manifest last, then RUN.partial -> RUN
-    return run / "model.pt"
+    for host_batch in loader:
+        batch = host_batch.to(t.device)
+        losses = training_step(model, t.loss_fn, t.optimizer, norm, batch)
+        it += 1
+        n_last += batch.rgb.shape[0]
+        values = {k: float(v.detach()) for k, v in losses.items()}
+        if it % config.log_every == 0 or it == config.iterations:
+            now = time.perf_counter()
+            values["images_per_s"] = n_last / max(now - t_last, 1e-9)
+            t_last, n_last = now, 0
+            log.write(json.dumps({"iteration": it, **values}) + "\n")
+            log.flush()
+            bar.set_postfix(loss=f"{values['loss']:.3f}", img_s=f"{values['images_per_s']:.1f}")
+        bar.update(1)
+        if it % config.checkpoint_every == 0 or it == config.iterations:
+            save_checkpoint(t.ckpt, iteration=it, model=model, optimizer=t.optimizer,
+                            extra={"config": to_dict(config)})
+        if callback is not None:
+            callback(it, values)
 
 
 def class_category_ids(dataset: Any, classes: Sequence[str], where: str) -> list[int]:

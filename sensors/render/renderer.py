@@ -189,6 +189,21 @@ class _CameraView:
     noise: np.ndarray  # (H + pad, W + pad, 3) int16 noise bank
 
 
+@dataclass(frozen=True)
+class _FrameActors:
+    """The actors of one frame (moving, then parked), N rows: ``ids``, ``classes``, ``sizes`` (N, 3),
+    ``poses`` (N, 4), box corners in the camera frame ``corners_c`` (N, 8, 3), their projected rectangles
+    ``rects`` (N, 4); ``sel`` the rows drawn (in view), in the order of the segmentation slots."""
+
+    ids: np.ndarray
+    classes: np.ndarray
+    sizes: np.ndarray
+    poses: np.ndarray
+    corners_c: np.ndarray
+    rects: np.ndarray
+    sel: np.ndarray
+
+
 class CameraRenderer:
     """Renders the rig's cameras over one static world and a changing set of actors.
 
@@ -394,7 +409,20 @@ class CameraRenderer:
                        & (corners_c[..., 2].min(axis=1) < s.zfar_m))
         sel = np.flatnonzero(in_view)
 
-        # Move the drawn actors' nodes, hide the rest (meshes are never rebuilt).
+        drawn = self._show_actors(sel, ids, classes, sizes, poses)
+        colour, seg, depth = self._render_passes(view, T_world_from_cam, drawn)
+        rgb = self._finish(view, colour, depth, state.t_ns)
+        slots = seg[..., 0].astype(np.int32) | (seg[..., 1].astype(np.int32) << 8) | (
+            seg[..., 2].astype(np.int32) << 16)
+        actors = _FrameActors(ids=ids, classes=classes, sizes=sizes, poses=poses, corners_c=corners_c, rects=rects,
+                              sel=sel)
+        truth = self._truth(view, T_cam_from_world, ego[3], actors, slots, depth, rgb)
+        return CameraFrame(camera=camera_name, t_ns=int(state.t_ns), rgb=rgb, truth=truth, depth_m=depth)
+
+    def _show_actors(self, sel: np.ndarray, ids: np.ndarray, classes: np.ndarray, sizes: np.ndarray,
+                     poses: np.ndarray) -> list[pyrender.Node]:
+        """Move the nodes of the actors ``sel`` (rows of ``ids`` ...) into place, hide the rest (meshes are
+        never rebuilt); return the drawn nodes in the order of ``sel``."""
         T_world_from_actor = geometry.pose_2d(poses[sel, 0], poses[sel, 1], poses[sel, 3], poses[sel, 2])
         drawn: list[pyrender.Node] = []
         for j, i in enumerate(sel):
@@ -406,7 +434,16 @@ class CameraRenderer:
         for aid in self._shown - now:
             self._nodes[aid].mesh.is_visible = False
         self._shown = now
+        return drawn
 
+    def _render_passes(self, view: _CameraView, T_world_from_cam: np.ndarray, drawn: list[pyrender.Node]
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The raw colour pass, then the segmentation pass with depth: (colour, seg, depth).
+
+        Segmentation slots: 1 .. n the drawn actors in order, n + 1 the ground, n + 2 the roadside objects.
+        """
+        cam = view.calib
+        W, H = cam.image_size.width_px, cam.image_size.height_px
         self._scene.main_camera_node = view.node
         self._scene.set_pose(view.node, geometry.opengl_pose_from_opencv(T_world_from_cam))
         if (self._renderer.viewport_width, self._renderer.viewport_height) != (W, H):
@@ -417,7 +454,7 @@ class CameraRenderer:
             colour, _ = self._renderer.render(self._scene)
         finally:
             self._renderer._renderer.colour_only = False
-        n = len(sel)
+        n = len(drawn)
         slot_ground, slot_objects = n + 1, n + 2
         slot_rgb = _slot_colours(np.arange(1, n + 3))
         seg_map = {node: slot_rgb[j] for j, node in enumerate(drawn)}
@@ -425,13 +462,7 @@ class CameraRenderer:
         if self._objects_node is not None:
             seg_map[self._objects_node] = slot_rgb[slot_objects - 1]
         seg, depth = self._renderer.render(self._scene, flags=pyrender.RenderFlags.SEG, seg_node_map=seg_map)
-
-        rgb = self._finish(view, colour, depth, state.t_ns)
-        slots = seg[..., 0].astype(np.int32) | (seg[..., 1].astype(np.int32) << 8) | (
-            seg[..., 2].astype(np.int32) << 16)
-        truth = self._truth(view, T_world_from_ego, T_cam_from_world, ego[3], slots, depth, sel, ids, classes, sizes,
-                            poses, corners_c, rects, n, rgb)
-        return CameraFrame(camera=camera_name, t_ns=int(state.t_ns), rgb=rgb, truth=truth, depth_m=depth)
+        return colour, seg, depth
 
     def _finish(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, t_ns: int) -> np.ndarray:
         """Sky, haze, blur and noise on the raw colour render."""
@@ -449,10 +480,12 @@ class CameraRenderer:
             out = cv2.add(out, view.noise[dy:dy + h, dx:dx + w], dtype=cv2.CV_8U)  # saturating
         return out
 
-    def _truth(self, view: _CameraView, T_world_from_ego: np.ndarray, T_cam_from_world: np.ndarray,
-               ego_yaw: float, slots: np.ndarray, depth: np.ndarray, sel: np.ndarray, ids: np.ndarray,
-               classes: np.ndarray, sizes: np.ndarray, poses: np.ndarray, corners_c: np.ndarray, rects: np.ndarray,
-               n: int, rgb: np.ndarray) -> CameraTruth:
+    def _truth(self, view: _CameraView, T_cam_from_world: np.ndarray, ego_yaw: float, actors: _FrameActors,
+               slots: np.ndarray, depth: np.ndarray, rgb: np.ndarray) -> CameraTruth:
+        """The truth of the drawn actors from the segmentation ``slots`` and ``depth``, and ``rgb`` (contrast)."""
+        sel, ids, classes, sizes = actors.sel, actors.ids, actors.classes, actors.sizes
+        poses, corners_c, rects = actors.poses, actors.corners_c, actors.rects
+        n = len(sel)
         cam, s = view.calib, self.settings
         W, H = cam.image_size.width_px, cam.image_size.height_px
         if n == 0:

@@ -5,9 +5,9 @@ few hundred iterations -> evaluate against the automatic labels and the truth ->
 Nothing is mocked and nothing is skipped. It takes about three minutes on 2 cores.
 
 The floors are documented in docs/end-to-end.md: measured on this machine with the CPU
-setting (ci-tiny, seed 7, 200 iterations) the concatenation model scores AP 0.38 against the
-truth and 0.77 against the automatic labels; the floors sit at about half of that, so the
-test fails when the pipeline breaks, not when a number moves a little.
+setting (ci-tiny, seed 8, 200 iterations) the concatenation model scores AP 0.395 against the
+truth and 0.588 against the automatic labels (seed 9: 0.467 and 0.613); the floors sit at about half
+of that, so the test fails when the pipeline breaks, not when a number moves a little.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def test_report_holds_the_tables_figures_and_settings(study: tuple[Path, object]
     for heading in ("Table I", "Table II", "Table III", "Settings and seeds", "Example frames", "Label sizes"):
         assert heading in text
     assert f"{result.table_iii['RGB + radar, concatenation']['vehicle']['all']:.3f}" in text
-    assert '"seed": 7' in text
+    assert f'"seed": {load_scenario("ci-tiny").seed}' in text
     for line in text.splitlines():
         if line.startswith("!["):
             figure = (result.report.parent / line.split("](")[1].rstrip(")")).resolve()
