@@ -131,6 +131,7 @@ def label_size_histogram(dataset: Dataset, splits: Sequence[str], path: Path, *,
     import matplotlib
 
     matplotlib.use("Agg")
+    # matplotlib loads only when a figure is drawn (a heavy import).
     import matplotlib.pyplot as plt
 
     def heights(coco: Mapping[str, Any]) -> np.ndarray:

@@ -4,7 +4,7 @@ This is part of the recording schema: a drive's ``calibration.json`` is
 :func:`rig_to_json` of the rig that recorded it, and ``rvd`` reads it back with
 :func:`rig_from_json`. The JSON is documented in docs/calibration.md.
 
-Extrinsics are ``T_ego_from_sensor`` (4x4, metres; DESIGN.md), stored as a tuple of
+Extrinsics are ``T_ego_from_sensor`` (4x4, metres; docs/architecture.md, "Frames, units, time"), stored as a tuple of
 four row tuples so that the dataclasses stay frozen, hashable and ``asdict``-able;
 ``.T_ego_from_sensor_array`` gives the numpy array. Camera frames are OpenCV's,
 the radar frame is x forward, y left, z up (see :mod:`rvd.geometry`).

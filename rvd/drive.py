@@ -1,4 +1,4 @@
-"""The Drive: one recording on disk. Schema, writer and reader in one module (DESIGN.md, The Drive).
+"""The Drive: one recording on disk. Schema, writer and reader in one module (docs/architecture.md, The drive).
 
 A drive is one directory, documented field by field in docs/drive-format.md::
 
@@ -696,6 +696,7 @@ def png_bytes(rgb: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
     The one PNG encoder of the project: drive frames, the renderer's files, plots and figures.
     ``compression`` is the zlib level (0-9); every level is lossless.
     """
+    # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
     import cv2
 
     img = np.asarray(rgb)
@@ -713,6 +714,7 @@ def png_bytes(rgb: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
 def png_rgb(data: bytes, *, source: str | Path = "<png>") -> np.ndarray:
     """The (H, W, 3) uint8 RGB image of PNG bytes (the inverse of :func:`png_bytes`); a DataError naming
     ``source`` when they are not an image."""
+    # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
     import cv2
 
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)

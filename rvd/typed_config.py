@@ -295,12 +295,8 @@ def _build(cls: type[T], data: Any, file: str, prefix: str) -> T:
         field_name, reason = getattr(exc, "field", None), getattr(exc, "reason", None)
         if isinstance(exc, ValueError) and isinstance(field_name, str) and isinstance(reason, str):
             raise ConfigError(file, _key(prefix, field_name), reason) from None
-        # Fallback for classes not yet raising FieldError: a message "field: reason".
-        message = str(exc)
-        head, sep, tail = message.partition(": ")
-        if sep and head in fields:
-            raise ConfigError(file, _key(prefix, head), tail) from None
-        raise ConfigError(file, prefix or "-", message) from None
+        # Every config class names its field with FieldError; anything else is reported at the table.
+        raise ConfigError(file, prefix or "-", str(exc)) from None
 
 
 def _describe(value: Any) -> str:

@@ -19,8 +19,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rvd.atomic import read_json
+from rvd.atomic import read_json, write_json_atomic
 from rvd.errors import DataError, UserError
+from rvd.evaluation import format_table
+from rvd.evaluation.ap import PRCurve, ap_table, evaluate_arrays
+from rvd.evaluation.coco import load_results, load_truth
+from rvd.evaluation.plots import plot_compare_runs, plot_pr_curves
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -46,9 +50,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _write_outputs(table: dict, curves: dict, args: argparse.Namespace) -> None:
-    from rvd.atomic import write_json_atomic
-    from rvd.evaluation import format_table
-    from rvd.evaluation.plots import plot_pr_curves
 
     print(format_table(table))
     if args.json:
@@ -62,8 +63,6 @@ def _write_outputs(table: dict, curves: dict, args: argparse.Namespace) -> None:
 
 
 def _files(args: argparse.Namespace) -> int:
-    from rvd.evaluation.ap import ap_table, evaluate_arrays
-    from rvd.evaluation.coco import load_results, load_truth
 
     if not args.labels or not args.detections:
         raise UserError("--labels and --detections: both are needed (or give RUN DATASET)")
@@ -79,8 +78,7 @@ def _files(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from rvd.atomic import write_json_atomic
-    from rvd.evaluation import format_table
+    # Scoring a run loads torch, which evaluating COCO files never needs.
     from rvd.evaluation.run_scoring import predict_split, score_detections
 
     if not args.dataset:
@@ -96,8 +94,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from rvd.evaluation.ap import PRCurve
-    from rvd.evaluation.plots import plot_compare_runs
 
     if not args.plot:
         raise UserError("--plot: needed with --compare (the PNG to write)")

@@ -25,6 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # torch loads only when this command runs, not for `rvd --help` and the other commands.
     from rvd.training import load_train_config, train
 
     if args.iterations is not None and args.iterations < 1:

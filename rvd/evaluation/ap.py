@@ -33,6 +33,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rvd import boxes as bx
+from rvd.errors import DataError
+from rvd.evaluation.coco import parse_results, parse_truth
 
 #: Size categories, in table order.
 SIZE_CATEGORIES: tuple[str, ...] = ("all", "small", "medium", "large")
@@ -246,9 +248,6 @@ def pr_curves_coco(truth: Mapping[str, Any], results: list[Mapping[str, Any]], *
 
     Raises :class:`rvd.errors.DataError` for malformed input (see :mod:`rvd.evaluation.coco`).
     """
-    from rvd.errors import DataError
-    from rvd.evaluation.coco import parse_results, parse_truth
-
     t = parse_truth(truth)
     d = parse_results(results)
     try:

@@ -16,9 +16,11 @@ _STYLES = ("-", "--", ":", "-.")
 
 
 def _figure():
+    # matplotlib loads only when a figure is drawn (a heavy import).
     import matplotlib
 
     matplotlib.use("Agg")  # headless: never needs a display
+    # matplotlib loads only when a figure is drawn (a heavy import).
     import matplotlib.pyplot as plt
 
     return plt

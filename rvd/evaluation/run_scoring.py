@@ -17,9 +17,13 @@ from pathlib import Path
 from typing import Literal
 
 from rvd.atomic import write_json_atomic
+from rvd.dataset import open_dataset
 from rvd.errors import DataError
 from rvd.evaluation.ap import PRCurve, ap_table, evaluate_arrays
 from rvd.evaluation.coco import CocoDetections, load_truth, results_to_json
+from rvd.evaluation.plots import plot_pr_curves
+from rvd.evaluation.predict import predict_source
+from rvd.training import FrameSource, load_trained_model, resolve_device
 
 Against = Literal["auto", "truth"]
 
@@ -36,10 +40,6 @@ class RunScore:
 def predict_split(run_dir: str | Path, dataset_path: str | Path, split: str, *, batch_size: int = 16,
                   num_workers: int = 0, progress: bool = False) -> tuple[CocoDetections, Sequence[int]]:
     """Run the trained model over ``split``; write and return its detections (and its category ids)."""
-    from rvd.dataset import open_dataset
-    from rvd.evaluation.predict import predict_source
-    from rvd.training import FrameSource, load_trained_model, resolve_device
-
     device = resolve_device("auto")
     model, info = load_trained_model(run_dir, device=device)
     source = FrameSource.from_split(open_dataset(dataset_path).split(split), info.category_ids)
@@ -53,9 +53,6 @@ def predict_split(run_dir: str | Path, dataset_path: str | Path, split: str, *, 
 def score_detections(run_dir: str | Path, dataset_path: str | Path, split: str, against: Against,
                      detections: CocoDetections, category_ids: Sequence[int]) -> RunScore:
     """Score ``detections`` against the split's automatic labels or its truth; write ap/curves/pr.png."""
-    from rvd.dataset import open_dataset
-    from rvd.evaluation.plots import plot_pr_curves
-
     ds = open_dataset(dataset_path)
     truth_path = ds.labels_path(split) if against == "auto" else ds.truth_path(split)
     truth = load_truth(truth_path)

@@ -91,6 +91,7 @@ def crop_image(image: NDArray[np.uint8], crop: Crop) -> NDArray[np.uint8]:
     # At factor 2 OpenCV's area interpolation is exactly the numpy block mean below (rounded half
     # up), about 40 times faster; at other factors its fixed-point rounding can differ by 1.
     if f == 2 and c.dtype == np.uint8 and c.ndim == 3 and c.shape[2] <= 4:
+        # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
         import cv2
 
         return cv2.resize(np.ascontiguousarray(c), (c.shape[1] // f, c.shape[0] // f), interpolation=cv2.INTER_AREA)

@@ -28,7 +28,7 @@ import numpy as np
 from rvd.atomic import read_json, write_json_atomic
 from rvd.dataset import SPLITS, Dataset
 from rvd.errors import DataError
-from rvd.evaluation.ap import SIZE_CATEGORIES, PRCurve, pr_curves_coco
+from rvd.evaluation.ap import SIZE_CATEGORIES, PRCurve, pr_curves_coco, size_category_masks
 from rvd.evaluation.plots import save_figure_png
 
 #: (key, title, reference, detections) per row of Table I.
@@ -104,7 +104,6 @@ def _curves(reference: dict[str, Any], results: list[dict[str, Any]]) -> dict[st
         return pr_curves_coco(reference, results)
     n_ref: dict[int, dict[str, int]] = {}
     if reference["annotations"]:
-        from rvd.evaluation.ap import size_category_masks
 
         for c in reference["categories"]:
             anns = [a for a in reference["annotations"] if a["category_id"] == c["id"]]
@@ -143,9 +142,11 @@ def format_quality(result: QualityResult, class_names: tuple[str, ...] | None = 
 
 def plot_quality(result: QualityResult, path: str | Path, class_name: str = "vehicle") -> Path:
     """Fig. 6: one panel per comparison, a precision-recall curve per size category (PNG)."""
+    # matplotlib loads only when a figure is drawn (a heavy import).
     import matplotlib
 
     matplotlib.use("Agg")
+    # matplotlib loads only when a figure is drawn (a heavy import).
     import matplotlib.pyplot as plt
 
     colours = {"all": "black", "small": "tab:red", "medium": "tab:orange", "large": "tab:blue"}

@@ -7,6 +7,7 @@ import torch
 from rvd.model.backbone import FusionBackbone
 from rvd.model.config import ModelConfig
 from rvd.model.head import SSDHead
+from rvd.model.loss import SSDLoss
 from rvd.model.priors import boxes_per_cell, default_boxes
 from rvd.model.ssd import SSD
 
@@ -34,7 +35,6 @@ def build_model(config: ModelConfig) -> SSD:
 
 def build_loss(config: ModelConfig, model: SSD):
     """The SSD loss for ``model``'s default boxes and ``config.loss``."""
-    from rvd.model.loss import SSDLoss
 
     lc = config.loss
     return SSDLoss(model.priors, match_iou=lc.match_iou, neg_pos_ratio=lc.neg_pos_ratio,

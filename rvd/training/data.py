@@ -255,6 +255,7 @@ def worker_init(worker_id: int) -> None:
     The samples' randomness is keyed (module docstring); seeding the global generators as
     well keeps any library that uses them deterministic per worker.
     """
+    # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
     import cv2
 
     torch.set_num_threads(1)

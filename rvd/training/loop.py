@@ -38,6 +38,7 @@ import torch
 
 from rvd import __version__
 from rvd.atomic import read_json
+from rvd.dataset import open_dataset
 from rvd.errors import DataError, UserError
 from rvd.host_memory import retain_freed_memory
 from rvd.manifest import FolderKind, FolderWriter, is_complete, json_bytes, open_folder, partial_path, reopen
@@ -342,7 +343,6 @@ def class_category_ids(dataset: Any, classes: Sequence[str], where: str) -> list
 
 def train(dataset_path: str | Path, run_dir: str | Path, config: TrainConfig, *, progress: bool = True) -> Path:
     """``rvd train``: train ``config`` on the train split of the dataset at ``dataset_path``."""
-    from rvd.dataset import open_dataset
 
     ds = open_dataset(dataset_path)
     cats = class_category_ids(ds, config.model.classes, str(dataset_path))

@@ -159,21 +159,26 @@ def test_bounds_are_inherited_and_may_be_plain_data() -> None:
 
 @dataclass(frozen=True)
 class Legacy:
-    """A class not converted yet: a plain ValueError "field: reason" still names the key."""
+    """A cross-field check with FieldError, a range with check_range, and a plain ValueError."""
 
     speed_mps: float = 1.0
 
     def __post_init__(self) -> None:
         if self.speed_mps > 10:
-            raise ValueError(f"speed_mps: too fast, got {self.speed_mps}")
+            raise FieldError("speed_mps", f"too fast, got {self.speed_mps}")
+        if self.speed_mps == 5:
+            raise ValueError("speed_mps: a plain ValueError")
         check_range("speed_mps", self.speed_mps, 0.0)
 
 
-def test_plain_value_errors_and_check_range_still_name_the_key() -> None:
+def test_field_errors_and_check_range_name_the_key_and_plain_errors_name_the_table() -> None:
     with pytest.raises(ConfigError, match=r"^f.toml: legacy.speed_mps: too fast, got 11.0$"):
         from_dict(Legacy, {"speed_mps": 11}, file="f.toml", prefix="legacy")
     with pytest.raises(ConfigError, match=r"^f.toml: legacy.speed_mps: must be >= 0.0, got -1.0$"):
         from_dict(Legacy, {"speed_mps": -1}, file="f.toml", prefix="legacy")
+    # No message is parsed: a plain ValueError is reported at its table, in its own words.
+    with pytest.raises(ConfigError, match=r"^f.toml: legacy: speed_mps: a plain ValueError$"):
+        from_dict(Legacy, {"speed_mps": 5}, file="f.toml", prefix="legacy")
     with pytest.raises(FieldError):
         Legacy(speed_mps=-1.0)
 
