@@ -14,8 +14,8 @@ import pytest
 pytestmark = pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
                                 reason="the setting exists for glibc on Linux only")
 
-# Six forward + backward steps of a small conv net on a 4 x 3 x 256 x 256 batch (about 170k
-# pages of activations each); print the minor page faults of the last two steps.
+# Ten forward + backward steps of a small conv net on a 4 x 3 x 256 x 256 batch (about 170k
+# pages of activations each); print the minor page faults of each of the last six steps.
 _SCRIPT = """
 import resource, sys
 import torch
@@ -26,27 +26,31 @@ net = torch.nn.Sequential(torch.nn.Conv2d(3, 32, 3, padding=1), torch.nn.BatchNo
                           torch.nn.Conv2d(32, 32, 3, padding=1))
 x = torch.randn(4, 3, 256, 256)
 faults = []
-for _ in range(6):
+for _ in range(10):
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     net(x).square().mean().backward()
     faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
-print(applied, sum(faults[-2:]))
+print(applied, *faults[-6:])
 """
 
 
-def _faults(mode: str) -> tuple[bool, int]:
+def _faults(mode: str) -> tuple[bool, list[int]]:
     out = subprocess.run([sys.executable, "-c", _SCRIPT, mode], capture_output=True, text=True, check=True)
-    applied, faults = out.stdout.split()
-    return applied == "True", int(faults)
+    applied, *faults = out.stdout.split()
+    return applied == "True", [int(f) for f in faults]
 
 
 def test_without_it_every_step_faults_its_activations_in_again() -> None:
     applied, faults = _faults("system")
     assert not applied
-    assert faults > 100_000  # measured about 2 x 164k
+    assert min(faults) > 50_000  # measured about 164k every step
 
 
 def test_retained_memory_is_reused_without_page_faults() -> None:
     applied, faults = _faults("retain")
     assert applied
-    assert faults < 5_000  # measured 0 once the heap has grown to a step's peak
+    # Once the heap has grown to a step's peak most steps fault nothing. Torch's worker threads
+    # allocate from glibc arenas of their own, and now and then one touches a fresh 32 MB of its
+    # heap (8192 pages) a few steps late: measured over six runs, 0-2 such steps in the last six.
+    assert sorted(faults)[len(faults) // 2] < 100
+    assert sum(faults) < 40_000  # against about 6 x 164k without it
