@@ -11,12 +11,14 @@ docs/scenarios.md.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from rvd import typed_config
 from rvd.errors import ConfigError, UserError
@@ -124,8 +126,8 @@ def shipped_scenarios() -> list[Path]:
     return sorted(scenarios_dir().glob("*.toml"))
 
 
-def load_scenario(path_or_name: str | Path) -> Scenario:
-    """Load a scenario from a file, or a shipped one by name (``ci-tiny``)."""
+def scenario_path(path_or_name: str | Path) -> Path:
+    """The file of a scenario given as a path or as the name of a shipped one (``ci-tiny``)."""
     path = Path(path_or_name)
     if not path.exists() and path.suffix != ".toml" and _NAME.match(str(path_or_name)):
         candidate = scenarios_dir() / f"{path_or_name}.toml"
@@ -135,9 +137,39 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
             known = ", ".join(p.stem for p in shipped_scenarios())
             raise ConfigError(str(path_or_name), "-",
                               f"no such file, nor a shipped scenario (shipped: {known})")
+    return path
+
+
+def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    """Set ``data["a"]["b"]["c"] = value`` for ``key = "a.b.c"``, making the tables on the way.
+
+    Raises ``KeyError(part)`` when a part on the way is a value, not a table."""
+    parts = key.split(".")
+    table = data
+    for i, part in enumerate(parts[:-1]):
+        nxt = table.setdefault(part, {})
+        if not isinstance(nxt, dict):
+            raise KeyError(".".join(parts[:i + 1]))
+        table = nxt
+    table[parts[-1]] = value
+
+
+def load_scenario(path_or_name: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Load a scenario from a file, or a shipped one by name (``ci-tiny``).
+
+    ``overrides`` maps dotted scenario keys (``"radar.range_rate_noise_std_mps"``, ``"duration_s"``)
+    to values put into the file's data before it is validated, so an override is checked exactly
+    as the same key written in the file (errors name the scenario file and the key).
+    """
+    path = scenario_path(path_or_name)
     data = typed_config.load_toml(path)
     if "source" in data:
         raise ConfigError(str(path), "source", "unknown key (it is set by the loader)")
+    for key, value in (overrides or {}).items():
+        try:
+            set_dotted(data, key, copy.deepcopy(value))
+        except KeyError as exc:
+            raise ConfigError(str(path), key, f"{exc.args[0]} is a value in the scenario, not a table") from None
     scenario = typed_config.from_dict(Scenario, data, file=str(path))
     scenario = dataclasses.replace(scenario, source=str(path))
     if scenario.traffic.sumo is not None and scenario.traffic.sumo.net_file is not None:

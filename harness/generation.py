@@ -1,0 +1,224 @@
+"""Making many drives (``rvd generate``): a SPEC's drives on the engine, resumable, one lock per folder.
+
+Layout of the output folder ``DIR`` (docs/generation.md)::
+
+    DIR/.lock              held (flock) by the run writing here; a second run is refused
+    DIR/plan.json          the SPEC expanded: every drive's name, scenario, seed and overrides
+    DIR/drives/<name>/     one drive each, written by :func:`harness.recording.record_drive` exactly as
+                           ``rvd simulate`` writes it (atomic: ``<name>.partial/`` until complete)
+    DIR/running/<name>.json  while a drive is being made: the worker's host, pid and start time
+    DIR/failures.json      the drives that failed in the last run, each with its one-line reason
+    DIR/summary.json       the last run's figures (what :func:`format_summary` prints)
+
+A drive already complete, verified (every file hashed against its manifest) and made from the
+same scenario is skipped; a partial one is made again; a complete one from another scenario is
+refused unless ``force``. Each drive is one unit of :class:`rvd.engine.Engine` work in a worker
+process; a worker that dies has its drive retried by Ray (the SPEC's ``retries``), a drive that
+fails by itself is recorded in ``failures.json`` and the others go on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import socket
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harness.generation_spec import DriveUnit, GenerationPlan
+from harness.recording import StageTimes, record_drive
+from harness.scenario import Scenario
+from rvd.atomic import write_json_atomic
+from rvd.drive import DRIVE_KIND, Drive
+from rvd.engine import Engine, Outcome
+from rvd.errors import DataError, UserError
+from rvd.manifest import is_complete, open_folder
+from sim.errors import TrafficError
+
+LOCK = ".lock"
+
+
+@dataclass
+class GenerationSummary:
+    """What one ``rvd generate`` run did."""
+
+    drives: int = 0
+    made: int = 0
+    reused: int = 0
+    failed: int = 0
+    frames: int = 0
+    rendered_frame_sets: int = 0
+    simulated_s: float = 0.0
+    made_simulated_s: float = 0.0
+    wall_s: float = 0.0
+    workers: int = 1
+    failures: list[dict[str, Any]] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        rate = self.made_simulated_s / self.wall_s if self.wall_s > 0 else 0.0
+        per_hour = 3600.0 * self.made / self.wall_s if self.wall_s > 0 else 0.0
+        return {"drives": self.drives, "made": self.made, "reused": self.reused, "failed": self.failed,
+                "camera_frames": self.frames, "rendered_frame_sets": self.rendered_frame_sets,
+                "simulated_hours": self.simulated_s / 3600.0, "wall_s": self.wall_s, "workers": self.workers,
+                "simulated_s_per_wall_s": rate, "drives_per_hour": per_hour}
+
+
+def format_summary(summary: GenerationSummary, out: Path) -> str:
+    """The summary ``rvd generate`` prints (a few lines)."""
+    d = summary.as_dict()
+    lines = [f"{out}: {d['drives']} drives: {d['made']} made, {d['reused']} already complete, {d['failed']} failed",
+             f"frames: {d['camera_frames']} camera frames ({d['rendered_frame_sets']} frame sets rendered); "
+             f"simulated {summary.simulated_s / 3600:.3f} h ({summary.simulated_s:.0f} s)",
+             f"wall time {summary.wall_s:.1f} s on {summary.workers} worker(s): "
+             f"{d['simulated_s_per_wall_s']:.2f} simulated s per wall s, {d['drives_per_hour']:.0f} drives/hour"]
+    if summary.failures:
+        lines.append(f"failures ({out / 'failures.json'}):")
+        lines += [f"  {f['drive']}: {f['reason']}" for f in summary.failures]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------------
+# The lock
+# --------------------------------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def folder_lock(out: Path, command: str = "rvd generate") -> Iterator[None]:
+    """Hold ``out/.lock`` (flock, released by the kernel when this process ends, even by kill -9).
+
+    A second run into the same folder is refused with one line naming the holder."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / LOCK
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            raise UserError(f"{out}: another {command} is writing here ({holder}); wait for it to end "
+                            "or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------------------------------
+# One drive (runs in a worker process)
+# --------------------------------------------------------------------------------------------------
+
+def drive_state(path: Path, scenario: Scenario) -> str:
+    """``"absent"`` (nothing complete there), ``"complete"`` (verified, same scenario) or ``"other"``."""
+    if not is_complete(path):
+        return "absent"
+    try:
+        drive = Drive(open_folder(path, DRIVE_KIND, verify_all=True))
+    except DataError:
+        return "absent"  # corrupt: made again (the writer replaces it under force)
+    same = drive.meta.get("scenario") == json.loads(json.dumps(scenario.to_dict()))
+    return "complete" if same else "other"
+
+
+def make_drive(scenario: Scenario, path: str, running_dir: str, force: bool) -> dict[str, Any]:
+    """Record one drive at ``path`` (a worker's unit of work); returns its figures.
+
+    While it runs, ``running_dir/<name>.json`` names the worker (host, pid); it is removed at the end.
+    """
+    out = Path(path)
+    marker = Path(running_dir) / f"{out.name}.json"
+    write_json_atomic(marker, {"drive": out.name, "host": socket.gethostname(), "pid": os.getpid(),
+                               "started_unix_s": time.time()})
+    times = StageTimes()
+    try:
+        record_drive(scenario, out, force=force, times=times)
+    except TrafficError as exc:  # as `rvd simulate` says it
+        raise UserError(f"{scenario.source or scenario.name}: traffic: {exc}") from None
+    finally:
+        marker.unlink(missing_ok=True)
+    return {"frame_sets": times.frame_sets, "radar_scans": times.radar_scans, "wall_s": times.total_s,
+            "stage_s": dict(times.seconds), "pid": os.getpid(), "host": socket.gethostname()}
+
+
+def _drive_frames(path: Path) -> int:
+    meta = json.loads((path / "meta.json").read_text())
+    return int(sum(c["n_frames"] for c in meta["sensors"]["cameras"].values()))
+
+
+# --------------------------------------------------------------------------------------------------
+# The run
+# --------------------------------------------------------------------------------------------------
+
+def _triage(plan: GenerationPlan, drives_dir: Path, force: bool, summary: GenerationSummary
+            ) -> list[DriveUnit]:
+    """The units still to make; complete ones are counted as reused."""
+    todo: list[DriveUnit] = []
+    for unit in plan.units:
+        state = drive_state(drives_dir / unit.name, unit.scenario)
+        if state == "complete" and not force:
+            summary.reused += 1
+            summary.frames += _drive_frames(drives_dir / unit.name)
+            summary.simulated_s += unit.scenario.duration_s
+        elif state == "other" and not force:
+            raise UserError(f"{drives_dir / unit.name}: holds a drive of another scenario, seed or override "
+                            "than the SPEC's; use another --out or --force")
+        else:
+            todo.append(unit)
+    return todo
+
+
+def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = None, address: str | None = None,
+             force: bool = False, on_outcome: Callable[[Outcome, int, int], None] | None = None
+             ) -> GenerationSummary:
+    """Make every drive of ``plan`` under ``out/drives/`` (module docstring); returns the summary.
+
+    ``workers`` / ``address``: the engine's (:class:`rvd.engine.Engine`; with neither, a local Ray
+    instance with a worker per core). ``on_outcome(outcome, done, total)`` is called per drive made.
+    """
+    out = Path(out)
+    t0 = time.perf_counter()
+    with folder_lock(out):
+        drives_dir, running = out / "drives", out / "running"
+        drives_dir.mkdir(exist_ok=True)
+        for stale in running.glob("*.json") if running.exists() else ():  # from a run that was killed
+            stale.unlink()
+        running.mkdir(exist_ok=True)
+        write_json_atomic(out / "plan.json", {"spec": plan.source, "retries": plan.retries,
+                                              "drives": [u.describe() for u in plan.units]}, indent=1)
+        summary = GenerationSummary(drives=len(plan.units))
+        todo = _triage(plan, drives_dir, force, summary)
+        by_name = {u.name: u for u in todo}
+        units = [(u.name, (u.scenario, str(drives_dir / u.name), str(running), True)) for u in todo]
+        engine = Engine(workers=workers, address=address, retries=plan.retries) if todo else None
+        try:
+            if engine is not None:
+                engine.start()
+                summary.workers = engine.workers
+            outcomes = engine.map_unordered(make_drive, units) if engine is not None else iter(())
+            for done, outcome in enumerate(outcomes, start=1):
+                unit = by_name[outcome.key]
+                if outcome.ok:
+                    summary.made += 1
+                    summary.rendered_frame_sets += int(outcome.value["frame_sets"])
+                    summary.frames += _drive_frames(drives_dir / unit.name)
+                    summary.simulated_s += unit.scenario.duration_s
+                    summary.made_simulated_s += unit.scenario.duration_s
+                else:
+                    summary.failed += 1
+                    summary.failures.append({"drive": unit.name, "scenario": unit.scenario.name, "seed": unit.seed,
+                                             "overrides": unit.overrides, "reason": outcome.error})
+                    write_json_atomic(out / "failures.json", {"failures": summary.failures}, indent=1)
+                if on_outcome is not None:
+                    on_outcome(outcome, done, len(units))
+        finally:
+            if engine is not None:
+                engine.close()
+        summary.wall_s = time.perf_counter() - t0
+        summary.failures.sort(key=lambda f: f["drive"])
+        write_json_atomic(out / "failures.json", {"failures": summary.failures}, indent=1)
+        write_json_atomic(out / "summary.json", summary.as_dict(), indent=1)
+    return summary

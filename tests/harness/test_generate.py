@@ -1,0 +1,211 @@
+"""``rvd generate``: a SPEC's drives on Ray are the drives ``rvd simulate`` makes, byte for byte,
+whatever the workers, the order they finish in, a worker killed mid-drive, or a second node."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from harness.generation import folder_lock, generate
+from harness.generation_spec import load_spec
+from rvd.cli import main
+from rvd.errors import UserError
+
+SECONDS = 1.5
+SEEDS = (1, 2, 3)
+
+
+def _spec(tmp: Path, text: str, name: str = "spec.toml") -> Path:
+    path = tmp / name
+    path.write_text(text)
+    return path
+
+
+def _tiny_spec(tmp: Path, seeds: str = "[1, 2, 3]", name: str = "spec.toml", extra: str = "") -> Path:
+    return _spec(tmp, f"seconds = {SECONDS}\n{extra}\n[[drives]]\nscenario = \"ci-tiny\"\nseeds = {seeds}\n", name)
+
+
+def _manifest(drive: Path) -> bytes:
+    return (drive / "manifest.json").read_bytes()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict[int, bytes]:
+    """The three drives as three `rvd simulate` calls make them: seed -> manifest bytes (which hold
+    every file's sha256, so equal manifests mean equal drives)."""
+    root = tmp_path_factory.mktemp("reference")
+    out = {}
+    for seed in SEEDS:
+        drive = root / f"s{seed}"
+        assert main(["simulate", "ci-tiny", "--seconds", str(SECONDS), "--seed", str(seed), "--out", str(drive),
+                     "--quiet"]) == 0
+        out[seed] = _manifest(drive)
+    return out
+
+
+def _check_same(out: Path, reference: dict[int, bytes]) -> None:
+    for seed, manifest in reference.items():
+        drive = out / "drives" / f"ci-tiny-s{seed}"
+        assert _manifest(drive) == manifest, f"{drive} differs from `rvd simulate --seed {seed}`"
+        for name in sorted(drive.parent.iterdir()):
+            assert not name.name.endswith(".partial"), name
+
+
+@pytest.mark.parametrize(("workers", "seeds"), [(2, "[1, 2, 3]"), (1, "[3, 2, 1]")])
+def test_spec_gives_the_drives_simulate_gives(tmp_path, ray_session, reference, workers, seeds):
+    out = tmp_path / "gen"
+    summary = generate(load_spec(_tiny_spec(tmp_path, seeds)), out, workers=workers)
+    assert (summary.made, summary.failed, summary.reused) == (3, 0, 0)
+    _check_same(out, reference)
+    assert json.loads((out / "failures.json").read_text()) == {"failures": []}
+    plan = json.loads((out / "plan.json").read_text())
+    assert [d["seed"] for d in plan["drives"]] == json.loads(seeds)
+    assert not list((out / "running").iterdir())
+    saved = json.loads((out / "summary.json").read_text())
+    assert saved["made"] == 3 and saved["simulated_s_per_wall_s"] > 0
+    assert saved["camera_frames"] == sum(
+        json.loads((out / "drives" / f"ci-tiny-s{s}" / "meta.json").read_text())["sensors"]["cameras"]["camera_a"][
+            "n_frames"] * 2 for s in SEEDS)
+
+
+def test_rerun_skips_complete_drives_and_remakes_a_damaged_one(tmp_path, ray_session, reference):
+    spec = load_spec(_tiny_spec(tmp_path))
+    out = tmp_path / "gen"
+    generate(spec, out, workers=2)
+    again = generate(spec, out, workers=2)
+    assert (again.made, again.reused) == (0, 3)
+    frame = next((out / "drives" / "ci-tiny-s2" / "cameras" / "camera_a" / "frames").glob("*.png"))
+    frame.write_bytes(frame.read_bytes()[:-10])  # truncated: no longer verifies
+    third = generate(spec, out, workers=2)
+    assert (third.made, third.reused) == (1, 2)
+    _check_same(out, reference)
+
+
+def test_a_drive_of_another_scenario_is_not_overwritten_without_force(tmp_path, ray_session):
+    out = tmp_path / "gen"
+    generate(load_spec(_tiny_spec(tmp_path, seeds="[1]")), out, workers=1)
+    changed = _spec(tmp_path, f"seconds = {SECONDS}\n[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1]\n"
+                              "[drives.overrides]\n\"radar.range_rate_noise_mps\" = 0.5\n", "changed.toml")
+    assert generate(load_spec(_tiny_spec(tmp_path, seeds="[1]")), out, workers=1).reused == 1
+    with pytest.raises(UserError, match="another scenario, seed or override"):
+        generate(load_spec(changed), out, workers=1)
+    assert generate(load_spec(changed), out, workers=1, force=True).made == 1
+
+
+def test_a_killed_worker_has_its_drive_made_again(tmp_path, ray_session, reference):
+    out = tmp_path / "gen"
+    spec = load_spec(_tiny_spec(tmp_path))
+    result: dict = {}
+    run = threading.Thread(target=lambda: result.setdefault("summary", generate(spec, out, workers=2)))
+    run.start()
+    killed = None
+    deadline = time.monotonic() + 120
+    while killed is None and time.monotonic() < deadline and run.is_alive():
+        for marker in (out / "running").glob("*.json") if (out / "running").exists() else ():
+            try:
+                pid = json.loads(marker.read_text())["pid"]
+            except (OSError, ValueError):
+                continue
+            os.kill(pid, signal.SIGKILL)
+            killed = marker.stem
+            break
+        time.sleep(0.05)
+    run.join(timeout=300)
+    assert killed is not None, "no drive was seen running"
+    summary = result["summary"]
+    assert (summary.made, summary.failed) == (3, 0)
+    _check_same(out, reference)
+
+
+def test_a_broken_entry_is_recorded_and_the_others_are_made(tmp_path, ray_session, reference):
+    broken = tmp_path / "broken.net.xml"
+    broken.write_text("<net> this is not a SUMO network")
+    spec = _spec(tmp_path, f"seconds = {SECONDS}\n"
+                           "[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1, 2]\n"
+                           "[[drives]]\nscenario = \"sumo-highway\"\nname = \"broken\"\nseeds = [5]\n"
+                           f"[drives.overrides]\n\"traffic.sumo.network\" = \"file\"\n"
+                           f"\"traffic.sumo.net_file\" = \"{broken}\"\n")
+    out = tmp_path / "gen"
+    assert main(["generate", str(spec), "--out", str(out), "--workers", "2", "--quiet"]) == 1
+    failures = json.loads((out / "failures.json").read_text())["failures"]
+    assert [f["drive"] for f in failures] == ["broken-s5"]
+    assert "\n" not in failures[0]["reason"] and "sumo-highway.toml: traffic: sumo" in failures[0]["reason"]
+    assert not (out / "drives" / "broken-s5").exists()
+    assert _manifest(out / "drives" / "ci-tiny-s1") == reference[1]
+    assert _manifest(out / "drives" / "ci-tiny-s2") == reference[2]
+
+
+def test_two_runs_into_one_folder_cannot_both_write(tmp_path, ray_session):
+    out = tmp_path / "gen"
+    with folder_lock(out), pytest.raises(UserError, match=r"another rvd generate is writing here \(pid"):
+        generate(load_spec(_tiny_spec(tmp_path, seeds="[1]")), out, workers=1)
+    assert not (out / "drives").exists()
+
+
+@pytest.mark.parametrize(("text", "key"), [
+    ("[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1]\ncolour = 3\n", "drives[0].colour: unknown key"),
+    ("[[drives]]\nscenario = \"ci-tiny\"\nseeds = [\"5-2\"]\n", "drives[0].seeds[0]: range '5-2' ends before"),
+    ("[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1, 1]\n", "drives[0].seeds: seed 1 is given more than once"),
+    ("[[drives]]\nscenario = \"ci-tiny\"\n", "drives[0].seeds: required key is missing"),
+    ("[[drives]]\nscenario = \"no-such\"\nseeds = [1]\n", "drives[0].scenario: no such file"),
+    ("[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1]\n[drives.matrix]\n\"radar.range_rate_noise_mps\" = [1.0, -2.0]\n",
+     "drives[0].matrix.radar.range_rate_noise_mps: must be >= 0.0"),
+    ("[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1]\n[drives.overrides]\n\"radar.no_such_knob\" = 1.0\n",
+     "drives[0].overrides.radar.no_such_knob: unknown key"),
+    ("[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1]\n[drives.overrides]\nseed = 4\n",
+     "drives[0].overrides.seed: set by the SPEC's own key 'seeds'"),
+    ("[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1]\n[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1]\n",
+     "drives[1].name: drive 'ci-tiny-s1' is also made by drives[0]"),
+    ("retries = -1\n[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1]\n", "retries: expected an integer in [0, 10]"),
+    ("drives = []\n", "drives: needs at least one"),
+    ("[[drives]\n", "-: not valid TOML"),
+])
+def test_a_bad_spec_is_one_line_naming_file_and_key(tmp_path, capsys, text, key):
+    spec = _spec(tmp_path, text)
+    assert main(["generate", str(spec), "--out", str(tmp_path / "gen"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert f"{spec}: {key}" in err
+    assert not (tmp_path / "gen").exists()
+
+
+def test_matrix_expands_to_every_combination(tmp_path):
+    spec = _spec(tmp_path, "[[drives]]\nscenario = \"ci-tiny\"\nname = \"noise\"\nseeds = \"7-8\"\n"
+                           "[drives.matrix]\n\"radar.range_rate_noise_mps\" = [0.12, 1.0, 4.0]\n"
+                           "radar.dropout_probability = [0.1, 0.5]\n")
+    plan = load_spec(spec)
+    assert len(plan.units) == 12
+    assert plan.units[0].name == "noise-m0-s7" and plan.units[-1].name == "noise-m5-s8"
+    got = {(u.scenario.radar.range_rate_noise_mps, u.scenario.radar.dropout_probability) for u in plan.units}
+    assert got == {(a, b) for a in (0.12, 1.0, 4.0) for b in (0.1, 0.5)}
+    assert {u.scenario.seed for u in plan.units} == {7, 8}
+
+
+@pytest.mark.slow
+def test_a_two_node_cluster_runs_a_spec_through_address(tmp_path, reference):
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, connect=False,
+                      head_node_args={"num_cpus": 1, "node_ip_address": "127.0.0.1", "include_dashboard": False})
+    try:
+        cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
+        out = tmp_path / "gen"
+        env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+        done = subprocess.run([sys.executable, "-m", "rvd.cli", "generate", str(_tiny_spec(tmp_path)), "--out",
+                               str(out), "--address", cluster.address, "--quiet"],
+                              check=False, capture_output=True, text=True, env=env, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert "3 made" in done.stdout and "on 2 worker(s)" in done.stdout
+        _check_same(out, reference)
+    finally:
+        cluster.shutdown()
+        shutil.rmtree(tmp_path / "gen", ignore_errors=True)
