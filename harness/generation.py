@@ -222,3 +222,39 @@ def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = Non
         write_json_atomic(out / "failures.json", {"failures": summary.failures}, indent=1)
         write_json_atomic(out / "summary.json", summary.as_dict(), indent=1)
     return summary
+
+
+def label_generated(out: str | Path, *, workers: int | None = None, address: str | None = None,
+                    quiet: bool = False) -> dict[str, Any]:
+    """``rvd generate --label``: label every complete drive of ``out/drives`` (in plan order) into
+    ``out/dataset`` on the engine (whole drives to each split); returns the dataset's manifest.
+
+    A complete dataset of exactly these drives is kept; any other is replaced."""
+    # Labelling loads the dataset writer and the label pipeline, which generation alone never needs.
+    from rvd.dataset import open_dataset
+    from rvd.labelling.pipeline import format_manifest_statistics, label_drives
+
+    out = Path(out)
+    plan = json.loads((out / "plan.json").read_text())
+    drives = [out / "drives" / d["name"] for d in plan["drives"] if is_complete(out / "drives" / d["name"])]
+    if not drives:
+        raise UserError(f"{out / 'drives'}: no complete drive to label")
+    dataset_dir = out / "dataset"
+    with folder_lock(out, "rvd generate --label"):
+        try:
+            manifest = open_dataset(dataset_dir).manifest
+            if [d["name"] for d in manifest["drives"]] == [d.name for d in drives]:
+                if not quiet:
+                    print(f"{dataset_dir}: complete, of these {len(drives)} drives: kept")
+                return manifest
+        except UserError:
+            pass
+        with Engine(workers=workers, address=address) as engine:
+            t0 = time.perf_counter()
+            manifest = label_drives(drives, dataset_dir, force=dataset_dir.exists(), engine=engine)
+            dt = time.perf_counter() - t0
+    if not quiet:
+        n = sum(manifest["splits"].values())
+        print(f"wrote {dataset_dir}: {n} frames from {len(drives)} drives in {dt:.1f} s ({n / dt:.1f} frames/s)")
+        print(format_manifest_statistics(manifest))
+    return manifest

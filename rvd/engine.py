@@ -167,6 +167,29 @@ class Engine:
                 ray.cancel(ref, force=True)
             raise
 
+    def map_ordered(self, fn: Callable[..., Any], units: Sequence[tuple[str, tuple[Any, ...]]], *,
+                    num_cpus: float = 1.0, window: int | None = None) -> Iterator[Outcome]:
+        """As :meth:`map_unordered`, but outcomes come in the order of ``units``, with at most
+        ``window`` (default twice :attr:`workers`) submitted and not yet taken, so memory stays bounded."""
+        ray = self._ray
+        remote = ray.remote(fn).options(num_cpus=num_cpus, max_retries=self.retries, retry_exceptions=False)
+        limit = window or 2 * self.workers
+        pending: list[tuple[Any, str, float]] = []
+        it = iter(units)
+        try:
+            for key, args in it:
+                pending.append((remote.remote(*args), key, time.perf_counter()))
+                if len(pending) >= limit:
+                    ref, k, t0 = pending.pop(0)
+                    yield self._outcome(ref, k, t0)
+            while pending:
+                ref, k, t0 = pending.pop(0)
+                yield self._outcome(ref, k, t0)
+        except BaseException:
+            for ref, _, _ in pending:
+                ray.cancel(ref, force=True)
+            raise
+
     def _outcome(self, ref: Any, key: str, t0: float) -> Outcome:
         ray = self._ray
         try:

@@ -9,6 +9,7 @@ import argparse
 import time
 from typing import Any
 
+from rvd.engine import Engine, parse_workers
 from rvd.errors import UserError
 from rvd.labelling.combine import CombineSettings
 from rvd.labelling.crop import CropSettings
@@ -24,7 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "label", help="label drives automatically into a dataset (paper section III)",
         description="Combine the wide and long cameras' detections into labels, project the radar into "
                     "range and range-rate channels, select, crop and downscale frames, split 70/10/20 in time "
-                    "order and write a dataset (docs/dataset-format.md).")
+                    "order (several drives: whole drives to each split) and write a dataset (docs/dataset-format.md). "
+                    "Several drives are labelled in parallel on Ray (docs/generation.md).")
     p.add_argument("drives", nargs="+", metavar="DRIVE", help="drive folders (written by `rvd simulate` or a car)")
     p.add_argument("--out", required=True, metavar="DATASET", help="the dataset folder to write")
     p.add_argument("--force", action="store_true", help="replace an existing dataset at --out")
@@ -39,6 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="radius of each radar target's circle, in dataset pixels")
     p.add_argument("--target-height-m", type=float, default=d.radar.target_height_m,
                    help="height above the ground at which radar targets are placed (the radar gives none)")
+    p.add_argument("--workers", help="label in this many Ray worker processes (default: 1, in this process, for one "
+                                     "drive; the machine's cores for several)")
+    p.add_argument("--address", metavar="ADDR", help="label on a running Ray cluster ('auto', HOST:PORT, ray://...)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
 
@@ -63,12 +68,20 @@ def run(args: argparse.Namespace) -> int:
         if done >= total:
             bars[split].close()
 
+    workers = parse_workers(args.workers)
+    engine = None
+    if args.address is not None or (workers or (1 if len(args.drives) == 1 else 0)) != 1:
+        engine = Engine(workers=workers, address=args.address)
     try:
+        if engine is not None:
+            engine.start()
         manifest = label_drives(args.drives, args.out, settings, force=args.force, timings=timings,
-                                progress=on_frame)
+                                progress=on_frame, engine=engine)
     finally:
         for bar in bars.values():
             bar.close()
+        if engine is not None:
+            engine.close()
     if not args.quiet:
         n = sum(manifest["splits"].values())
         dt = time.perf_counter() - t0

@@ -6,8 +6,9 @@ Per drive (read only through :func:`rvd.drive.open_drive`):
    ``max_offset_ns`` (10 ms), then every ``every``-th (5) of those
    (:func:`rvd.frame_selection.select_frames`). Of those, the frames A has an image and
    detections for are used (a drive rendered only at the selected frames has exactly these).
-2. Split (III-E): the drive's frames in time order, 70 / 10 / 20 % to train / val / test
-   (:mod:`rvd.labelling.splits`).
+2. Split (III-E): one drive's frames in time order, 70 / 10 / 20 % to train / val / test; with
+   several drives, whole drives to each split (:mod:`rvd.labelling.splits`), so that no test frame
+   is a near-copy of a training frame. The same drive given twice is refused.
 3. Per frame: A's and B's detections combined into labels (:mod:`rvd.labelling.combine`;
    B's frame is the one nearest in time, within ``max_ab_offset_ns``: the paper's cameras are
    synchronised); the nearest radar scan drawn as range and range-rate channels
@@ -24,7 +25,7 @@ detections before the score threshold are written as COCO results (``detections/
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ from rvd import boxes as bx
 from rvd.calibration import Rig
 from rvd.dataset import SPLITS, DatasetWriter, FrameBoxes
 from rvd.drive import Drive, open_drive
+from rvd.engine import Engine
 from rvd.errors import DataError, UserError
 from rvd.frame_selection import DEFAULT_EVERY, DEFAULT_MAX_OFFSET_NS, nearest_index, select_frames
 from rvd.labelling.combine import (
@@ -46,7 +48,7 @@ from rvd.labelling.combine import (
 )
 from rvd.labelling.crop import Crop, CropSettings, crop_image, transform_boxes
 from rvd.labelling.radar_channels import RadarChannelSettings, compensate_range_rate, radar_channels
-from rvd.labelling.splits import PAPER_FRACTIONS, check_fractions, split_indices
+from rvd.labelling.splits import PAPER_FRACTIONS, check_fractions, drive_splits, split_indices
 from rvd.labelling.stats import LabelCounter, format_statistics, merge
 from rvd.timing import StageTimer
 from rvd.typed_config import to_dict
@@ -187,8 +189,33 @@ def _truth_boxes(drive: Drive, camera: str, i: int, crop: Crop, settings: LabelS
     })
 
 
-def _label_frame(plan: _DrivePlan, pos: int, rig: Rig, crop: Crop, settings: LabelSettings,
-                 timings: StageTimer, counter: LabelCounter, split_writer: Any) -> None:
+@dataclass
+class LabelledFrame:
+    """One frame, labelled: what the dataset writer and the label counter take (picklable, so that
+    a worker process can compute it). ``rgb`` (H, W, 3) and ``radar`` (H, W, 2) uint8 at the
+    dataset's size; boxes in its pixels."""
+
+    rgb: np.ndarray
+    radar: np.ndarray
+    drive: str
+    frame_index: int
+    t_ns: int
+    labels: FrameBoxes
+    truth: FrameBoxes | None
+    detections: dict[str, FrameBoxes]
+    has_b: bool
+    dropped: dict[str, int]
+
+    def write(self, split_writer: Any, counter: LabelCounter) -> None:
+        split_writer.add(self.rgb, self.radar, drive=self.drive, frame_index=self.frame_index, t_ns=self.t_ns,
+                         labels=self.labels, truth=self.truth, detections=self.detections)
+        counter.add(bx.area(self.labels.boxes_xyxy_px), self.labels.category_ids, self.labels.attributes["source"],
+                    has_b=self.has_b, dropped=self.dropped)
+
+
+def compute_frame(plan: _DrivePlan, pos: int, rig: Rig, crop: Crop, settings: LabelSettings,
+                  timings: StageTimer) -> LabelledFrame:
+    """Label the ``pos``-th used frame of ``plan`` (module docstring, step 3): nothing is written."""
     drive = plan.drive
     a, b = rig.camera_a.name, rig.camera_b.name
     i = int(plan.frames[pos])
@@ -218,29 +245,92 @@ def _label_frame(plan: _DrivePlan, pos: int, rig: Rig, crop: Crop, settings: Lab
         detections = {"wide": _to_frame_boxes(wide, crop, settings, "_wide", {}),
                       "combined": _to_frame_boxes(unthresholded, crop, settings, "_combined", {})}
         truth = _truth_boxes(drive, a, i, crop, settings) if plan.info["has_truth"] else None
-    with timings.stage("write"):
-        split_writer.add(rgb, radar, drive=plan.name, frame_index=i,
+    return LabelledFrame(rgb=rgb, radar=radar, drive=plan.name, frame_index=i,
                          t_ns=int(drive.camera_timestamps_ns(a)[i]), labels=label_boxes, truth=truth,
-                         detections=detections)
-    counter.add(bx.area(label_boxes.boxes_xyxy_px), label_boxes.category_ids, label_boxes.attributes["source"],
-                has_b=det_b is not None, dropped=dropped)
+                         detections=detections, has_b=det_b is not None, dropped=dropped)
+
+
+#: Plans a worker process keeps between chunks of the same drives: (path, settings) -> plan.
+_PLAN_CACHE: dict[tuple[str, LabelSettings], _DrivePlan] = {}
+_PLAN_CACHE_SIZE = 4
+
+
+def _cached_plan(path: str, settings: LabelSettings) -> _DrivePlan:
+    key = (path, settings)
+    if key not in _PLAN_CACHE:
+        while len(_PLAN_CACHE) >= _PLAN_CACHE_SIZE:
+            _PLAN_CACHE.pop(next(iter(_PLAN_CACHE)))
+        _PLAN_CACHE[key] = plan_drive(path, settings)
+    return _PLAN_CACHE[key]
+
+
+def label_chunk(path: str, settings: LabelSettings, positions: Sequence[int]
+                ) -> tuple[list[LabelledFrame], dict[str, float]]:
+    """A unit of labelling work (run in a worker process, or inline): the frames at ``positions`` of
+    the drive at ``path``, and the seconds each stage took."""
+    plan = _cached_plan(path, settings)
+    rig = plan.drive.rig
+    crop = Crop.for_rig(rig)
+    timings = StageTimer(STAGES)
+    frames = [compute_frame(plan, int(p), rig, crop, settings, timings) for p in positions]
+    return frames, dict(timings.seconds)
+
+
+def _check_distinct(paths: Sequence[Path]) -> None:
+    """The same drive twice (the same folder, or a copy: the same manifest) would put one drive's
+    frames into two splits; it is refused."""
+    seen: dict[Path, Path] = {}
+    manifests: dict[bytes, Path] = {}
+    for p in paths:
+        resolved = p.resolve()
+        if resolved in seen:
+            raise UserError(f"{p}: the same drive is given twice (as {seen[resolved]} too)")
+        seen[resolved] = p
+        try:
+            manifest = (p / "manifest.json").read_bytes()
+        except OSError:
+            continue  # plan_drive says what is wrong with it
+        if manifest in manifests:
+            raise UserError(f"{p}: is a copy of drive {manifests[manifest]} (the same manifest); give each drive once")
+        manifests[manifest] = p
+
+
+def _chunks(plans: Sequence[_DrivePlan], split: str, size: int) -> list[tuple[_DrivePlan, list[int]]]:
+    out = []
+    for plan in plans:
+        positions = [int(x) for x in plan.splits[split]]
+        out += [(plan, positions[k:k + size]) for k in range(0, len(positions), size)]
+    return out
+
+
+#: Frames per unit of work handed to a worker process.
+CHUNK_FRAMES = 16
 
 
 def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: LabelSettings | None = None, *,
                  force: bool = False, timings: StageTimer | None = None,
-                 progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
+                 progress: Callable[[str, int, int], None] | None = None, engine: Engine | None = None
+                 ) -> dict[str, Any]:
     """Label the drives into a dataset at ``out`` (module docstring); returns the manifest.
 
     ``force`` replaces an existing dataset at ``out``; ``timings`` collects seconds per stage
     (:data:`STAGES`: read, combine, radar, crop, write); ``progress(split, done, total)`` is called
-    per frame. An error while labelling leaves no dataset (nor a partial one) behind.
+    per frame. ``engine`` (an open :class:`rvd.engine.Engine`): frames are labelled in its worker
+    processes, :data:`CHUNK_FRAMES` at a time, and written here in the same order, so the dataset
+    is the same byte for byte. An error while labelling leaves no dataset (nor a partial one) behind.
     """
     settings = settings or LabelSettings()
     timings = timings if timings is not None else StageTimer(STAGES)
     paths = [Path(p) for p in drive_paths]
     if not paths:
         raise UserError("label: no drives given")
+    _check_distinct(paths)
     plans = [plan_drive(p, settings) for p in paths]
+    if len(plans) > 1:  # whole drives to each split, so no test frame is a near-copy of a training frame
+        for plan, split in zip(plans, drive_splits(len(plans), settings.split_fractions), strict=True):
+            plan.splits = {name: np.arange(plan.frames.size if name == split else 0, dtype=np.int64)
+                           for name in SPLITS}
+            plan.info["splits"] = {name: int(idx.size) for name, idx in plan.splits.items()}
     total = sum(int(p.frames.size) for p in plans)
     if total == 0:
         raise UserError(f"{paths[0]}: no frames to label: no camera A frame with an image and detections is within "
@@ -255,9 +345,10 @@ def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: L
             counter = LabelCounter(image_area)
             with writer.split(split, n) as sw:
                 done = 0
-                for plan in plans:
-                    for pos in plan.splits[split]:
-                        _label_frame(plan, int(pos), rig, crop, settings, timings, counter, sw)
+                for frames in _labelled(plans, split, rig, crop, settings, timings, engine):
+                    for frame in frames:
+                        with timings.stage("write"):
+                            frame.write(sw, counter)
                         done += 1
                         if progress is not None:
                             progress(split, done, n)
@@ -277,6 +368,24 @@ def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: L
     except BaseException:  # an interrupted or failed labelling leaves nothing behind
         writer.abort()
         raise
+
+
+def _labelled(plans: Sequence[_DrivePlan], split: str, rig: Rig, crop: Crop, settings: LabelSettings,
+              timings: StageTimer, engine: Engine | None) -> Iterator[list[LabelledFrame]]:
+    """The split's frames, chunk by chunk in dataset order: here, or in the engine's workers."""
+    if engine is None:
+        for plan, positions in _chunks(plans, split, CHUNK_FRAMES):
+            yield [compute_frame(plan, p, rig, crop, settings, timings) for p in positions]
+        return
+    units = [(f"{plan.name}:{positions[0]}", (str(plan.drive.path), settings, positions))
+             for plan, positions in _chunks(plans, split, CHUNK_FRAMES)]
+    for outcome in engine.map_ordered(label_chunk, units):
+        if not outcome.ok:
+            raise UserError(f"label: {outcome.error}")
+        frames, seconds = outcome.value
+        for stage, spent in seconds.items():
+            timings.add(stage, spent)
+        yield frames
 
 
 def format_manifest_statistics(manifest: Mapping[str, Any]) -> str:

@@ -7,6 +7,13 @@ order: its first 70 % of selected frames go to train, the next 10 % to val, the 
 test, so every split holds part of every drive and no split mixes a drive's frames out of
 order. Sizes use cumulative rounding: ``n_train = round(0.7 n)``, ``n_train + n_val =
 round(0.8 n)``, the rest is test (25076 frames give exactly the paper's 17553 / 2508 / 5015).
+
+With several drives (:func:`drive_splits`) whole drives go to each split instead, in the order they
+are given: frames of one drive a few tenths of a second apart are near-copies, so a drive split in
+time would still put near-copies of its last training frames at the start of its test frames, and
+with many drives the splits can be drive-disjoint at no cost. Counts of drives use the same
+cumulative rounding, then at least one drive goes to test (two drives or more) and to val (three or
+more), taken from train: 2 drives give 1 / 0 / 1, 3 give 1 / 1 / 1, 5 give 3 / 1 / 1, 10 give 7 / 1 / 2.
 """
 
 from __future__ import annotations
@@ -47,3 +54,16 @@ def split_indices(n: int, fractions: Sequence[float] = PAPER_FRACTIONS) -> dict[
         out[name] = np.arange(start, start + sizes[name], dtype=np.int64)
         start += sizes[name]
     return out
+
+
+def drive_splits(n_drives: int, fractions: Sequence[float] = PAPER_FRACTIONS) -> list[str]:
+    """The split of each of ``n_drives`` drives, in the order given (module docstring)."""
+    if n_drives < 1:
+        raise ValueError(f"n_drives: must be >= 1, got {n_drives}")
+    sizes = split_sizes(n_drives, fractions)
+    for split, needed_from in (("test", 2), ("val", 3)):
+        if n_drives >= needed_from and sizes[split] == 0 and check_fractions(fractions)[SPLITS.index(split)] > 0:
+            donor = "train" if sizes["train"] > 1 else "val"
+            sizes[donor] -= 1
+            sizes[split] += 1
+    return [name for name in SPLITS for _ in range(sizes[name])]

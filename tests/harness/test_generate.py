@@ -135,13 +135,17 @@ def test_a_broken_entry_is_recorded_and_the_others_are_made(tmp_path, ray_sessio
                            f"[drives.overrides]\n\"traffic.sumo.network\" = \"file\"\n"
                            f"\"traffic.sumo.net_file\" = \"{broken}\"\n")
     out = tmp_path / "gen"
-    assert main(["generate", str(spec), "--out", str(out), "--workers", "2", "--quiet"]) == 1
+    assert main(["generate", str(spec), "--out", str(out), "--workers", "2", "--quiet", "--label"]) == 1
     failures = json.loads((out / "failures.json").read_text())["failures"]
     assert [f["drive"] for f in failures] == ["broken-s5"]
     assert "\n" not in failures[0]["reason"] and "sumo-highway.toml: traffic: sumo" in failures[0]["reason"]
     assert not (out / "drives" / "broken-s5").exists()
     assert _manifest(out / "drives" / "ci-tiny-s1") == reference[1]
     assert _manifest(out / "drives" / "ci-tiny-s2") == reference[2]
+    # --label labelled the drives that were made, whole drives to each split
+    dataset = json.loads((out / "dataset" / "manifest.json").read_text())
+    assert [(d["name"], d["splits"]["train"] > 0, d["splits"]["test"] > 0) for d in dataset["drives"]] == [
+        ("ci-tiny-s1", True, False), ("ci-tiny-s2", False, True)]
 
 
 def test_two_runs_into_one_folder_cannot_both_write(tmp_path, ray_session):

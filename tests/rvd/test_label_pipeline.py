@@ -43,8 +43,8 @@ def _table(cls, **given):
     return cls(**cols)
 
 
-def _write_drive(path: Path, *, detections: bool = True, truth: bool = True) -> Path:
-    rng = np.random.default_rng(5)
+def _write_drive(path: Path, *, detections: bool = True, truth: bool = True, seed: int = 11) -> Path:
+    rng = np.random.default_rng(5 if seed == 11 else seed)
     rendered = select_frames(CAM_T, SCAN_T)
     H_BA = np.linalg.inv(RIG.H_AB)
     far_b = geometry.transfer_boxes(H_BA, FAR_A[None])[0]
@@ -68,7 +68,7 @@ def _write_drive(path: Path, *, detections: bool = True, truth: bool = True) -> 
                       yaw_rate_rad_s=np.zeros(ego_t.size))
     base = np.linspace(0, 255, 320, dtype=np.uint8)[None, :, None].repeat(240, 0).repeat(3, 2)
     with d.DriveWriter(path) as w:
-        w.write_meta({"seed": 11, "scenario": {"name": "synthetic"}, "rendering": {"mode": "selected"},
+        w.write_meta({"seed": seed, "scenario": {"name": "synthetic"}, "rendering": {"mode": "selected"},
                       "truth": {"actor_classes": ["car"]}})
         w.write_calibration(RIG)
         for cam in ("camera_a", "camera_b"):
