@@ -5,13 +5,17 @@ selected frames only, as `rvd simulate` does by default), with ``--boxes`` detec
 frame and ``--targets`` radar targets per scan (the Delphi ESR gives up to 64 per beam), then
 labels it and prints:
 
-* frames labelled per second, end to end (open + plan + label + write);
-* the share of each stage: read (PNG decode and hash), combine, radar (ego-motion subtraction
-  is per drive; projection and circles per frame), crop (crop, downscale, box transform),
-  write (memmap + COCO);
-* the ratio to a bare baseline: reading the same frames from the drive and nothing else.
+* frames labelled per second, end to end (open + plan + label + write), by the wall clock and per
+  CPU-second (the process's CPU time, all threads: frames per second per core, which other jobs on
+  the machine disturb far less than the wall clock);
+* the share of each stage: read (file read, sha256, PNG decode; with the drive's read-ahead, the wait
+  for the frame), combine, radar (ego-motion subtraction is per drive; projection and circles per
+  frame), crop (crop, downscale, box transform), write (arrays streamed and hashed + COCO);
+* the ratio to a bare baseline: reading the same frames from the drive and nothing else, one at a
+  time (``Drive.frame``) and read ahead on threads (``Drive.frames``).
 
-Usage: ``python benchmarks/bench_label.py [--frames 40] [--boxes 12] [--targets 128] [--scale 1.0]``
+Usage: ``python benchmarks/bench_label.py [--frames 40] [--boxes 12] [--targets 128] [--scale 1.0]
+[--repeat 2] [--png-compression 1]``
 """
 
 from __future__ import annotations
@@ -44,7 +48,8 @@ def _boxes(rng: np.random.Generator, n: int, w: int, h: int) -> np.ndarray:
     return np.hstack([x1y1, x2y2])
 
 
-def write_drive(path: Path, n_rendered: int, boxes: int, targets: int, scale: float, seed: int = 0) -> Path:
+def write_drive(path: Path, n_rendered: int, boxes: int, targets: int, scale: float, seed: int = 0,
+                png_compression: int = d.PNG_COMPRESSION) -> Path:
     rng = np.random.default_rng(seed)
     rig = build_rig(RigConfig(scale=scale))
     w, h = rig.camera_a.image_size.width_px, rig.camera_a.image_size.height_px
@@ -83,7 +88,8 @@ def write_drive(path: Path, n_rendered: int, boxes: int, targets: int, scale: fl
             wr.write_camera_timestamps(cam, cam_t)
             wr.write_detections(cam, det())
         for i in rendered:
-            wr.write_frame("camera_a", int(i), base + rng.integers(0, 4, base.shape, dtype=np.uint8))
+            rgb = base + rng.integers(0, 4, base.shape, dtype=np.uint8)
+            wr.write_frame_png("camera_a", int(i), d.png_bytes(rgb, png_compression))
         wr.write_truth_camera("camera_a", truth)
         wr.write_radar(radar)
         wr.write_egomotion(ego)
@@ -97,34 +103,50 @@ def main() -> None:
     ap.add_argument("--targets", type=int, default=128, help="radar targets per scan (both beams)")
     ap.add_argument("--scale", type=float, default=1.0, help="rig scale (1.0: 1280x960 -> 640x256)")
     ap.add_argument("--repeat", type=int, default=2, help="label this many times, report the best")
+    ap.add_argument("--png-compression", type=int, default=d.PNG_COMPRESSION,
+                    help="zlib level of the drive's PNGs (the scenario's [recording] png_compression)")
     args = ap.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench_label_"))
     try:
         t0 = time.perf_counter()
-        drive_path = write_drive(root / "drive", args.frames, args.boxes, args.targets, args.scale)
-        print(f"synthetic drive: {args.frames} frames, {args.boxes} boxes/camera/frame, {args.targets} "
-              f"targets/scan, scale {args.scale} (written in {time.perf_counter() - t0:.1f} s)")
-        # baseline: read every frame to be labelled from the drive, nothing else
-        best_base = np.inf
-        for _ in range(args.repeat):
-            t0 = time.perf_counter()
-            drive = open_drive(drive_path)
-            for i in drive.rendered_frames("camera_a"):
-                drive.frame("camera_a", int(i))
-            best_base = min(best_base, time.perf_counter() - t0)
-        best, best_timings, n = np.inf, None, 0
+        drive_path = write_drive(root / "drive", args.frames, args.boxes, args.targets, args.scale,
+                                 png_compression=args.png_compression)
+        size_mb = sum(f.stat().st_size for f in (drive_path / "cameras").rglob("*.png")) / 1e6 / args.frames
+        print(f"synthetic drive: {args.frames} frames ({size_mb:.2f} MB PNG each, zlib level "
+              f"{args.png_compression}), {args.boxes} boxes/camera/frame, {args.targets} targets/scan, "
+              f"scale {args.scale} (written in {time.perf_counter() - t0:.1f} s)")
+        # baselines: read every frame to be labelled from the drive, nothing else (one at a time; read ahead)
+        base: dict[str, tuple[float, float]] = {}
+        for how in ("frame", "frames"):
+            for _ in range(args.repeat):
+                t0, c0 = time.perf_counter(), time.process_time()
+                drive = open_drive(drive_path)
+                if how == "frame":
+                    for i in drive.rendered_frames("camera_a"):
+                        drive.frame("camera_a", int(i))
+                else:
+                    for _ in drive.frames("camera_a"):
+                        pass
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                base[how] = min(base.get(how, (np.inf, np.inf)), (wall, cpu))
+        best, best_cpu, best_timings, n = np.inf, np.inf, None, 0
         for _ in range(args.repeat):
             timings = Timings()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             manifest = label_drives([drive_path], root / "ds", LabelSettings(), force=True, timings=timings)
-            dt = time.perf_counter() - t0
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
             n = sum(manifest["splits"].values())
+            best_cpu = min(best_cpu, dc)
             if dt < best:
                 best, best_timings = dt, timings
         assert best_timings is not None
-        print(f"labelled {n} frames in {best:.3f} s: {n / best:.1f} frames/s "
-              f"(bare read of the same frames: {n / best_base:.1f} frames/s; ratio labelled/bare "
-              f"{best_base / best:.2f})")
+        k = args.frames
+        print(f"labelled {n} frames in {best:.3f} s: {n / best:.1f} frames/s, {n / best_cpu:.1f} frames per "
+              f"CPU-second (bare read of the same frames: {n / base['frame'][0]:.1f} frames/s; ratio "
+              f"labelled/bare {base['frame'][0] / best:.2f})")
+        print(f"bare read, one at a time: {k / base['frame'][0]:.1f} frames/s, {k / base['frame'][1]:.1f} per "
+              f"CPU-second; read ahead on threads: {k / base['frames'][0]:.1f} frames/s, "
+              f"{k / base['frames'][1]:.1f} per CPU-second")
         accounted = sum(best_timings.seconds.values())
         for stage, s in best_timings.seconds.items():
             print(f"  {stage:<8} {1000 * s / n:7.2f} ms/frame  {100 * s / best:5.1f} %")

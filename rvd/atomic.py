@@ -32,6 +32,11 @@ def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
 
 
+def temporary_path(path: str | Path) -> Path:
+    """The temporary name a write of ``path`` goes through before it is renamed (``.stem.tmp-PID.suffix``)."""
+    return _tmp_name(Path(path))
+
+
 def is_temporary(name: str) -> bool:
     """Whether a file name is one of the temporary names a write in progress uses (never a result)."""
     return bool(_TEMPORARY.search(name))

@@ -25,8 +25,9 @@ so the three splits' COCO files can be merged. Arrays are ``.npy`` so that train
 them with ``np.load(mmap_mode="r")`` and reads one frame without reading the rest.
 
 Written and read as a manifest-last folder (:mod:`rvd.manifest`, the drive's mechanism): every
-file goes into ``DATASET.partial/`` (arrays as memmaps under a ``.tmp`` name, renamed when the
-split is complete; JSON through a temporary name and ``os.replace``), ``manifest.json`` is written
+file goes into ``DATASET.partial/`` (arrays streamed frame by frame under a ``.tmp`` name and hashed
+as they are written, renamed when the split is complete; JSON through a temporary name and
+``os.replace``), ``manifest.json`` is written
 last and only then is the folder renamed to ``DATASET``. :func:`open_dataset` refuses a dataset
 without its manifest, of another version, or with a file missing or of another size, naming the
 file; it hashes the JSON files on open and each split's arrays when the split is opened.
@@ -34,8 +35,8 @@ file; it hashes the JSON files on open and each split's arrays when the split is
 
 from __future__ import annotations
 
+import io
 import json
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,7 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 from rvd import __version__
 from rvd.boxes import area, as_boxes, xywh_to_xyxy, xyxy_to_xywh
 from rvd.errors import DataError, UserError
-from rvd.manifest import MANIFEST, Folder, FolderKind, FolderWriter, open_folder
+from rvd.manifest import MANIFEST, Folder, FolderKind, FolderWriter, StreamedFile, open_folder
 
 FORMAT = "rvd-dataset"
 VERSION = 2
@@ -82,6 +83,15 @@ def _categories() -> list[dict[str, Any]]:
 
 def _compact_json(obj: Any) -> bytes:
     return json.dumps(obj, separators=(",", ":")).encode()
+
+
+def _npy_header(shape: tuple[int, ...]) -> bytes:
+    """The ``.npy`` header (format 1.0) of a C-order uint8 array of ``shape``: the bytes ``np.save`` and
+    ``np.lib.format.open_memmap`` write before the data, so header + the frames' bytes in order is the file."""
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": np.lib.format.dtype_to_descr(np.dtype(np.uint8)),
+                                               "fortran_order": False, "shape": tuple(int(n) for n in shape)})
+    return buf.getvalue()
 
 
 # --------------------------------------------------------------------------- per-frame boxes
@@ -172,6 +182,10 @@ def coco_results(boxes: FrameBoxes, image_id: int) -> list[dict[str, Any]]:
 class SplitWriter:
     """Writes one split frame by frame into ``<name>.tmp`` files; :meth:`close` renames them.
 
+    The arrays are written sequentially (the ``.npy`` header for the declared number of frames, then each
+    frame's bytes as it is added) and hashed as they are written (:meth:`rvd.manifest.FolderWriter.stream`),
+    so closing a split neither flushes a memory map to disk nor reads the arrays back to hash them.
+
     Use as a context manager (``with writer.split("train", n) as s: s.add(...)``); leaving
     the block with an exception removes the temporary files and writes nothing.
     """
@@ -185,9 +199,19 @@ class SplitWriter:
         h, w = owner.height_px, owner.width_px
         self._rgb_tmp = self.dir / "rgb.npy.tmp"
         self._radar_tmp = self.dir / "radar.npy.tmp"
-        self._rgb = np.lib.format.open_memmap(self._rgb_tmp, mode="w+", dtype=np.uint8, shape=(n_frames, h, w, 3))
-        self._radar = np.lib.format.open_memmap(self._radar_tmp, mode="w+", dtype=np.uint8,
-                                                shape=(n_frames, h, w, len(RADAR_CHANNELS)))
+        self._rgb_shape = (h, w, 3)
+        self._radar_shape = (h, w, len(RADAR_CHANNELS))
+        self._streams: list[StreamedFile] = []
+        try:
+            for array, tmp, shape in (("rgb.npy", self._rgb_tmp, self._rgb_shape),
+                                      ("radar.npy", self._radar_tmp, self._radar_shape)):
+                stream = owner._folder.stream(f"{name}/{array}", tmp)
+                self._streams.append(stream)
+                stream.write(_npy_header((n_frames, *shape)))
+        except BaseException:
+            self.abort()
+            raise
+        self._rgb, self._radar = self._streams
         self._count = 0
         self._frames: list[dict[str, Any]] = []
         self._images: list[dict[str, Any]] = []
@@ -215,15 +239,15 @@ class SplitWriter:
             raise ValueError(f"split {self.name}: declared {self.n_frames} frames, got more")
         rgb_a = np.asarray(rgb)
         radar_a = np.asarray(radar)
-        if rgb_a.shape != self._rgb.shape[1:] or rgb_a.dtype != np.uint8:
-            raise ValueError(f"rgb: expected uint8 {self._rgb.shape[1:]}, got {rgb_a.dtype} {rgb_a.shape}")
-        if radar_a.shape != self._radar.shape[1:] or radar_a.dtype != np.uint8:
-            raise ValueError(f"radar: expected uint8 {self._radar.shape[1:]}, got {radar_a.dtype} {radar_a.shape}")
+        if rgb_a.shape != self._rgb_shape or rgb_a.dtype != np.uint8:
+            raise ValueError(f"rgb: expected uint8 {self._rgb_shape}, got {rgb_a.dtype} {rgb_a.shape}")
+        if radar_a.shape != self._radar_shape or radar_a.dtype != np.uint8:
+            raise ValueError(f"radar: expected uint8 {self._radar_shape}, got {radar_a.dtype} {radar_a.shape}")
         if labels.scores is None:
             raise ValueError("labels: automatic labels need scores")
         image_id = self._owner._next_image_id()
-        self._rgb[self._count] = rgb_a
-        self._radar[self._count] = radar_a
+        self._rgb.write(np.ascontiguousarray(rgb_a))
+        self._radar.write(np.ascontiguousarray(radar_a))
         self._count += 1
         self._frames.append({"image_id": image_id, "drive": str(drive), "frame_index": int(frame_index),
                              "t_ns": int(t_ns)})
@@ -243,19 +267,16 @@ class SplitWriter:
                 "images": self._images, "annotations": annotations, "categories": _categories()}
 
     def close(self) -> None:
-        """Flush the arrays, rename them and write the split's JSON files (all atomically)."""
+        """Rename the arrays into place (recording the sizes and hashes taken as they were written) and write
+        the split's JSON files (all atomically)."""
         if self._closed:
             return
         if self._count != self.n_frames:
             self.abort()
             raise ValueError(f"split {self.name}: declared {self.n_frames} frames, wrote {self._count}")
-        self._rgb.flush()
-        self._radar.flush()
-        del self._rgb, self._radar
+        for stream in self._streams:
+            stream.commit()
         folder = self._owner._folder
-        for array, tmp in (("rgb.npy", self._rgb_tmp), ("radar.npy", self._radar_tmp)):
-            os.replace(tmp, self.dir / array)
-            folder.record(f"{self.name}/{array}")
         folder.put(f"{self.name}/frames.json", _compact_json(self._frames))
         folder.put(f"{self.name}/labels.json", _compact_json(self._coco(self._labels, "automatic labels")))
         folder.put(f"truth/{self.name}.json", _compact_json(self._coco(self._truth, "truth")))
@@ -267,9 +288,8 @@ class SplitWriter:
     def abort(self) -> None:
         """Drop what was written; nothing of this split is left behind."""
         self._closed = True
-        for name in ("_rgb", "_radar"):
-            if hasattr(self, name):
-                delattr(self, name)
+        for stream in self._streams:
+            stream.abort()
         for tmp in (self._rgb_tmp, self._radar_tmp):
             tmp.unlink(missing_ok=True)
 

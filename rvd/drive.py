@@ -28,8 +28,10 @@ written with fixed zip timestamps (and no creation time anywhere), so the same c
 bytes: the same scenario and seed give an identical drive, file for file.
 
 Reading: :func:`open_drive` refuses a folder without a manifest (incomplete) and any file whose size
-does not match the manifest; every non-image file is hashed on open, each PNG when it is read. A
-mismatch is a :class:`~rvd.errors.DataError` naming the file.
+does not match the manifest; every non-image file is hashed on open, each PNG when it is read (one
+read of the file: the bytes are hashed and decoded from the same buffer). A mismatch is a
+:class:`~rvd.errors.DataError` naming the file. :meth:`Drive.frames` and :meth:`Drive.prefetch` read
+frames ahead on worker threads, giving the same arrays and the same errors as :meth:`Drive.frame`.
 
 Ragged per-frame and per-scan data are flat tables: one row per box or target and an index column
 (``frame_index`` / ``scan_index``) that says which frame or scan the row belongs to, sorted by it.
@@ -41,9 +43,12 @@ evaluation and is never used by labelling or training.
 from __future__ import annotations
 
 import io
+import os
 import re
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
@@ -101,6 +106,9 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_]*$")
 #: zlib level of the PNGs rvd writes: lossless either way; level 1 is several times faster than the default 3.
 PNG_COMPRESSION = 1
+#: How many frames :meth:`Drive.prefetch` and :meth:`Drive.frames` read ahead of the one in use (each held
+#: decoded: 3.7 MB at 1280 x 960), on as many threads as that, at most one per usable core.
+FRAME_READ_AHEAD = 2
 
 
 # --------------------------------------------------------------------------------------------------
@@ -711,16 +719,30 @@ def png_bytes(rgb: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
     return enc.tobytes()
 
 
-def png_rgb(data: bytes, *, source: str | Path = "<png>") -> np.ndarray:
+def png_rgb(data: bytes | bytearray | memoryview, *, source: str | Path = "<png>") -> np.ndarray:
     """The (H, W, 3) uint8 RGB image of PNG bytes (the inverse of :func:`png_bytes`); a DataError naming
-    ``source`` when they are not an image."""
+    ``source`` when they are not an image.
+
+    The result is a fresh, writeable, C-contiguous array. OpenCV decodes straight into RGB order
+    (``IMREAD_COLOR_RGB``, OpenCV >= 4.10); an older OpenCV decodes BGR and swaps the channels with
+    ``cvtColor``. Either way no strided copy is made: reversing the channel axis with numpy and making
+    it contiguous cost a third as much as the decode itself (1280 x 960).
+    """
     # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
     import cv2
 
-    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    rgb_flag = getattr(cv2, "IMREAD_COLOR_RGB", None)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    try:
+        # OpenCV asserts (a cv2.error) on an empty buffer and returns None for anything else it cannot read.
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR if rgb_flag is None else rgb_flag) if buf.size else None
+    except cv2.error:
+        img = None
     if img is None:
         raise DataError(f"{source}: not a valid PNG")
-    return np.ascontiguousarray(img[..., ::-1])
+    if rgb_flag is None:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
 
 
 def frame_path(camera: str, index: int) -> str:
@@ -889,6 +911,7 @@ class Drive:
         self.manifest = folder.manifest
         self._files: dict[str, dict[str, Any]] = folder.files
         self._cache: dict[str, Any] = {}
+        self._read_ahead: _ReadAhead | None = None
         meta = folder.read_json("meta.json")
         if not isinstance(meta, dict):
             raise DataError(f"{path / 'meta.json'}: expected a JSON object")
@@ -957,19 +980,81 @@ class Drive:
         self._check_camera(name)
         return self._npy(f"cameras/{name}/rendered.npy")
 
-    def frame(self, name: str, i: int) -> np.ndarray:
-        """Frame ``i`` of camera ``name``: (H, W, 3) uint8 RGB."""
-        self._check_camera(name)
-        rel = frame_path(name, int(i))
+    def _load_frame(self, name: str, i: int) -> np.ndarray:
+        """Read, hash (against the manifest) and decode one frame: the one path every frame read takes,
+        on the caller's thread or a read-ahead thread (it touches nothing of the drive but to read it)."""
+        rel = frame_path(name, i)
         if rel not in self._files:
             raise DataError(f"{self.path}: camera {name} has no image for frame {i} "
                             f"(rendering: {self.meta.get('rendering', {}).get('mode', '?')})")
         return png_rgb(self._read(rel), source=self.path / rel)
 
+    def frame(self, name: str, i: int) -> np.ndarray:
+        """Frame ``i`` of camera ``name``: (H, W, 3) uint8 RGB.
+
+        Taken from the read-ahead when :meth:`prefetch` planned it (the same array a plain read gives,
+        and the same :class:`DataError` for a missing, truncated or corrupt file, raised here); read
+        now otherwise.
+        """
+        self._check_camera(name)
+        i = int(i)
+        ahead = self._read_ahead
+        if ahead is not None:
+            future = ahead.take((name, i))
+            if ahead.drained:
+                self.cancel_prefetch()
+            if future is not None:
+                return future.result()
+        return self._load_frame(name, i)
+
+    def prefetch(self, name: str, indices: Iterable[int], *, depth: int = FRAME_READ_AHEAD) -> None:
+        """Read camera ``name``'s frames ``indices`` ahead, in that order, for the :meth:`frame` calls to come.
+
+        Up to ``depth`` frames are read (file read, sha256 check, PNG decode: all of which release the
+        GIL) on worker threads while the caller works on the current one; :meth:`frame` hands each over
+        when it is asked for. Asking in another order only costs the read-ahead: a frame not planned, or
+        planned but already dropped, is read then. Asking for a planned frame drops the planned frames
+        before it. A new call replaces the plan; ``depth`` 0 reads nothing ahead. Errors are not raised
+        here but by the :meth:`frame` call of that frame, exactly as a plain read raises them.
+        """
+        self._check_camera(name)
+        self.cancel_prefetch()
+        keys = [(name, int(i)) for i in indices]
+        if depth > 0 and keys:
+            self._read_ahead = _ReadAhead(self._load_frame, keys, depth)
+
+    def cancel_prefetch(self) -> None:
+        """Drop the read-ahead of :meth:`prefetch` (frames being read finish on their thread and are discarded)."""
+        ahead, self._read_ahead = self._read_ahead, None
+        if ahead is not None:
+            ahead.close()
+
+    def frames(self, name: str, indices: Iterable[int] | None = None, *,
+               read_ahead: int = FRAME_READ_AHEAD) -> Iterator[tuple[int, np.ndarray]]:
+        """(index, RGB image) for each of ``indices`` (default: every rendered frame) of camera ``name``, in
+        the order given, ``read_ahead`` frames read ahead on worker threads (0: none).
+
+        The arrays and errors are those of :meth:`frame`: a missing, truncated or corrupt frame raises its
+        :class:`DataError` when its turn comes, after the frames before it were yielded. Closing the
+        iterator early drops what was read ahead.
+        """
+        self._check_camera(name)
+        order = [int(i) for i in (self.rendered_frames(name) if indices is None else indices)]
+        if read_ahead <= 0:
+            for i in order:
+                yield i, self._load_frame(name, i)
+            return
+        ahead = _ReadAhead(self._load_frame, [(name, i) for i in order], read_ahead)
+        try:
+            for i in order:
+                future = ahead.take((name, i))  # None only in a forked child: read it here
+                yield i, (future.result() if future is not None else self._load_frame(name, i))
+        finally:
+            ahead.close()
+
     def iter_frames(self, name: str) -> Iterator[tuple[int, np.ndarray]]:
-        """(index, RGB image) for every rendered frame of camera ``name``, in order."""
-        for i in self.rendered_frames(name):
-            yield int(i), self.frame(name, int(i))
+        """(index, RGB image) for every rendered frame of camera ``name``, in order (read ahead: :meth:`frames`)."""
+        return self.frames(name)
 
     # -- other sensors ----------------------------------------------------------------------------
     def radar_scans(self) -> RadarScans:
@@ -1018,6 +1103,70 @@ class Drive:
     def actor_classes(self) -> tuple[str, ...]:
         """Names of the ``actor_class`` indices in truth/ (from meta)."""
         return tuple(self.meta.get("truth", {}).get("actor_classes", ()))
+
+
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+class _ReadAhead:
+    """Frames loaded on worker threads ahead of their use, in a planned order (:meth:`Drive.prefetch`).
+
+    ``load(camera, index)`` is the plain read; ``keys`` the planned ``(camera, index)`` in order; at most
+    ``depth`` are being loaded or held at once. Used from one thread (the reader's); the futures carry the
+    arrays, or the exception a plain read would have raised, to it. In a process forked from the one that
+    made it (whose threads the child does not have) it hands nothing over, so every frame is read plainly.
+    """
+
+    def __init__(self, load: Callable[[str, int], np.ndarray], keys: Iterable[tuple[str, int]], depth: int) -> None:
+        self._pid = os.getpid()
+        self._load = load
+        self._todo: deque[tuple[str, int]] = deque(keys)
+        self._ahead: deque[tuple[tuple[str, int], Future[np.ndarray]]] = deque()
+        self._depth = int(depth)
+        self._pool = ThreadPoolExecutor(max_workers=max(1, min(self._depth, _usable_cores())),
+                                        thread_name_prefix="rvd-frame-read")
+        self._fill()
+
+    def _fill(self) -> None:
+        while self._todo and len(self._ahead) < self._depth:
+            key = self._todo.popleft()
+            self._ahead.append((key, self._pool.submit(self._load, *key)))
+
+    @property
+    def drained(self) -> bool:
+        """Whether every planned frame was handed over (or dropped)."""
+        return not self._todo and not self._ahead
+
+    def take(self, key: tuple[str, int]) -> Future[np.ndarray] | None:
+        """The future of ``key`` if it is being read ahead (the planned frames before it are dropped), else None."""
+        if os.getpid() != self._pid:  # forked: the futures' threads are not in this process
+            self._todo.clear()
+            self._ahead.clear()
+            return None
+        for pos, (k, _) in enumerate(self._ahead):
+            if k == key:
+                for _ in range(pos):
+                    self._ahead.popleft()[1].cancel()
+                future = self._ahead.popleft()[1]
+                self._fill()
+                return future
+        return None
+
+    def close(self) -> None:
+        """Drop what was not handed over. A future already handed over still completes: the pool is shut
+        down without cancelling its queue (cancel_futures would cancel a taken frame not yet started)."""
+        if os.getpid() != self._pid:
+            self._todo.clear()
+            self._ahead.clear()
+            return
+        self._todo.clear()
+        while self._ahead:
+            self._ahead.popleft()[1].cancel()
+        self._pool.shutdown(wait=False)
 
 
 def _version_message(file: Path, version: Any) -> str:

@@ -8,7 +8,9 @@ are hashed lazily) holds its files and ``manifest.json``, written last::
      ...further keys of the kind (a dataset's image size, splits, statistics, ...)}
 
 Writing (:class:`FolderWriter`): every file goes into ``FOLDER.partial/``, each atomically (a temporary
-name, then ``os.replace``), and its ``size`` and ``sha256`` are recorded; :meth:`FolderWriter.close`
+name, then ``os.replace``), and its ``size`` and ``sha256`` are recorded (of the bytes given, as they are
+written: :meth:`FolderWriter.put` whole, :meth:`FolderWriter.stream` piece by piece; a file placed by the
+caller is hashed from disk); :meth:`FolderWriter.close`
 writes the manifest last and only then renames the folder to ``FOLDER`` (an existing one is replaced
 only when the writer was told ``force``). An interrupted writer leaves at most ``FOLDER.partial/``,
 which the next writer removes, or, for a kind that resumes (a training run), carries on in.
@@ -36,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from rvd.atomic import atomic_path, is_temporary, parse_json, read_json, write_bytes_atomic
+from rvd.atomic import atomic_path, is_temporary, parse_json, read_json, temporary_path, write_bytes_atomic
 from rvd.errors import DataError, UserError
 
 MANIFEST = "manifest.json"
@@ -220,6 +222,23 @@ class FolderWriter:
             yield tmp
         self.record(relpath)
 
+    def stream(self, relpath: str, tmp: str | Path | None = None) -> StreamedFile:
+        """A file written piece by piece (:meth:`StreamedFile.write`) and hashed as it is written, so it is
+        never read back; :meth:`StreamedFile.commit` renames it to ``relpath`` and records it,
+        :meth:`StreamedFile.abort` removes it. ``tmp``: the temporary path (default: the atomic writes' name
+        beside the target); it must be a temporary name (:func:`rvd.atomic.is_temporary`), so that a killed
+        writer's leftover is never taken for a result."""
+        self._open()
+        target = self.partial / _check_relpath(relpath)
+        tmp_path = Path(tmp) if tmp is not None else temporary_path(target)
+        if not is_temporary(tmp_path.name):
+            raise ValueError(f"tmp: {tmp_path.name!r} is not a temporary name")
+        return StreamedFile(self, relpath, target, tmp_path)
+
+    def _record_entry(self, relpath: str, size: int, digest: str) -> None:
+        self._open()
+        self._files[_check_relpath(relpath)] = _entry(size, digest)
+
     def record(self, relpath: str) -> None:
         """Record a file the caller placed in the partial folder itself (hashed from disk)."""
         self._open()
@@ -261,6 +280,59 @@ class FolderWriter:
             os.replace(self.partial, self.path)
         self.manifest = manifest
         return manifest
+
+
+class StreamedFile:
+    """One file of a :class:`FolderWriter` being written in pieces (:meth:`FolderWriter.stream`).
+
+    The bytes go to a temporary file and into a running sha256; :meth:`commit` closes it, renames it over
+    its target and records its size and digest, so a large file written frame by frame is hashed while
+    it is written instead of being read back. No fsync (as :mod:`rvd.atomic`): the rename is what makes
+    it atomic against a killed process.
+    """
+
+    def __init__(self, owner: FolderWriter, relpath: str, target: Path, tmp: Path) -> None:
+        self.relpath = relpath
+        self.path = target
+        self.tmp = tmp
+        self._owner = owner
+        target.parent.mkdir(parents=True, exist_ok=True)
+        self._fh: Any = tmp.open("wb")
+        self._hash = hashlib.sha256()
+        self.size = 0
+
+    @property
+    def closed(self) -> bool:
+        return self._fh is None
+
+    def write(self, data: bytes | bytearray | memoryview | np.ndarray) -> None:
+        """Append ``data`` (bytes, or a C-contiguous array, whose bytes are taken without a copy)."""
+        if self._fh is None:
+            raise RuntimeError(f"{self.tmp}: already committed or aborted")
+        view = memoryview(data).cast("B") if not isinstance(data, bytes) else data
+        self._fh.write(view)
+        self._hash.update(view)
+        self.size += len(view)
+
+    def commit(self) -> None:
+        """Close the file, rename it to its target and record its size and sha256 with the writer."""
+        if self._fh is None:
+            raise RuntimeError(f"{self.tmp}: already committed or aborted")
+        fh, self._fh = self._fh, None
+        try:
+            fh.close()
+            os.replace(self.tmp, self.path)
+        except BaseException:
+            self.tmp.unlink(missing_ok=True)
+            raise
+        self._owner._record_entry(self.relpath, self.size, self._hash.hexdigest())
+
+    def abort(self) -> None:
+        """Close and remove the temporary file; nothing is recorded (a second call does nothing)."""
+        fh, self._fh = self._fh, None
+        if fh is not None:
+            fh.close()
+        self.tmp.unlink(missing_ok=True)
 
 
 def check_replaceable(path: Path, kind: FolderKind, *, force: bool) -> None:

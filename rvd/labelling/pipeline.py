@@ -375,6 +375,8 @@ def _labelled(plans: Sequence[_DrivePlan], split: str, rig: Rig, crop: Crop, set
     """The split's frames, chunk by chunk in dataset order: here, or in the engine's workers."""
     if engine is None:
         for plan, positions in _chunks(plans, split, CHUNK_FRAMES):
+            # Read, hash and decode the chunk's images in threads (here only: the engine's workers fill the cores).
+            plan.drive.prefetch(rig.camera_a.name, plan.frames[positions])
             yield [compute_frame(plan, p, rig, crop, settings, timings) for p in positions]
         return
     units = [(f"{plan.name}:{positions[0]}", (str(plan.drive.path), settings, positions))

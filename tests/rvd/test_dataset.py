@@ -176,3 +176,76 @@ def test_split_failure_leaves_no_temp_files(tmp_path):
               labels=FrameBoxes(np.zeros((0, 4)), [], []))
     assert not list(out.rglob("*.tmp"))
     assert not (out / "manifest.json").exists()
+
+
+def _np_save_bytes(array):
+    import io
+
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    return buf.getvalue()
+
+
+def test_arrays_are_streamed_as_the_npy_bytes_np_save_writes_and_deterministic(tmp_path):
+    # The split's arrays are written frame by frame and hashed as written (no memmap, no read-back):
+    # the files must still be exactly the .npy np.save writes, the manifest's hashes theirs, every byte
+    # the same on a second write.
+    out = tmp_path / "ds"
+    manifest, frames = _write(out, n_train=3, n_val=0, n_test=2)
+    for name in ("train", "val", "test"):
+        ids = sorted(i for i, f in frames.items() if f[0] == name)
+        rgb = np.stack([frames[i][1] for i in ids]) if ids else np.zeros((0, H, W, 3), np.uint8)
+        radar = np.stack([frames[i][2] for i in ids]) if ids else np.zeros((0, H, W, 2), np.uint8)
+        for array, want in (("rgb.npy", rgb), ("radar.npy", radar)):
+            data = (out / name / array).read_bytes()
+            assert data == _np_save_bytes(want), f"{name}/{array}"
+            assert manifest["files"][f"{name}/{array}"] == {"size": len(data),
+                                                            "sha256": hashlib.sha256(data).hexdigest()}
+    sp = open_dataset(out, verify_checksums=True).split("val")
+    assert len(sp) == 0 and sp.rgb.shape == (0, H, W, 3)
+    again, _ = _write(tmp_path / "again", n_train=3, n_val=0, n_test=2)
+    assert again["files"] == manifest["files"]
+
+
+def test_a_split_failing_after_frames_were_written_leaves_nothing_of_it(tmp_path):
+    out = tmp_path / "ds"
+    writer = DatasetWriter(out, width_px=W, height_px=H)
+    frame = {"drive": "d", "frame_index": 0, "t_ns": 0, "labels": FrameBoxes(np.zeros((0, 4)), [], [])}
+    with pytest.raises(RuntimeError, match="interrupted"), writer.split("train", 3) as s:
+        s.add(np.zeros((H, W, 3), np.uint8), np.zeros((H, W, 2), np.uint8), **frame)
+        raise RuntimeError("interrupted")
+    assert not list((tmp_path / "ds.partial").rglob("*.npy*"))
+    s = writer.split("val", 2)
+    s.add(np.zeros((H, W, 3), np.uint8), np.zeros((H, W, 2), np.uint8), **frame)
+    with pytest.raises(ValueError, match="declared 2 frames, wrote 1"):
+        s.close()
+    assert not list((tmp_path / "ds.partial").rglob("*.npy*"))
+    writer.abort()
+    assert not (tmp_path / "ds.partial").exists()
+
+
+def test_a_streamed_file_is_hashed_as_written_and_atomic(tmp_path):
+    from rvd.manifest import FolderKind, FolderWriter
+
+    kind = FolderKind("rvd-test", 1, "test folder")
+    w = FolderWriter(tmp_path / "f", kind)
+    with pytest.raises(ValueError, match="not a temporary name"):
+        w.stream("a.bin", w.partial / "a.bin.part")
+    s = w.stream("sub/a.bin")
+    s.write(b"abc")
+    s.write(np.arange(6, dtype=np.uint8).reshape(2, 3))  # an array's bytes, without a copy
+    s.write(bytearray(b"z"))
+    assert not (w.partial / "sub" / "a.bin").exists() and s.tmp.exists()  # only the temporary name so far
+    s.commit()
+    data = (w.partial / "sub" / "a.bin").read_bytes()
+    assert data == b"abc" + bytes(range(6)) + b"z" and not s.tmp.exists()
+    assert w.files["sub/a.bin"] == {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    with pytest.raises(RuntimeError, match="already committed"):
+        s.write(b"more")
+    dropped = w.stream("b.bin")
+    dropped.write(b"gone")
+    dropped.abort()
+    dropped.abort()
+    assert not dropped.tmp.exists() and "b.bin" not in w.files
+    manifest = w.close()
+    assert set(manifest["files"]) == {"sub/a.bin"}
