@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from harness.report import ap_markdown_table
 from harness.scenario import load_scenario
@@ -27,6 +28,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--iterations", type=int, help="override the config's training iterations")
     p.add_argument("--seconds", type=float, help="override the scenario's duration")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--seeds", help="run the study for each of these seeds ('1-5', '1,3,7') on Ray, into OUT/seed-N, "
+                                   "and give the tables as mean +- sd over seeds (OUT/summary.md)")
+    p.add_argument("--workers", help="with --seeds: worker processes (default: the machine's or the cluster's CPUs)")
+    p.add_argument("--address", metavar="ADDR", help="with --seeds: join a running Ray cluster")
     p.add_argument("--force", action="store_true", help="start again: delete OUT first")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -42,6 +47,10 @@ def run(args: argparse.Namespace) -> int:
                                  iterations=args.iterations)
     except FieldError as exc:
         raise UserError(f"--{exc.field}: {exc.reason}") from None
+    if args.seeds is not None:
+        return _run_seeds(args, scenario, settings)
+    if args.workers is not None or args.address is not None:
+        raise UserError("--workers and --address: only with --seeds (one study runs in this process)")
     result = run_study(scenario, args.out, settings, force=args.force, progress=not args.quiet)
     print("\nTable I (label quality, vehicles):")
     print(ap_markdown_table(result.table_i, first_column="comparison"))
@@ -52,4 +61,25 @@ def run(args: argparse.Namespace) -> int:
     total = sum(result.seconds.values())
     print("\n" + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items()) + f"; total {total:.0f} s")
     print(f"report: {result.report}")
+    return 0
+
+
+def _run_seeds(args: argparse.Namespace, scenario: Any, settings: Any) -> int:
+    import shutil
+    from pathlib import Path
+
+    from harness.seed_study import parse_seed_list, run_seed_study
+    from rvd.engine import Engine, parse_workers
+
+    if args.seed is not None:
+        raise UserError("--seed and --seeds: give one of them")
+    seeds = parse_seed_list(args.seeds)
+    workers = parse_workers(args.workers)
+    out = Path(args.out)
+    if args.force and out.exists():
+        shutil.rmtree(out)
+    with Engine(workers=workers, address=args.address) as engine:
+        result = run_seed_study(scenario, seeds, out, settings, engine)
+    print(result.summary_md)
+    print(f"summary: {out / 'summary.md'}; per seed: " + ", ".join(r["report"] for r in result.per_seed.values()))
     return 0
