@@ -9,8 +9,17 @@ returns it) of exactly the same scene, camera and node poses. A frame set is one
 seen by every camera of the rig (A and B, plus the right camera with ``--stereo``), each
 at its own timestamp (a fixed 7 ms offset here), with truth.
 
+Per-drive setup (issue 14), first: what ``record_drive`` times as ``render_setup`` (building the
+camera stage, ``harness.camera_stage.PyrenderCameras``: scene, meshes, GL contexts) for the
+process's first drive (which also imports pyrender, builds the pooled GL contexts and the
+guard-rail shapes), then for ``--setup-drives`` following drives of other seeds, each built twice:
+on GL contexts of its own and on the pooled ones (``default_cameras``), both with the guard-rail
+shapes the process has built already; with each, the first frame set rendered after it (compiled
+shaders live in the contexts). Medians; the ratios following / first and pooled / own.
+
     python benchmarks/bench_render.py                       # ci-tiny traffic at 1280x960
     python benchmarks/bench_render.py --scenario highway-env --frames 20 --save /tmp/render
+    python benchmarks/bench_render.py --scale 0.5 --frames 0 --setup-drives 4   # setup only, ci-tiny's rig
 """
 
 from __future__ import annotations
@@ -55,6 +64,39 @@ def _time_frame_sets(renderer: Any, run: Any, names: list[str], times_ns: list[i
     return per_camera, bare, boxes, set_times, frames
 
 
+def _time_drive_setup(rig: Any, run: Any, settings: Any, seed: int, *, reuse: bool) -> tuple[float, float]:
+    """Seconds to build one drive's camera stage (``render_setup``) and to render its first frame set."""
+    from harness.camera_stage import PyrenderCameras
+
+    t0 = time.perf_counter()
+    stage = PyrenderCameras(rig, run, settings, seed, reuse_contexts=reuse)
+    t1 = time.perf_counter()
+    stage.render(run.state_at(min(int(1.0e9), run.duration_ns)))
+    t2 = time.perf_counter()
+    stage.close()
+    return t1 - t0, t2 - t1
+
+
+def _print_setup(rig: Any, run: Any, settings: Any, seed: int, n_following: int) -> None:
+    """The ``render_setup`` of the process's first drive, then of ``n_following`` drives (seeds
+    ``seed + 1 ...``) without and with the pooled GL contexts, with their first frame sets."""
+    first_setup, first_frames = _time_drive_setup(rig, run, settings, seed, reuse=True)
+    own: list[tuple[float, float]] = []
+    pooled: list[tuple[float, float]] = []
+    for k in range(1, n_following + 1):  # the same seed both ways, alternating, so drift hits both alike
+        own.append(_time_drive_setup(rig, run, settings, seed + k, reuse=False))
+        pooled.append(_time_drive_setup(rig, run, settings, seed + k, reuse=True))
+    own_setup, own_frames = (float(np.median(v)) for v in zip(*own, strict=True))
+    pooled_setup, pooled_frames = (float(np.median(v)) for v in zip(*pooled, strict=True))
+    print(f"render_setup per drive (median of {n_following} following drives; first frame set after it):")
+    print(f"  {'drive':<40}{'setup s':>9}{'1st set s':>11}")
+    print(f"  {'first in the process (imports, builds)':<40}{first_setup:9.3f}{first_frames:11.3f}")
+    print(f"  {'following, GL contexts of its own':<40}{own_setup:9.3f}{own_frames:11.3f}")
+    print(f"  {'following, pooled GL contexts (default)':<40}{pooled_setup:9.3f}{pooled_frames:11.3f}")
+    print(f"  following / first: {pooled_setup / first_setup:.3f}   pooled / own: setup {pooled_setup / own_setup:.3f},"
+          f" setup + first frame set {(pooled_setup + pooled_frames) / (own_setup + own_frames):.3f}")
+
+
 def _print_table(names: list[str], per_camera: dict[str, list[float]], bare: dict[str, list[float]],
                  boxes: dict[str, int], set_times: list[float], n_times: int) -> None:
     """Per camera: full fps and ms, bare ms, their ratio and boxes per frame; then frame sets per second."""
@@ -75,10 +117,11 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=6.0, help="seconds of traffic to simulate")
     parser.add_argument("--stereo", action="store_true", help="also render the right camera")
     parser.add_argument("--save", type=Path, default=None, help="write the last frame set's PNGs and quick-looks here")
+    parser.add_argument("--setup-drives", type=int, default=2,
+                        help="following drives whose render_setup is timed without and with pooled contexts (0: none)")
     args = parser.parse_args()
 
     from harness.scenario import load_scenario
-    from sensors.render.renderer import CameraRenderer, write_png, write_quicklook
     from sensors.rig import build_rig
     from sim import run_traffic
 
@@ -87,15 +130,22 @@ def main() -> int:
     run = run_traffic(scenario.traffic, scenario.ego, scenario.world, args.seconds, scenario.seed)
     traffic_s = time.perf_counter() - t0
     rig = build_rig(dataclasses.replace(scenario.rig, scale=args.scale, stereo=args.stereo or scenario.rig.stereo))
+    size = rig.camera_a.image_size
+    print(f"scenario {scenario.name}  {run.backend}  {len(run.actor_ids)} actors  {size.width_px}x{size.height_px}  "
+          f"cameras {', '.join(c.name for c in rig.cameras)}   traffic {traffic_s:.2f} s")
+    if args.setup_drives > 0:  # first: the first drive of the process is the one that imports pyrender
+        _print_setup(rig, run, scenario.cameras, scenario.seed, args.setup_drives)
+    if args.frames <= 0:
+        return 0
+
+    from sensors.render.renderer import CameraRenderer, write_png, write_quicklook
+
     t0 = time.perf_counter()
     renderer = CameraRenderer(rig, run.static_world, scenario.cameras, seed=scenario.seed, actor_ids=run.actor_ids,
                               actor_classes=run.classes, actor_sizes_m=run.size_m)
     build_s = time.perf_counter() - t0
     names = [c.name for c in rig.cameras]
-    size = rig.camera_a.image_size
-    print(f"scenario {scenario.name}  {run.backend}  {len(run.actor_ids)} actors  {size.width_px}x{size.height_px}  "
-          f"cameras {', '.join(names)}")
-    print(f"traffic {traffic_s:.2f} s   scene build {build_s:.2f} s")
+    print(f"scene build {build_s:.2f} s")
 
     start_ns = int(1.0e9)
     step_ns = max((run.duration_ns - start_ns) // max(args.frames, 1), 1)

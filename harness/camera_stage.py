@@ -5,6 +5,12 @@ for objects).
 :class:`PyrenderCameras` is the stage on the pyrender renderer (:mod:`sensors.render`); tests pass a
 cheap stand-in with the same :class:`CameraStage` protocol. A camera factory takes the rig, the
 traffic run, the ``[cameras]`` settings and the seed, never the whole scenario.
+
+:func:`default_cameras` (what ``record_drive`` uses) reuses the renderer's GL contexts between the
+drives of one process (:mod:`sensors.render.contexts`): a worker recording many drives of one rig
+builds them once; each drive still builds its own scene, meshes, light and noise, so a drive's
+images and truth are the same whether it is the process's first or follows others.
+``release_cached_renderers()`` (re-exported here) frees them; it also runs at exit.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from rvd import drive as rd
 from rvd import geometry
 from rvd.calibration import Rig
 from sensors.render.config import CameraSettings
+from sensors.render.contexts import release_cached_renderers
 from sensors.render.truth import box_corners_world, projected_rects
 from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS, TrafficRun, WorldState
 
@@ -69,15 +76,19 @@ class PyrenderCameras:
     Every camera renders the same world state (the rig's cameras share one clock, as the paper's
     are synchronised). Truth is converted to the drive's columns; clutter boxes are the projected
     3D boxes of the static world's poles, signs and trees in front of the camera (no occlusion).
+    ``reuse_contexts``: borrow the renderer's GL contexts from the process's pool and give them back
+    on :meth:`close` (see the module docstring), rather than build and destroy them.
     """
 
-    def __init__(self, rig: Rig, traffic: TrafficRun, settings: CameraSettings, seed: int) -> None:
+    def __init__(self, rig: Rig, traffic: TrafficRun, settings: CameraSettings, seed: int, *,
+                 reuse_contexts: bool = False) -> None:
         # pyrender and its EGL context load only when a drive is rendered (tests use stand-in cameras).
         from sensors.render.renderer import CameraRenderer
 
         self.rig = rig
         self._renderer = CameraRenderer(rig, traffic.static_world, settings, seed=seed, actor_ids=traffic.actor_ids,
-                                        actor_classes=traffic.classes, actor_sizes_m=traffic.size_m)
+                                        actor_classes=traffic.classes, actor_sizes_m=traffic.size_m,
+                                        reuse_contexts=reuse_contexts)
         sw = traffic.static_world
         kinds = np.asarray(sw.object_kinds, dtype=np.int64).reshape(-1)
         keep = np.isin(kinds, [ROADSIDE_KINDS.index(k) for k in CLUTTER_KINDS])
@@ -90,6 +101,8 @@ class PyrenderCameras:
         return dataclasses.asdict(self._renderer.conditions)
 
     def close(self) -> None:
+        """Release the drive's renderer: its scene and meshes go; its GL contexts are destroyed, or
+        handed back to the pool with ``reuse_contexts``."""
         try:
             self._renderer.close()
         except Exception as exc:  # GL teardown cannot spoil frames already written; say so and go on
@@ -135,5 +148,10 @@ class PyrenderCameras:
 
 
 def default_cameras(rig: Rig, traffic: TrafficRun, settings: CameraSettings, seed: int) -> CameraStage:
-    """The pyrender camera stage (:class:`PyrenderCameras`) for this run."""
-    return PyrenderCameras(rig, traffic, settings, seed)
+    """The pyrender camera stage (:class:`PyrenderCameras`) for this run, on GL contexts reused between
+    the drives of this process (``reuse_contexts=True``)."""
+    return PyrenderCameras(rig, traffic, settings, seed, reuse_contexts=True)
+
+
+__all__ = ["CLUTTER_KINDS", "CameraFactory", "CameraStage", "PyrenderCameras", "Shot", "default_cameras",
+           "release_cached_renderers"]

@@ -14,7 +14,8 @@
    :func:`rvd.frame_selection.select_frames` keeps (paper III-E: within 10 ms of a radar scan, then
    every 5th), about 1 in 15, since rendering dominates the cost. Timestamps of every frame are
    recorded either way and meta says which mode was used. PNG encoding runs in a worker thread while
-   the next frame set renders. ``render_setup`` (meshes and GL contexts, once per drive) is timed apart.
+   the next frame set renders. ``render_setup`` (scene and meshes, once per drive; the GL contexts are
+   pooled per process by ``default_cameras``, so a worker's following drives skip them) is timed apart.
 6. **detector** (:func:`emulate_detector`): the emulated labelling detector on the rendered frames of
    the ``[detector] cameras``, each frame from its own Generator.
 7. **write**: a :class:`rvd.drive.DriveWriter`: atomic files, manifest last.
@@ -212,7 +213,7 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
             states = [traffic.state_at(int(t)) for t in clock.camera_t_ns]
             egomotion = estimate_egomotion(scenario, states)
         frames = frames_to_render(clock.camera_t_ns, clock.radar_t_ns, scenario.recording)
-        with times.stage("render_setup"):  # meshes and GL contexts, once per drive
+        with times.stage("render_setup"):  # scene and meshes per drive; GL contexts pooled per process
             cameras = (camera_factory or default_cameras)(rig, traffic, scenario.cameras, scenario.seed)
         try:
             rendered = render_frames(cameras, names, states, frames, writer, scenario.recording, times,

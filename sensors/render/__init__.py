@@ -6,6 +6,8 @@
 - :mod:`sensors.render.truth`: ``CameraTruth`` and the box-projection helpers, ``draw_truth``.
 - :mod:`sensors.render.renderer`: ``CameraRenderer``, ``CameraFrame``, ``write_png``,
   ``read_png``, ``write_quicklook`` (imports pyrender; imported lazily from here).
+- :mod:`sensors.render.contexts`: the process's pool of GL contexts reused between drives,
+  ``release_cached_renderers``, ``render_cache_info`` (does not import pyrender).
 
 See docs/cameras.md.
 """
@@ -15,11 +17,12 @@ from __future__ import annotations
 from typing import Any
 
 from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
+from sensors.render.contexts import RenderCacheInfo, release_cached_renderers, render_cache_info
 
 _LAZY = {"CameraRenderer", "CameraFrame", "write_png", "read_png", "write_quicklook"}
 
-__all__ = ["CameraConditions", "CameraFrame", "CameraRenderer", "CameraSettings", "draw_conditions", "read_png",
-           "write_png", "write_quicklook"]
+__all__ = ["CameraConditions", "CameraFrame", "CameraRenderer", "CameraSettings", "RenderCacheInfo", "draw_conditions",
+           "read_png", "release_cached_renderers", "render_cache_info", "write_png", "write_quicklook"]
 
 
 def __getattr__(name: str) -> Any:

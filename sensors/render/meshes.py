@@ -16,6 +16,8 @@ road, sidewalks, lane markings), which never occludes an actor, and the roadside
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import trimesh
 
@@ -50,6 +52,14 @@ def paint(rng: np.random.Generator) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- building blocks
+
+
+def _rgba(rgb: np.ndarray | tuple[float, ...]) -> np.ndarray:
+    """An RGB colour in [0, 1] (clipped) as a face colour (4,) uint8 RGBA, opaque (as :func:`_coloured` paints)."""
+    colour = np.empty(4, dtype=np.uint8)
+    colour[:3] = np.round(np.clip(np.asarray(rgb, dtype=np.float64), 0, 1) * 255)
+    colour[3] = 255
+    return colour
 
 
 def _coloured(mesh: trimesh.Trimesh, rgb: np.ndarray | tuple[float, ...]) -> trimesh.Trimesh:
@@ -437,10 +447,13 @@ def roadside_mesh(kind: int, size_m: np.ndarray, rng: np.random.Generator) -> tr
     name = ROADSIDE_KINDS[int(kind)]
     steel = np.array([0.62, 0.63, 0.65]) * rng.uniform(0.85, 1.1)
     if name == "guard_rail":
-        parts = [box((-ln / 2, -w / 2, h - 0.33), (ln / 2, w / 2, h), steel)]
-        for x in np.arange(-ln / 2 + 0.5, ln / 2, 2.0):
-            parts.append(box((x - 0.06, -0.06, 0.0), (x + 0.06, 0.06, h - 0.33), steel * 0.7))
-    elif name == "pole":
+        # Most roadside objects are rail segments of a few sizes: built once per size, painted per object.
+        vertices, faces, post = _guard_rail_shape(ln, w, h)
+        rail = trimesh.Trimesh(vertices.copy(), faces.copy(), process=False)
+        rail.visual = trimesh.visual.ColorVisuals(mesh=rail, face_colors=np.where(post[:, None], _rgba(steel * 0.7),
+                                                                                  _rgba(steel)))
+        return rail
+    if name == "pole":
         m = trimesh.creation.cylinder(radius=min(ln, w) / 2, height=h, sections=6)
         m.apply_translation([0, 0, h / 2])
         parts = [_coloured(m, steel * 0.8)]
@@ -467,6 +480,30 @@ def roadside_mesh(kind: int, size_m: np.ndarray, rng: np.random.Generator) -> tr
     else:  # parked vehicles are drawn as actors (they get truth boxes), not as scenery
         raise ValueError(f"kind: {name} is not drawn as scenery")
     return _fit(_merge(parts), np.array([ln, w, h]))
+
+
+@functools.lru_cache(maxsize=64)
+def _guard_rail_shape(ln: float, w: float, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A guard-rail segment of size ``(ln, w, h)`` metres (a beam on posts every 2 m, fitted to its
+    box like every roadside mesh): vertices (V, 3) float64, faces (F, 3) int64 and which faces are the
+    posts' (F,) bool (the rest are the beam's), all read-only.
+
+    The shape depends on the size alone (the paint is drawn per object), and a road's rails are runs
+    of equal segments (about 8 m; a handful of sizes a world), so a process builds it once per size:
+    the same arrays, to the bit, as building every segment from its boxes
+    (tests/sensors/test_render_reuse.py)."""
+    white = (1.0, 1.0, 1.0)
+    parts = [box((-ln / 2, -w / 2, h - 0.33), (ln / 2, w / 2, h), white)]
+    for x in np.arange(-ln / 2 + 0.5, ln / 2, 2.0):
+        parts.append(box((x - 0.06, -0.06, 0.0), (x + 0.06, 0.06, h - 0.33), white))
+    fitted = _fit(_merge(parts), np.array([ln, w, h]))
+    post = np.ones(len(fitted.faces), dtype=bool)
+    post[:len(parts[0].faces)] = False
+    vertices = np.array(fitted.vertices, dtype=np.float64)
+    faces = np.array(fitted.faces, dtype=np.int64)
+    for a in (vertices, faces, post):
+        a.flags.writeable = False
+    return vertices, faces, post
 
 
 def static_world_meshes(world: StaticWorld, rng: np.random.Generator,

@@ -3,11 +3,15 @@
 Public API
 ----------
 ``CameraRenderer(rig, static_world, settings=None, *, seed, actor_ids=None, actor_classes=None,
-actor_sizes_m=None)``
+actor_sizes_m=None, reuse_contexts=False)``
     Builds the scene once: the static world (two merged meshes), one node per actor
     (meshes built once per actor id, seeded by ``(seed, Stream.RENDER_ACTOR_MESH, actor_id)``: before the first frame
     for the actors given, otherwise the first time an actor appears), one camera node per
     rig camera, the sun and the ambient light drawn from ``settings`` with ``seed``.
+    With ``reuse_contexts`` the two EGL contexts (with their compiled shaders) and each
+    camera's ray geometry come from the process's pool (:mod:`sensors.render.contexts`) and
+    go back to it on ``close()``: the next drive of the same rig skips building them, and
+    renders the same images, byte for byte, as it would in a fresh process.
 ``CameraRenderer.render(camera_name, state) -> CameraFrame``
     One frame of one camera with the actors where ``state`` (a ``sim.state.WorldState``)
     has them: pass the state at THAT camera's timestamp (``TrafficRun.state_at(t_ns)``),
@@ -16,7 +20,8 @@ actor_sizes_m=None)``
     :class:`~sensors.render.truth.CameraTruth`), ``depth_m`` (H, W) float32 (0 where sky).
 ``write_png(path, rgb)``, ``write_quicklook(path, frame)``: lossless PNG (atomic), and the
     frame with its truth boxes drawn (``sensors.render.truth.draw_truth``).
-``CameraRenderer.close()`` (or use it as a context manager) frees the GL contexts.
+``CameraRenderer.close()`` (or use it as a context manager) frees the GL contexts, or hands
+    them back to the pool (wiped of the drive's meshes) with ``reuse_contexts``.
 
 How a frame is made
 -------------------
@@ -58,6 +63,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
@@ -70,6 +76,7 @@ from rvd.atomic import write_bytes_atomic
 from rvd.calibration import CameraCalibration, Rig
 from rvd.drive import PNG_COMPRESSION, png_bytes, png_rgb
 from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
+from sensors.render.contexts import POOL
 from sensors.render.meshes import actor_mesh, static_world_meshes
 from sensors.render.truth import (
     CameraTruth,
@@ -127,20 +134,22 @@ def _pyrender_mesh(mesh: trimesh.Trimesh, metallic: float, roughness: float,
                                              material=material, mode=pyrender.constants.GLTF.TRIANGLES)])
 
 
-def _install_baked_shading(renderer: pyrender.OffscreenRenderer, meshes: list[pyrender.Mesh]) -> None:
-    """Draw ``meshes`` with pyrender's unlit FLAT shader in colour renders (their light is
-    baked in), everything else with its lit shader.
+def _install_baked_shading(renderer: pyrender.OffscreenRenderer) -> None:
+    """Draw the primitives of ``renderer._renderer.baked_primitive_ids`` (a set of ``id()``;
+    set per drive by :meth:`_RenderContexts.bake`) with pyrender's unlit FLAT shader in colour
+    renders (their light is baked in), everything else with its lit shader.
 
     The static world covers most of the image and never moves, so its lighting is exact when
     baked, and the per-pixel PBR shader (most of a colour render's cost on llvmpipe) runs
     only on the actors. pyrender picks one shader per render call; this wraps its (private,
-    pinned: pyrender < 0.2) per-primitive program choice."""
+    pinned: pyrender < 0.2) per-primitive program choice. Installed once per context."""
     inner = renderer._renderer
     original = inner._get_primitive_program
-    baked = {id(p) for m in meshes for p in m.primitives}
+    inner.baked_primitive_ids = frozenset()
 
     def program(primitive: pyrender.Primitive, flags: int, program_flags: int) -> object:
-        if id(primitive) in baked and not flags & (pyrender.RenderFlags.SEG | pyrender.RenderFlags.DEPTH_ONLY):
+        if (id(primitive) in inner.baked_primitive_ids
+                and not flags & (pyrender.RenderFlags.SEG | pyrender.RenderFlags.DEPTH_ONLY)):
             flags |= pyrender.RenderFlags.FLAT
         return original(primitive, flags, program_flags)
 
@@ -179,6 +188,81 @@ def _slot_colours(slots: np.ndarray) -> np.ndarray:
     return np.stack([s & 255, (s >> 8) & 255, (s >> 16) & 255], axis=1)
 
 
+def _camera_rays(cam: CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel ray geometry of one camera, from its calibration alone: the ray-length factor
+    (H, W) float32 (range / depth of each pixel) and the sky gradient's position (H, W, 1)
+    float32 in [0, 1] (0 at the horizon, 1 from 35 degrees elevation up).
+
+    The ego moves in the plane, so a pixel's elevation depends on the camera's mounting only."""
+    h, w = cam.image_size.height_px, cam.image_size.width_px
+    k = cam.intrinsics
+    # Normalised ray (x, y, 1) of each pixel centre, separable in u and v.
+    x = ((np.arange(w, dtype=np.float32) + 0.5 - k.cx_px) / k.fx_px)[None, :]
+    y = ((np.arange(h, dtype=np.float32) + 0.5 - k.cy_px) / k.fy_px)[:, None]
+    ray_len = np.sqrt(x * x + y * y + 1.0).astype(np.float32)
+    R = cam.T_ego_from_sensor_array[:3, :3].astype(np.float32)
+    up = (R[2, 0] * x + R[2, 1] * y + R[2, 2]) / ray_len  # sine of the elevation
+    t = (np.clip(np.arcsin(np.clip(up, -1, 1)) / np.float32(np.deg2rad(35.0)), 0.0, 1.0) ** 0.7)[..., None]
+    ray_len.flags.writeable = False
+    t.flags.writeable = False
+    return ray_len, t
+
+
+def _contexts_key(rig: Rig, settings: CameraSettings) -> tuple[object, ...]:
+    """What the pooled contexts depend on: every camera's calibration (intrinsics, mounting,
+    image size; frozen, hashable) and the solo viewport's side."""
+    return (tuple(rig.cameras), settings.solo_viewport_px)
+
+
+class _RenderContexts:
+    """The parts of a :class:`CameraRenderer` that depend on neither the static world nor the
+    seed, which the process-wide pool (:mod:`sensors.render.contexts`) keeps between drives.
+
+    ``main``: the offscreen renderer (EGL context, framebuffers, compiled shaders) of the colour
+    and instance renders, with the baked-shading and colour-only hooks installed; ``solo``: the
+    small one of the solo renders (``solo_viewport_px`` square); ``rays``: per camera name the
+    :func:`_camera_rays` arrays (read-only). A drive's state goes in through the scenes it
+    renders and :meth:`bake`; :meth:`clear` takes it out again."""
+
+    def __init__(self, rig: Rig, settings: CameraSettings) -> None:
+        self.key = _contexts_key(rig, settings)
+        first = rig.cameras[0].image_size
+        self.main = pyrender.OffscreenRenderer(first.width_px, first.height_px)
+        _install_baked_shading(self.main)
+        _install_colour_only_readback(self.main)
+        n_solo = settings.solo_viewport_px
+        self.solo = pyrender.OffscreenRenderer(n_solo, n_solo)
+        self.rays = {cam.name: _camera_rays(cam) for cam in rig.cameras}
+
+    def bake(self, meshes: list[pyrender.Mesh]) -> None:
+        """Draw ``meshes`` (this drive's static world) with the unlit shader in colour renders."""
+        self.main._renderer.baked_primitive_ids = frozenset(id(p) for m in meshes for p in m.primitives)
+
+    def clear(self) -> None:
+        """Forget the drive: free every mesh and texture uploaded to either context (pyrender
+        would otherwise hold them until the next scene's first render) and the baked set, so the
+        next drive starts from compiled shaders and empty buffers only."""
+        self.main._renderer.baked_primitive_ids = frozenset()
+        self.main._renderer.colour_only = False
+        for r in (self.main, self.solo):
+            inner = r._renderer
+            r._platform.make_current()
+            for mesh in inner._meshes:
+                for p in mesh.primitives:
+                    p.delete()
+            for texture in inner._mesh_textures:
+                texture.delete()
+            inner._meshes, inner._mesh_textures = set(), set()
+
+    def destroy(self) -> None:
+        """Free both GL contexts (without terminating the shared EGL display)."""
+        for r in ("main", "solo"):
+            renderer = getattr(self, r, None)
+            if renderer is not None:
+                _delete_offscreen(renderer)
+                setattr(self, r, None)
+
+
 @dataclass
 class _CameraView:
     calib: CameraCalibration
@@ -213,11 +297,19 @@ class CameraRenderer:
     actors with ids ``-1 - k`` (k their index among the world's objects) so they get truth
     boxes like any vehicle. ``seed`` fixes meshes, paints, lighting, haze and noise:
     the same seed and states give the same images, byte for byte.
+
+    ``reuse_contexts``: borrow the GL contexts from the process's pool (keyed by the rig's
+    camera calibrations and ``settings.solo_viewport_px``) instead of building them, and give
+    them back on :meth:`close`; everything else (scene, meshes, light, sky colours, noise) is
+    built for this renderer alone, so the images do not depend on what the contexts drew
+    before. ``sensors.render.contexts.release_cached_renderers()`` frees the pool.
     """
 
     def __init__(self, rig: Rig, static_world: StaticWorld, settings: CameraSettings | None = None, *, seed: int,
                  actor_ids: np.ndarray | None = None, actor_classes: np.ndarray | None = None,
-                 actor_sizes_m: np.ndarray | None = None) -> None:
+                 actor_sizes_m: np.ndarray | None = None, reuse_contexts: bool = False) -> None:
+        if actor_ids is not None and (actor_classes is None or actor_sizes_m is None):
+            raise ValueError("actor_classes: give actor_ids, actor_classes and actor_sizes_m together")
         self.rig = rig
         self.settings = settings or CameraSettings()
         self.seed = int(seed)
@@ -243,25 +335,26 @@ class CameraRenderer:
         self._scene.add(pyrender.DirectionalLight(color=list(_SUN_RGB), intensity=c.sun_intensity),
                         pose=geometry.make_transform(np.column_stack([x, np.cross(z, x), z]), [0, 0, 0]))
 
+        # The GL contexts and the cameras' ray geometry: lent by the process's pool, or this renderer's own.
+        self._pooled = bool(reuse_contexts)
+        self._contexts: _RenderContexts | None = cast(_RenderContexts, POOL.acquire(
+            _contexts_key(rig, s), lambda: _RenderContexts(rig, s))) if self._pooled else _RenderContexts(rig, s)
         self._views: dict[str, _CameraView] = {}
         for i, cam in enumerate(rig.cameras):
             k = cam.intrinsics
             node = self._scene.add(pyrender.IntrinsicsCamera(k.fx_px, k.fy_px, k.cx_px, k.cy_px, znear=s.znear_m,
                                                              zfar=s.zfar_m), name=cam.name)
-            sky, ray_len = self._sky(cam)
+            ray_len, sky_t = self._contexts.rays[cam.name]
             h, w = cam.image_size.height_px, cam.image_size.width_px
-            self._views[cam.name] = _CameraView(cam, node, i, sky, ray_len, self._noise_bank(i, h, w))
-        first = rig.cameras[0].image_size
-        self._renderer = pyrender.OffscreenRenderer(first.width_px, first.height_px)
-        _install_baked_shading(self._renderer, baked)
-        _install_colour_only_readback(self._renderer)
+            self._views[cam.name] = _CameraView(cam, node, i, self._sky(sky_t), ray_len, self._noise_bank(i, h, w))
+        self._contexts.bake(baked)
+        self._renderer = self._contexts.main
 
         # Unoccluded-pixel counts: a second, small renderer with its own copy of the actor meshes.
-        n_solo = s.solo_viewport_px
         self._solo_scene = pyrender.Scene(bg_color=[0, 0, 0, 1])
         self._solo_camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=s.znear_m, zfar=s.zfar_m)
         self._solo_camera_node = self._solo_scene.add(self._solo_camera)
-        self._solo_renderer = pyrender.OffscreenRenderer(n_solo, n_solo)
+        self._solo_renderer = self._contexts.solo
 
         self._trimeshes: dict[int, trimesh.Trimesh] = {}
         self._nodes: dict[int, pyrender.Node] = {}
@@ -279,8 +372,6 @@ class CameraRenderer:
         for aid, cls, size in zip(self._parked_ids, self._parked_classes, self._parked_size, strict=True):
             self._node(int(aid), int(cls), size)
         if actor_ids is not None:
-            if actor_classes is None or actor_sizes_m is None:
-                raise ValueError("actor_classes: give actor_ids, actor_classes and actor_sizes_m together")
             for aid, cls, size in zip(np.asarray(actor_ids), np.asarray(actor_classes),
                                       np.asarray(actor_sizes_m, dtype=np.float64).reshape(-1, 3), strict=True):
                 self._node(int(aid), int(cls), size)
@@ -288,13 +379,18 @@ class CameraRenderer:
     # ------------------------------------------------------------------ lifecycle
 
     def close(self) -> None:
-        """Free both GL contexts (the renderer is unusable afterwards). Other renderers in the
+        """Release the GL contexts (the renderer is unusable afterwards). With
+        ``reuse_contexts`` they go back to the process's pool, wiped of this renderer's meshes
+        (:mod:`sensors.render.contexts`); otherwise both are destroyed. Other renderers in the
         process keep working (pyrender's own ``delete`` would terminate the shared EGL display)."""
-        for r in ("_renderer", "_solo_renderer"):
-            renderer = getattr(self, r, None)
-            if renderer is not None:
-                _delete_offscreen(renderer)
-                setattr(self, r, None)
+        contexts = getattr(self, "_contexts", None)
+        if contexts is None:
+            return
+        self._contexts = self._renderer = self._solo_renderer = None  # type: ignore[assignment]
+        if self._pooled:
+            POOL.give_back(contexts)
+        else:
+            contexts.destroy()
 
     def __del__(self) -> None:
         with contextlib.suppress(Exception):  # interpreter shutdown: GL may be gone already
@@ -308,26 +404,15 @@ class CameraRenderer:
 
     # ------------------------------------------------------------------ scene building (once)
 
-    def _sky(self, cam: CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
-        """Per-camera sky gradient (H, W, 3) uint8 and ray-length factor (H, W) float32.
-
-        The ego moves in the plane, so a pixel's elevation depends on the camera's mounting
-        only and both images are computed once per camera."""
-        h, w = cam.image_size.height_px, cam.image_size.width_px
-        k = cam.intrinsics
-        # Normalised ray (x, y, 1) of each pixel centre, separable in u and v.
-        x = ((np.arange(w, dtype=np.float32) + 0.5 - k.cx_px) / k.fx_px)[None, :]
-        y = ((np.arange(h, dtype=np.float32) + 0.5 - k.cy_px) / k.fy_px)[:, None]
-        ray_len = np.sqrt(x * x + y * y + 1.0).astype(np.float32)
-        R = cam.T_ego_from_sensor_array[:3, :3].astype(np.float32)
-        up = (R[2, 0] * x + R[2, 1] * y + R[2, 2]) / ray_len  # sine of the elevation
-        t = (np.clip(np.arcsin(np.clip(up, -1, 1)) / np.float32(np.deg2rad(35.0)), 0.0, 1.0) ** 0.7)[..., None]
+    def _sky(self, sky_t: np.ndarray) -> np.ndarray:
+        """Per-camera sky gradient (H, W, 3) uint8 from the horizon to the zenith colour of the
+        run's conditions, at the gradient positions ``sky_t`` (H, W, 1) float32 of
+        :func:`_camera_rays` (computed once per camera: they depend on its calibration only)."""
         c = self.conditions
         horizon = np.asarray(c.sky_horizon_rgb, dtype=np.float32)
         zenith = np.asarray(c.sky_zenith_rgb, dtype=np.float32)
-        sky = horizon + t * (zenith - horizon)
-        sky_u8 = np.round(np.clip(sky, 0, 1) * 255).astype(np.uint8)
-        return sky_u8, ray_len
+        sky = horizon + sky_t * (zenith - horizon)
+        return np.round(np.clip(sky, 0, 1) * 255).astype(np.uint8)
 
     def _noise_bank(self, camera_index: int, h: int, w: int) -> np.ndarray:
         """Gaussian noise (H + 256, W + 256, 3) int16 with the run's sigma, drawn once per camera;

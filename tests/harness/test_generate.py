@@ -213,3 +213,22 @@ def test_a_two_node_cluster_runs_a_spec_through_address(tmp_path, reference):
     finally:
         cluster.shutdown()
         shutil.rmtree(tmp_path / "gen", ignore_errors=True)
+
+
+SPECS = sorted((Path(__file__).resolve().parents[2] / "specs").glob("*.toml"))
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=[p.stem for p in SPECS])
+def test_every_shipped_spec_runs(tmp_path, ray_session, spec):
+    plan = load_spec(spec)
+    summary = generate(plan, tmp_path / "gen", workers=2)
+    assert (summary.made, summary.failed) == (len(plan.units), 0)
+    for unit in plan.units:
+        meta = json.loads((tmp_path / "gen" / "drives" / unit.name / "meta.json").read_text())
+        assert meta["seed"] == unit.seed
+        for key, value in unit.overrides.items():  # the override is what the drive was made with
+            section, _, field = key.rpartition(".")
+            table = meta["scenario"]
+            for part in section.split("."):
+                table = table[part]
+            assert table[field] == value, (unit.name, key)
