@@ -129,6 +129,9 @@ def make_drive(scenario: Scenario, path: str, running_dir: str, force: bool) -> 
 
     While it runs, ``running_dir/<name>.json`` names the worker (host, pid); it is removed at the end.
     """
+    # One CPU per unit: Mesa's llvmpipe would otherwise start a rasteriser thread per core of the node in
+    # every worker (a 4 s ci-tiny drive renders as fast on one thread: 7.3 / 7.6 / 7.8 s with 0 / 1 / 2).
+    os.environ.setdefault("LP_NUM_THREADS", "1")
     out = Path(path)
     marker = Path(running_dir) / f"{out.name}.json"
     write_json_atomic(marker, {"drive": out.name, "host": socket.gethostname(), "pid": os.getpid(),
