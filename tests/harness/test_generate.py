@@ -232,3 +232,37 @@ def test_every_shipped_spec_runs(tmp_path, ray_session, spec):
             for part in section.split("."):
                 table = table[part]
             assert table[field] == value, (unit.name, key)
+
+
+def _ray_daemons() -> set[int]:
+    out = subprocess.run(["ps", "-eo", "pid,comm"], capture_output=True, text=True, check=True).stdout
+    return {int(line.split()[0]) for line in out.splitlines()[1:]
+            if line.split()[-1] in ("raylet", "gcs_server")}
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
+    """SIGINT to `rvd generate` (its own local Ray instance): exit 130, no Ray process left, and the
+    same command again finishes the drives, identical to `rvd simulate`'s."""
+    before = _ray_daemons()
+    out = tmp_path / "gen"
+    spec = _tiny_spec(tmp_path)
+    cmd = [sys.executable, "-m", "rvd.cli", "generate", str(spec), "--out", str(out), "--workers", "2", "--quiet"]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            start_new_session=True)
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (out / "running").exists() and any((out / "running").iterdir()):
+            break
+        time.sleep(0.1)
+    time.sleep(1.0)  # mid-drive
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted" in err
+    time.sleep(2)
+    assert _ray_daemons() <= before, "a Ray process outlived the interrupted command"
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    _check_same(out, reference)
