@@ -152,7 +152,8 @@ def _scenario_for(entry_scenario: str, spec: Path, overrides: dict[str, Any], fi
         raise
 
 
-def _entry_units(entry: Any, index: int, spec: Path, file: str, default_seconds: float | None) -> list[DriveUnit]:
+def entry_units(entry: Any, index: int, spec: Path, file: str, default_seconds: float | None) -> list[DriveUnit]:
+    """The drives of one ``[[drives]]`` entry (validated; errors name ``file`` and ``drives[index]``)."""
     where = f"drives[{index}]"
     if not isinstance(entry, Mapping):
         raise ConfigError(file, where, "expected a table ([[drives]])")
@@ -220,7 +221,7 @@ def load_spec(path: str | Path) -> GenerationPlan:
     units: list[DriveUnit] = []
     seen: dict[str, int] = {}
     for index, entry in enumerate(entries):
-        for unit in _entry_units(entry, index, spec, file, default_seconds):
+        for unit in entry_units(entry, index, spec, file, default_seconds):
             if unit.name in seen:
                 raise ConfigError(file, f"drives[{index}].name", f"drive {unit.name!r} is also made by "
                                   f"drives[{seen[unit.name]}]; give the entries different names")

@@ -55,7 +55,7 @@ from rvd.timing import StageTimer
 from rvd.typed_config import to_dict
 from sensors import radar as rm
 from sensors.clocks import sensor_timestamps_ns
-from sensors.detector_emulation import emulate_frames
+from sensors.detector_emulation import contrast_factor, emulate_frames
 from sensors.egomotion import build_estimator, egomotion_rng, true_motion_sequence
 from sensors.rig import build_rig
 from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS, TrafficRun, WorldState
@@ -178,7 +178,9 @@ def emulate_detector(scenario: Scenario, rig: Rig, rendered: Rendered,
         size = rig.camera(name).image_size
         t = camera_truth[name]
         cfi, cbox = stack_clutter(rendered.clutter_rows[name])
-        out[name] = emulate_frames(rendered.frames, t.frame_index, t.boxes_xyxy_px, t.class_id, t.visibility,
+        # The contrast term (off by default: a factor of exactly 1) scales the visibility the detector sees.
+        seen = t.visibility * contrast_factor(t.contrast, det)
+        out[name] = emulate_frames(rendered.frames, t.frame_index, t.boxes_xyxy_px, t.class_id, seen,
                                    width_px=size.width_px, height_px=size.height_px, settings=det,
                                    frame_rng=detector_rng(scenario.seed, name), clutter_frame_index=cfi,
                                    clutter_boxes_xyxy_px=cbox).detections

@@ -11,7 +11,11 @@ Detection probability (a logistic curve in the height of the actor's visible box
 
     P(detect) = p_max * sigmoid((h - height_50_px) / height_scale_px) * visibility ** visibility_exponent
 
-and 0 when ``visibility < min_visibility``. With the defaults (h50 = 24 px, scale 5 px) an object
+and 0 when ``visibility < min_visibility``. Optionally (``contrast_50`` > 0; off by default) a
+term in the object's contrast against its background after haze, light and noise (the camera
+truth's ``contrast``, docs/cameras.md) multiplies it: ``sigmoid((contrast - contrast_50) /
+contrast_scale)``, so that a detector that sees the images misses low-contrast objects in haze
+(where the contrast was not measured, the term is 1). With the defaults (h50 = 24 px, scale 5 px) an object
 10 px high is found 6% of the time, 16 px 17%, 24 px half the time, 40 px 94% and anything taller
 about ``p_max`` = 0.98. The paper's "small" objects (< 0.25% of a 1280x960 image, about 20 x 20 px)
 are therefore mostly missed in the wide camera and found in the long one, whose 3.5x focal length
@@ -68,6 +72,9 @@ class DetectorSettings:
     box_noise_frac: float = bounded(0.03, ge=0.0, le=100.0)
     box_noise_ref_px: float = bounded(20.0, ge=0.0, le=100.0)
     class_confusion: float = bounded(0.05, ge=0.0, le=1.0)
+    #: The contrast term (module docstring): 0 turns it off.
+    contrast_50: float = bounded(0.0, ge=0.0, le=10.0)
+    contrast_scale: float = bounded(0.03, gt=0.0, le=10.0)
     fp_per_image: float = bounded(0.5, ge=0.0, le=100.0)
     fp_clutter_fraction: float = bounded(0.3, ge=0.0, le=1.0)
     fp_min_height_px: float = bounded(8.0, gt=0.0)
@@ -98,6 +105,16 @@ class DetectorSettings:
         p = self.p_max / (1.0 + np.exp(-(h - self.height_50_px) / self.height_scale_px))
         p = p * np.clip(v, 0.0, 1.0) ** self.visibility_exponent
         return np.where(v < self.min_visibility, 0.0, p)
+
+
+def contrast_factor(contrast: np.ndarray, settings: DetectorSettings) -> np.ndarray:
+    """The contrast term (N,) in (0, 1] of P(detect) for contrasts (N,); exactly 1 where the term is
+    off (``contrast_50`` = 0) or the contrast was not measured (negative or NaN)."""
+    c = np.asarray(contrast, dtype=np.float64)
+    if settings.contrast_50 <= 0.0:
+        return np.ones(c.shape)
+    known = np.isfinite(c) & (c >= 0.0)
+    return np.where(known, _sigmoid((np.where(known, c, 0.0) - settings.contrast_50) / settings.contrast_scale), 1.0)
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:

@@ -186,6 +186,8 @@ def _truth_boxes(drive: Drive, camera: str, i: int, crop: Crop, settings: LabelS
         "visibility": [round(float(v), 4) for v in t["visibility"][sel]],
         "truncation": [round(float(v), 4) for v in t["truncation"][sel]],
         "depth_m": [round(float(v), 3) for v in t["center_cam_m"][sel, 2]],
+        # Whether a person could see it (docs/cameras.md); drives written before the flag: True.
+        "perceivable": [bool(v) for v in t["perceivable"][sel]] if "perceivable" in t else [True] * len(sel),
     })
 
 
