@@ -46,7 +46,8 @@ def actor_truth_table(traffic: TrafficRun) -> rd.ActorTruth:
     return rd.ActorTruth(t_ns=traffic.times_ns, actor_id=traffic.actor_ids, actor_class=traffic.classes,
                          size_m=traffic.size_m, tick_index=tick, actor_index=actor,
                          pose=traffic.pose[tick, actor], velocity_mps=traffic.velocity_mps[tick, actor],
-                         yaw_rate_rad_s=traffic.yaw_rate_rad_s[tick, actor])
+                         yaw_rate_rad_s=traffic.yaw_rate_rad_s[tick, actor],
+                         tangent_mps=traffic.tangent_mps[tick, actor])
 
 
 def static_world_table(world: StaticWorld, rcs_dbsm: np.ndarray) -> rd.StaticWorldTruth:
@@ -73,7 +74,7 @@ def static_world_table(world: StaticWorld, rcs_dbsm: np.ndarray) -> rd.StaticWor
 def ego_pose_table(traffic: TrafficRun) -> rd.EgoPoses:
     """The true ego trajectory at the traffic ticks."""
     return rd.EgoPoses(t_ns=traffic.times_ns, pose=traffic.ego_pose, velocity_mps=traffic.ego_velocity_mps,
-                       yaw_rate_rad_s=traffic.ego_yaw_rate_rad_s)
+                       yaw_rate_rad_s=traffic.ego_yaw_rate_rad_s, tangent_mps=traffic.ego_tangent_mps)
 
 
 _TRUTH_COLUMNS = ("actor_id", "actor_class", "class_id", "boxes_xyxy_px", "visibility", "visible_px", "truncation",

@@ -70,12 +70,14 @@ from rvd.manifest import (
 )
 
 DRIVE_FORMAT = "rvd-drive"
-DRIVE_VERSION = 2
+DRIVE_VERSION = 3
 #: What changed in each version, for the message that refuses a drive of another version.
 VERSION_HISTORY: dict[int, str] = {
     1: "the first layout",
     2: "truth/ gained every actor at every tick, the static world, the radar's noise-free values and merges, "
        "and the cameras' contrast and perceivable flags",
+    3: "truth/actors.npz and truth/ego_poses.npz carry tangent_mps, the velocities at the ticks' instants that "
+       "the traffic's C1 (cubic Hermite) interpolation between ticks uses",
 }
 #: The drive as a manifest-last folder (rvd.manifest): images are hashed when read, the rest on open.
 DRIVE_KIND = FolderKind(DRIVE_FORMAT, DRIVE_VERSION, "drive", VERSION_HISTORY,
@@ -267,19 +269,22 @@ class EgoPoses(_Table):
 
     ``t_ns`` (T,) int64, strictly increasing; ``pose`` (T, 4) float64 x_m, y_m, z_m, yaw_rad of the
     footprint centre (yaw counter-clockwise from world x); ``velocity_mps`` (T, 3) float64, world
-    frame; ``yaw_rate_rad_s`` (T,) float64.
+    frame; ``yaw_rate_rad_s`` (T,) float64; ``tangent_mps`` (T, 3) float64, the velocity at the tick's
+    instant with which the pose between ticks is interpolated (docs/drive-format.md, "Between ticks").
     """
 
     t_ns: np.ndarray
     pose: np.ndarray
     velocity_mps: np.ndarray
     yaw_rate_rad_s: np.ndarray
+    tangent_mps: np.ndarray
 
     _COLUMNS: ClassVar = {
         "t_ns": (np.int64, (), "t"),
         "pose": (np.float64, (4,), "t"),
         "velocity_mps": (np.float64, (3,), "t"),
         "yaw_rate_rad_s": (np.float64, (), "t"),
+        "tangent_mps": (np.float64, (3,), "t"),
     }
 
     def _check(self) -> None:
@@ -514,7 +519,9 @@ class ActorTruth(_Table):
     at which an actor is in the world (R rows, sorted by tick, then actor): ``tick_index`` (R,) int64
     into ``t_ns``; ``actor_index`` (R,) int64 into the per-actor columns; ``pose`` (R, 4) float64
     x_m, y_m, z_m, yaw_rad of the footprint centre (yaw counter-clockwise from world x);
-    ``velocity_mps`` (R, 3) float64; ``yaw_rate_rad_s`` (R,) float64.
+    ``velocity_mps`` (R, 3) float64; ``yaw_rate_rad_s`` (R,) float64; ``tangent_mps`` (R, 3) float64,
+    the velocity at the tick's instant with which the pose between ticks is interpolated
+    (docs/drive-format.md, "Between ticks").
     """
 
     t_ns: np.ndarray
@@ -526,6 +533,7 @@ class ActorTruth(_Table):
     pose: np.ndarray
     velocity_mps: np.ndarray
     yaw_rate_rad_s: np.ndarray
+    tangent_mps: np.ndarray
 
     _COLUMNS: ClassVar = {
         "t_ns": (np.int64, (), "ticks"),
@@ -537,6 +545,7 @@ class ActorTruth(_Table):
         "pose": (np.float64, (4,), "rows"),
         "velocity_mps": (np.float64, (3,), "rows"),
         "yaw_rate_rad_s": (np.float64, (), "rows"),
+        "tangent_mps": (np.float64, (3,), "rows"),
     }
 
     def _check(self) -> None:
@@ -562,13 +571,14 @@ class ActorTruth(_Table):
 
     def track(self, actor_id: int) -> dict[str, np.ndarray]:
         """One actor over the drive: ``t_ns`` (the ticks it is in the world), ``pose``, ``velocity_mps``,
-        ``yaw_rate_rad_s``. A KeyError for an unknown id."""
+        ``yaw_rate_rad_s``, ``tangent_mps``. A KeyError for an unknown id."""
         j = int(np.searchsorted(self.actor_id, actor_id))
         if j >= self.actor_id.shape[0] or self.actor_id[j] != actor_id:
             raise KeyError(f"actor_id: no actor {actor_id} in the drive")
         rows = np.flatnonzero(self.actor_index == j)
         return {"t_ns": self.t_ns[self.tick_index[rows]], "pose": self.pose[rows],
-                "velocity_mps": self.velocity_mps[rows], "yaw_rate_rad_s": self.yaw_rate_rad_s[rows]}
+                "velocity_mps": self.velocity_mps[rows], "yaw_rate_rad_s": self.yaw_rate_rad_s[rows],
+                "tangent_mps": self.tangent_mps[rows]}
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,11 +12,12 @@ gathers actors by id over the run into (T, N) arrays and derives yaw rates. Heav
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import repeat
 from typing import Protocol
 
 import numpy as np
 
-from sim.state import StaticWorld, TrafficRun, wrap_angle
+from sim.state import StaticWorld, TrafficRun, central_tangents, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,10 @@ class TrafficBackend(Protocol):
     Constructors take ``(traffic, ego, world, seed, horizon_s)``: the world is built for
     ``horizon_s`` seconds, and nothing a backend builds or draws may depend on how many ticks
     are then stepped (a shorter run is a prefix of a longer one with the same horizon).
+
+    A backend may also define ``step_many(n) -> list[Tick]``: the next ``n`` ticks, the same
+    as ``n`` calls of :meth:`step` (SUMO's converts a batch in one numpy pass);
+    :func:`record_run` then asks for ticks in chunks of ``_CHUNK_TICKS``.
     """
 
     #: Backend name as in ``TrafficConfig.backend``.
@@ -107,57 +112,72 @@ def yaw_rates(yaw_rad: np.ndarray, present: np.ndarray, tick_s: float) -> np.nda
     return out
 
 
+#: Ticks :func:`record_run` asks a backend with ``step_many`` for at once (the backend converts a
+#: batch in one go; chunks keep its buffers small on long runs, and do not change the result).
+_CHUNK_TICKS = 100
+
+
 def record_run(backend: TrafficBackend, duration_s: float, seed: int) -> TrafficRun:
     """Step ``backend`` for ``duration_s`` (round(duration_s / tick) + 1 ticks, t = 0
     first) and gather a :class:`TrafficRun`. Actor ids are 1..N in order of first
     appearance (ties broken by the backend's name), so equal runs give equal arrays.
 
-    The backend is stepped one tick further than recorded, so that the yaw rate of the last
-    recorded tick is a central difference like every other: a shorter run is then exactly the
-    first ticks of a longer one, yaw rates included."""
+    The backend is stepped one tick further than recorded, so that the yaw rate and the
+    interpolation velocity (``tangent_mps``) of the last recorded tick are central differences
+    like every other: a shorter run is then exactly the first ticks of a longer one, these
+    included."""
     tick_ns = round(backend.tick_s * 1e9)
     n_keep = round(duration_s / backend.tick_s) + 1
     n_ticks = n_keep + 1
     index: dict[str, int] = {}
     classes: list[int] = []
     sizes: list[np.ndarray] = []
-    rows: list[tuple[np.ndarray, Tick]] = []
-    ego_pose = np.zeros((n_ticks, 4))
-    ego_vel = np.zeros((n_ticks, 3))
-    for k in range(n_ticks):
-        tick = backend.step()
-        cols = np.empty(len(tick.keys), dtype=np.int64)
-        for j in np.argsort(np.asarray(tick.keys, dtype=object), kind="stable") if tick.keys else []:
-            key = tick.keys[j]
-            col = index.get(key)
-            if col is None:
-                col = index[key] = len(index)
-                classes.append(int(tick.classes[j]))
-                sizes.append(np.asarray(tick.size_m[j], dtype=np.float64))
-            cols[j] = col
-        rows.append((cols, tick))
-        ego_pose[k] = tick.ego_pose
-        ego_vel[k] = tick.ego_velocity_mps
+    all_cols: list[np.ndarray] = []
+    all_ticks: list[Tick] = []
+    step_many = getattr(backend, "step_many", None)
+    while len(all_ticks) < n_ticks:
+        want = min(_CHUNK_TICKS, n_ticks - len(all_ticks))
+        got = step_many(want) if step_many is not None else [backend.step() for _ in range(want)]
+        for tick in got:
+            keys = tick.keys
+            cols = np.fromiter(map(index.get, keys, repeat(-1)), dtype=np.int64, count=len(keys))
+            for j in sorted(np.flatnonzero(cols < 0).tolist(), key=keys.__getitem__):  # newcomers: ids in name order
+                col = index.get(keys[j])
+                if col is None:
+                    col = index[keys[j]] = len(index)
+                    classes.append(int(tick.classes[j]))
+                    sizes.append(np.asarray(tick.size_m[j], dtype=np.float64))
+                cols[j] = col
+            all_cols.append(cols)
+        all_ticks += got
     n = len(index)
+    counts = np.array([len(c) for c in all_cols], dtype=np.int64)
+    at_tick = np.repeat(np.arange(n_ticks), counts)
+    cols = np.concatenate(all_cols) if n_ticks else np.zeros(0, dtype=np.int64)
     present = np.zeros((n_ticks, n), dtype=bool)
     pose = np.zeros((n_ticks, n, 4))
     vel = np.zeros((n_ticks, n, 3))
-    for k, (cols, tick) in enumerate(rows):
-        present[k, cols] = True
-        pose[k, cols] = tick.pose
-        vel[k, cols] = tick.velocity_mps
+    present[at_tick, cols] = True
+    pose[at_tick, cols] = np.concatenate([np.asarray(t.pose, dtype=np.float64).reshape(-1, 4) for t in all_ticks])
+    vel[at_tick, cols] = np.concatenate([np.asarray(t.velocity_mps, dtype=np.float64).reshape(-1, 3)
+                                         for t in all_ticks])
+    ego_pose = np.array([t.ego_pose for t in all_ticks], dtype=np.float64).reshape(n_ticks, 4)
+    ego_vel = np.array([t.ego_velocity_mps for t in all_ticks], dtype=np.float64).reshape(n_ticks, 3)
     pose[..., 3] = wrap_angle(pose[..., 3])
     ego_pose[:, 3] = wrap_angle(ego_pose[:, 3])
     yaw_rate = yaw_rates(pose[..., 3], present, backend.tick_s)
     ego_yaw_rate = yaw_rates(ego_pose[:, 3:4], np.ones((n_ticks, 1), dtype=bool), backend.tick_s)[:, 0]
+    # state_at's interpolation velocities: central differences, the look-ahead tick included
+    tangent = central_tangents(pose[..., :3], present, vel, backend.tick_s)
+    ego_tangent = central_tangents(ego_pose[:, :3], np.ones(n_ticks, dtype=bool), ego_vel, backend.tick_s)
     # Drop the look-ahead tick, and the actors that appeared only then (they have the last ids).
     n = int(present[:n_keep].any(axis=0).sum()) if n else 0
     present, pose, vel, yaw_rate = present[:n_keep, :n], pose[:n_keep, :n], vel[:n_keep, :n], yaw_rate[:n_keep, :n]
     ego_pose, ego_vel, ego_yaw_rate = ego_pose[:n_keep], ego_vel[:n_keep], ego_yaw_rate[:n_keep]
+    tangent, ego_tangent = tangent[:n_keep, :n], ego_tangent[:n_keep]
     classes, sizes = classes[:n], sizes[:n]
-    rows, n_ticks = rows[:n_keep], n_keep
-    xy = [ego_pose[:, :2]] + [pose[k, cols[cols < n], :2] for k, (cols, _) in enumerate(rows) if len(cols)]
-    allxy = np.concatenate(xy, axis=0)
+    n_ticks = n_keep
+    allxy = np.concatenate([ego_pose[:, :2], pose[..., :2][present]], axis=0)
     extent = (float(allxy[:, 0].min()), float(allxy[:, 1].min()), float(allxy[:, 0].max()), float(allxy[:, 1].max()))
     return TrafficRun(
         backend=backend.name,
@@ -176,4 +196,6 @@ def record_run(backend: TrafficBackend, duration_s: float, seed: int) -> Traffic
         ego_velocity_mps=ego_vel,
         ego_yaw_rate_rad_s=ego_yaw_rate,
         static_world=backend.static_world(extent),
+        tangent_mps=tangent,
+        ego_tangent_mps=ego_tangent,
     )

@@ -26,7 +26,8 @@ target_speed_mps``) on a route longer than the run needs: along the motorway, or
 prefix-stable random walk over the grid without U-turns.
 
 Motion: SUMO's sublane model (lane changes move sideways at <= 0.6 m/s, accelerating at
-1 m/s^2) and the Extended IDM for every vehicle; a route SUMO cannot use stops the run
+1 m/s^2) and the Extended IDM for every vehicle; vehicles placed at t = 0 start on a lane that
+leads on along their route; a route SUMO cannot use stops the run
 with a one-line :class:`~sim.errors.TrafficError` (no ``--ignore-route-errors``).
 
 Conversions (docs/architecture.md, "Frames, units, time"): SUMO reports the front-bumper centre and an angle in degrees
@@ -94,14 +95,11 @@ _SPEED_FACTOR = "normc(1,0.1,0.8,1.15)"
 #: jolt vehicles), 40 points per junction curve (not 5: 20 degree corners), 10 m kerb radius,
 #: and turn speeds limited to an average lateral acceleration of 1.5 m/s^2 (SUMO's junction
 #: curves bend about 1.5 x harder in their middle than on average, and drivers go up to 15 %
-#: faster than the limit: under 4 m/s^2 sideways in a turn; 1.7 reached 4.04 on urban seed 1).
+#: faster than the limit: ~3.5 m/s^2 sideways in a turn at most; 1.7 gave 4.36 per tick on
+#: suburban seed 6, a motorcycle at 5.8 m/s on an 8.4 m radius).
 _JUNCTION_OPTIONS = ["--precision", "4", "--junctions.internal-link-detail", "40", "--default.junctions.radius", "10",
-                     "--junctions.limit-turn-speed", "1.7"]
+                     "--junctions.limit-turn-speed", "1.5"]
 
-# libsumo variable ids (libsumo.constants): position, angle, speed
-_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED = 0x42, 0x43, 0x40
-_VARS = (_VAR_POSITION, _VAR_ANGLE)
-_PERSON_VARS = (_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED)
 
 
 def sumo_home() -> Path:
@@ -476,6 +474,11 @@ class _TripPlanner:
                 return edges, None, None
             lanes = [ln for ln in src.getLanes() if ln.allows(vclass) and not
                      (ln.allows("pedestrian") and not ln.allows("passenger"))]
+            # a lane that leads on along the route: placed on another, a vehicle must change lanes
+            # within the edge, at speed, close to the junction (a motorcycle then entered its turn
+            # at 1.4 x the turn's limit, SUMO planning its speed for the lane it had left)
+            if len(edges) > 1:
+                lanes = [ln for ln in lanes if edges[1] in ln.getOutgoingEdges()] or lanes
             lo, hi = length + 2.0, 0.6 * src.getLength()
             if not lanes or hi <= lo:
                 continue
@@ -655,16 +658,40 @@ def _one_line(text: str) -> str:
 _ROUTE_PROBLEM = re.compile(r"^Error|route|connection|wrong lane", re.IGNORECASE)
 
 
+class _Getters:
+    """The libsumo getters read per actor and tick. libsumo's Python layer (``libsumo.py``) wraps
+    each SWIG function in a Python function of its own, half the cost of a call; where the SWIG
+    function is there (``libsumo._libsumo.<domain>_<getter>``), it is called directly: the same
+    C++ function, so the same values."""
+
+    def __init__(self, libsumo) -> None:
+        raw = getattr(libsumo, "_libsumo", None)
+
+        def pick(domain: str, name: str):
+            return getattr(raw, f"{domain}_{name}", None) or getattr(getattr(libsumo, domain), name)
+
+        self.vehicle_ids, self.person_ids = pick("vehicle", "getIDList"), pick("person", "getIDList")
+        self.vehicle_position, self.vehicle_angle = pick("vehicle", "getPosition"), pick("vehicle", "getAngle")
+        self.vehicle_speed = pick("vehicle", "getSpeed")
+        self.person_position, self.person_angle = pick("person", "getPosition"), pick("person", "getAngle")
+        self.person_speed = pick("person", "getSpeed")
+        self.departed, self.departed_people = pick("simulation", "getDepartedIDList"), \
+            pick("simulation", "getDepartedPersonIDList")
+        self.teleports_starting, self.teleports_ending = pick("simulation", "getStartingTeleportIDList"), \
+            pick("simulation", "getEndingTeleportIDList")
+
+
 class SumoBackend:
     """A libsumo simulation of the scenario. One per process (libsumo's limit).
 
-    Each tick reads every road user's front-bumper position and angle through one
-    subscription per actor, converts them with numpy and keeps, per actor, the footprint
-    centre of the tick before: the velocity is the centre's displacement over the tick
-    (SUMO's Euler update moves a vehicle by its new speed, so this is that speed, along the
-    actual path, lane-change drift and lane length scaling included); an actor on its first
-    tick (or just back from a teleport) gets SUMO's speed along its yaw, and people always
-    (one more subscribed variable) their walking speed along it.
+    Each tick reads every road user's front-bumper position and angle with libsumo's getters
+    (:class:`_Getters`; per-actor subscriptions cost as much again inside ``simulationStep``);
+    :meth:`step_many` converts a batch of ticks at once with numpy and keeps, per actor, the
+    footprint centre of its latest tick: the velocity is the centre's displacement over the
+    tick (SUMO's Euler update moves a vehicle by its new speed, so this is that speed, along
+    the actual path, lane-change drift and lane length scaling included); a vehicle on its
+    first tick (or just back from a teleport) gets SUMO's speed along its yaw, read on that
+    tick, and people always their walking speed along it.
     """
 
     name = "sumo"
@@ -677,6 +704,7 @@ class SumoBackend:
         except ImportError:
             raise TrafficError("sumo backend: cannot import libsumo (pip install libsumo)") from None
         self._ls = libsumo
+        self._get = _Getters(libsumo)
         cfg = traffic.sumo
         assert cfg is not None
         self.tick_s = float(traffic.tick_s)
@@ -710,10 +738,12 @@ class SumoBackend:
         self._row: dict[str, int] = {}
         self._cls = np.zeros(256, dtype=np.int64)
         self._size = np.zeros((256, 3))
-        self._person = np.zeros(256, dtype=bool)
-        self._last = np.full(256, -2, dtype=np.int64)
         self._prev = np.zeros((256, 2))
+        self._seen: set[str] = set()  # the vehicles (the ego too) of the tick before
         self._teleporting: set[str] = set()
+        # people only where the demand has them; no person query before the first sets out
+        self._may_walk = any(c == CLASS_INDEX["pedestrian"] for c, _ in self._types.values())
+        self._walkers = False
 
     def ego_size_m(self) -> np.ndarray:
         return np.array(EGO_SIZE_M, dtype=np.float64)
@@ -724,8 +754,6 @@ class SumoBackend:
             grow = len(self._cls)
             self._cls = np.concatenate([self._cls, np.zeros(grow, dtype=np.int64)])
             self._size = np.concatenate([self._size, np.zeros((grow, 3))])
-            self._person = np.concatenate([self._person, np.zeros(grow, dtype=bool)])
-            self._last = np.concatenate([self._last, np.full(grow, -2, dtype=np.int64)])
             self._prev = np.concatenate([self._prev, np.zeros((grow, 2))])
         self._row[key] = row
         if key == "ego":
@@ -735,7 +763,7 @@ class SumoBackend:
         else:
             raise TrafficError(f"sumo: {'person' if person else 'vehicle'} {key!r} has type {type_id!r}, "
                                "which the demand did not write")
-        self._cls[row], self._size[row], self._person[row] = cls, size, person
+        self._cls[row], self._size[row] = cls, size
 
     def _advance(self) -> None:
         ls = self._ls
@@ -744,21 +772,22 @@ class SumoBackend:
         except Exception as exc:  # libsumo raises on a route it cannot use, with SUMO's message
             raise TrafficError(f"sumo: {_one_line(str(exc)) or type(exc).__name__}") from None
         self._tick += 1
-        for vid in ls.simulation.getDepartedIDList():
-            ls.vehicle.subscribe(vid, _VARS)
+        get = self._get
+        for vid in get.departed():
             self._add(vid, ls.vehicle.getTypeID(vid), False)
-        for pid in ls.simulation.getDepartedPersonIDList():
-            ls.person.subscribe(pid, _PERSON_VARS)
-            self._add(pid, ls.person.getTypeID(pid), True)
-        started = ls.simulation.getStartingTeleportIDList()
+        if self._may_walk:
+            for pid in get.departed_people():
+                self._add(pid, ls.person.getTypeID(pid), True)
+                self._walkers = True
+        started = get.teleports_starting()
         if started:
             if "ego" in started:
                 raise TrafficError(f"sumo: the ego was teleported at t = {ls.simulation.getTime():.1f} s "
                                    "(it was stuck)")
             self._teleporting.update(started)
-        for vid in ls.simulation.getEndingTeleportIDList():
+        for vid in get.teleports_ending():
             self._teleporting.discard(vid)
-            self._last[self._row[vid]] = -2  # back on the road somewhere else: a fresh start
+            self._seen.discard(vid)  # back on the road somewhere else: a fresh start
         if self._tick % _LOG_CHECK_TICKS == 0:  # SUMO writes its log buffered; close() reads the rest
             self._check_log()
 
@@ -779,59 +808,110 @@ class SumoBackend:
                 raise TrafficError(f"sumo: {_one_line(line)}")
 
     def step(self) -> Tick:
-        ls = self._ls
-        self._failed = True  # until this tick is done: close() then leaves the error log alone
-        if not self._started:  # first tick: run until the ego is on the road; that is t = 0
-            for _ in range(_MAX_INSERT_STEPS):
-                self._advance()
-                if "ego" in self._row:
-                    break
+        return self.step_many(1)[0]
+
+    def step_many(self, n_ticks: int) -> list[Tick]:
+        """The next ``n_ticks`` ticks, as that many calls of :meth:`step` would report them.
+
+        Per tick only libsumo is asked (the actors' ids, then position and angle, for people also
+        speed, each in one C-level pass over the ids: cheaper than subscriptions, whose upkeep
+        inside ``simulationStep`` cost as much again) and the vehicles new this tick are found,
+        because their speed must be read now; the conversions (yaw, footprint centre, velocity
+        from the displacement) then run once over every actor-tick of the batch."""
+        ls, get = self._ls, self._get
+        self._failed = True  # until these ticks are done: close() then leaves the error log alone
+        keys: list[str] = []          # per actor-tick, tick after tick: the ego, vehicles, people
+        xy: list[float] = []          # their front-bumper (people: SUMO's) points, x and y
+        angle: list[float] = []       # SUMO's angles
+        walking: list[float] = []     # people's walking speeds
+        counts, people = [], []
+        fresh_at, fresh_speed = [], []  # vehicles on their first tick: actor-tick index, speed
+        for _ in range(n_ticks):
+            if not self._started:  # first tick: run until the ego is on the road; that is t = 0
+                for _ in range(_MAX_INSERT_STEPS):
+                    self._advance()
+                    if "ego" in self._row:
+                        break
+                else:
+                    raise TrafficError("sumo: the ego could not be inserted at its start position")
+                self._started = True
             else:
-                raise TrafficError("sumo: the ego could not be inserted at its start position")
-            self._started = True
-        else:
-            self._advance()
-        res = ls.vehicle.getAllSubscriptionResults()
-        ego = res.pop("ego", None)
-        if ego is None:
-            raise TrafficError(f"sumo: the ego left the simulation at t = {ls.simulation.getTime():.1f} s "
-                               "(its route ended or it was teleported)")
-        persons = ls.person.getAllSubscriptionResults()
-        if self._teleporting:
-            for vid in self._teleporting:
-                res.pop(vid, None)
-        keys = ["ego", *res, *persons]
+                self._advance()
+            vids = list(get.vehicle_ids())
+            if self._teleporting:
+                vids = [v for v in vids if v not in self._teleporting]
+            try:
+                vids.remove("ego")
+            except ValueError:
+                raise TrafficError(f"sumo: the ego left the simulation at t = {ls.simulation.getTime():.1f} s "
+                                   "(its route ended or it was teleported)") from None
+            vids.insert(0, "ego")
+            pids = get.person_ids() if self._walkers else ()
+            start = len(keys)
+            keys += vids
+            keys += pids
+            xy.extend(chain.from_iterable(map(get.vehicle_position, vids)))
+            xy.extend(chain.from_iterable(map(get.person_position, pids)))
+            angle.extend(map(get.vehicle_angle, vids))
+            angle.extend(map(get.person_angle, pids))
+            walking.extend(map(get.person_speed, pids))
+            # vehicles not on the tick before (new, or back from a teleport): SUMO's speed, read now
+            seen = set(vids)
+            for vid in sorted(seen.difference(self._seen)):
+                fresh_at.append(start + vids.index(vid))
+                fresh_speed.append(get.vehicle_speed(vid))
+            self._seen = seen
+            counts.append(len(keys) - start)
+            people.append(len(pids))
+        ticks_out = self._convert(keys, xy, angle, walking, counts, people, fresh_at, fresh_speed)
+        self._failed = False
+        return ticks_out
+
+    def _convert(self, keys: list[str], xy: list[float], angle: list[float], walking: list[float],
+                 counts: list[int], people: list[int], fresh_at: list[int], fresh_speed: list[float]) -> list[Tick]:
+        """Ticks from what :meth:`step_many` read: every actor-tick converted at once."""
         n = len(keys)
-        flat = np.fromiter(chain.from_iterable((r[_VAR_POSITION][0], r[_VAR_POSITION][1], r[_VAR_ANGLE])
-                                               for r in chain((ego,), res.values(), persons.values())),
-                           dtype=np.float64, count=3 * n).reshape(n, 3)
-        rows = np.fromiter(map(self._row.__getitem__, keys), dtype=np.int64, count=n)
-        yaw = yaw_from_sumo_angle(flat[:, 2])
-        size = self._size[rows]
-        centre = footprint_centre_from_front(flat[:, :2], size[:, 0], yaw)
-        fresh = self._last[rows] != self._tick - 1
-        vel = (centre - self._prev[rows]) / self.tick_s
-        if fresh.any():
-            for i in np.flatnonzero(fresh):
-                speed = (ls.person if self._person[rows[i]] else ls.vehicle).getSpeed(keys[i])
-                vel[i] = speed * np.cos(yaw[i]), speed * np.sin(yaw[i])
-        if persons:
-            # people: SUMO's walking speed along their yaw. Their reported point jumps where a
-            # sidewalk meets a walking area, and a person turns on the spot, which swings a
-            # centre half a body behind it around: displacements would read up to 4 m/s.
-            walk = slice(n - len(persons), n)
-            speed = np.fromiter((r[_VAR_SPEED] for r in persons.values()), dtype=np.float64, count=len(persons))
+        row = np.fromiter(map(self._row.__getitem__, keys), dtype=np.int64, count=n)
+        yaw = yaw_from_sumo_angle(np.array(angle, dtype=np.float64))
+        centre = footprint_centre_from_front(np.array(xy, dtype=np.float64).reshape(n, 2), self._size[row, 0], yaw)
+        # the velocity is the centre's displacement since the actor's previous tick: in the batch,
+        # the actor's previous actor-tick (sorted by actor, then time), else the batch before's
+        order = np.argsort(row, kind="stable")
+        sorted_row = row[order]
+        first = np.ones(n, dtype=bool)
+        first[1:] = sorted_row[1:] != sorted_row[:-1]
+        before = np.empty((n, 2))
+        before[order[first]] = self._prev[sorted_row[first]]
+        before[order[~first]] = centre[order[np.flatnonzero(~first) - 1]]
+        vel = (centre - before) / self.tick_s
+        # a vehicle's first tick (or its first back from a teleport): SUMO's speed along its yaw
+        for i, speed in zip(fresh_at, fresh_speed, strict=True):
+            vel[i] = speed * np.cos(yaw[i]), speed * np.sin(yaw[i])
+        # people: SUMO's walking speed along their yaw. Their reported point jumps where a sidewalk
+        # meets a walking area, and a person turns on the spot, which swings a centre half a body
+        # behind it around: displacements would read up to 4 m/s.
+        ends = np.cumsum(counts)
+        walk = np.zeros(n, dtype=bool)
+        for end, k in zip(ends.tolist(), people, strict=True):
+            walk[end - k:end] = True
+        if walking:
+            speed = np.array(walking, dtype=np.float64)
             vel[walk] = speed[:, None] * np.stack([np.cos(yaw[walk]), np.sin(yaw[walk])], axis=1)
-        self._prev[rows] = centre
-        self._last[rows] = self._tick
+        last = order[np.append(first[1:], True)]  # each actor's latest actor-tick
+        self._prev[row[last]] = centre[last]
         pose = np.zeros((n, 4))
         pose[:, :2] = centre
         pose[:, 3] = yaw
         vel3 = np.zeros((n, 3))
         vel3[:, :2] = vel
-        self._failed = False
-        return Tick(keys=keys[1:], classes=self._cls[rows[1:]], size_m=size[1:], pose=pose[1:],
-                    velocity_mps=vel3[1:], ego_pose=pose[0], ego_velocity_mps=vel3[0])
+        cls, size = self._cls[row], self._size[row]
+        out = []
+        for end, count in zip(ends.tolist(), counts, strict=True):
+            s0 = end - count
+            out.append(Tick(keys=keys[s0 + 1:end], classes=cls[s0 + 1:end], size_m=size[s0 + 1:end],
+                            pose=pose[s0 + 1:end], velocity_mps=vel3[s0 + 1:end], ego_pose=pose[s0],
+                            ego_velocity_mps=vel3[s0]))
+        return out
 
     def road_geometry(self) -> RoadGeometry:
         return road_geometry(self._net, self._cfg)

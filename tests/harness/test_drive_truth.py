@@ -26,6 +26,7 @@ from harness.scenario import RecordingSettings, Scenario, load_scenario
 from rvd import drive as rd
 from rvd import geometry
 from rvd.labelling.pipeline import LabelSettings, label_drives
+from sim.state import hermite, wrap_angle
 
 
 def _scenario(seconds: float, mode: str = "selected") -> Scenario:
@@ -110,13 +111,17 @@ def test_selected_and_all_agree_on_the_frames_both_render(drives: dict[str, rd.D
 
 
 def _interp_pose(track: dict[str, np.ndarray], t_ns: int) -> np.ndarray:
-    t = track["t_ns"].astype(np.float64)
-    pose = np.array([np.interp(t_ns, t, track["pose"][:, k]) for k in range(3)])
-    i = int(np.clip(np.searchsorted(t, t_ns) - 1, 0, len(t) - 2))
+    """The pose at ``t_ns`` from the drive's truth alone, by the rule of docs/drive-format.md ("Between
+    ticks"): the cubic Hermite curve through the two ticks' poses with their ``tangent_mps`` and yaw rates."""
+    t = track["t_ns"]
+    i = int(np.clip(np.searchsorted(t, t_ns, side="right") - 1, 0, len(t) - 2))
+    h = (t[i + 1] - t[i]) / 1e9
     alpha = (t_ns - t[i]) / (t[i + 1] - t[i])
-    yaw0, yaw1 = track["pose"][i, 3], track["pose"][i + 1, 3]
-    yaw = yaw0 + alpha * ((yaw1 - yaw0 + np.pi) % (2 * np.pi) - np.pi)
-    return np.append(pose, yaw)
+    p0, p1 = track["pose"][i], track["pose"][i + 1]
+    xyz, _ = hermite(p0[:3], track["tangent_mps"][i], p1[:3], track["tangent_mps"][i + 1], alpha, h)
+    dyaw, _ = hermite(np.zeros(()), track["yaw_rate_rad_s"][i], wrap_angle(p1[3] - p0[3]),
+                      track["yaw_rate_rad_s"][i + 1], alpha, h)
+    return np.append(xyz, wrap_angle(p0[3] + dyaw))
 
 
 def test_the_truth_holds_every_actor_and_the_cameras_boxes_are_their_poses(drives: dict[str, rd.Drive]) -> None:
@@ -138,7 +143,8 @@ def test_the_truth_holds_every_actor_and_the_cameras_boxes_are_their_poses(drive
     cam = drive.rig.camera("camera_a")
     cam_t = drive.camera_timestamps_ns("camera_a")
     truth = drive.truth_camera("camera_a")
-    ego_track = {"t_ns": poses.t_ns, "pose": poses.pose}
+    ego_track = {"t_ns": poses.t_ns, "pose": poses.pose, "tangent_mps": poses.tangent_mps,
+                 "yaw_rate_rad_s": poses.yaw_rate_rad_s}
     checked = 0
     for row in range(truth.actor_id.size):
         t_ns = int(cam_t[truth.frame_index[row]])
@@ -162,6 +168,8 @@ def test_radar_targets_noise_free_values_are_their_sources_geometry(drives: dict
     drive = drives["long"]
     scans, truth, actors = drive.radar_scans(), drive.truth_radar(), drive.truth_actors()
     poses = drive.truth_ego_poses()
+    ego_track = {"t_ns": poses.t_ns, "pose": poses.pose, "tangent_mps": poses.tangent_mps,
+                 "yaw_rate_rad_s": poses.yaw_rate_rad_s}
     T_ego_from_radar = drive.rig.radar.T_ego_from_sensor_array
     actor_rows = np.flatnonzero(truth.source == rd.SOURCE_ACTOR)
     assert actor_rows.size > 10
@@ -169,7 +177,7 @@ def test_radar_targets_noise_free_values_are_their_sources_geometry(drives: dict
         t_ns = int(scans.t_ns[scans.scan_index[row]])
         track = actors.track(int(truth.source_actor_id[row]))
         pose = _interp_pose(track, t_ns)
-        ego = _interp_pose({"t_ns": poses.t_ns, "pose": poses.pose}, t_ns)
+        ego = _interp_pose(ego_track, t_ns)
         T_world_from_radar = geometry.pose_2d(ego[0], ego[1], ego[3], ego[2])[0] @ T_ego_from_radar
         centre = geometry.transform_points(geometry.invert_transform(T_world_from_radar), pose[None, :3])[0]
         j = int(np.searchsorted(actors.actor_id, truth.source_actor_id[row]))

@@ -45,7 +45,8 @@ def _tables(seed: int) -> dict[str, object]:
     actors = d.ActorTruth(t_ns=np.arange(5, dtype=np.int64) * 100_000_000, actor_id=np.arange(1, 5),
                           actor_class=rng.integers(0, 7, 4), size_m=rng.uniform(1, 5, (4, 3)), tick_index=tick,
                           actor_index=actor, pose=rng.normal(0, 50, (tick.size, 4)),
-                          velocity_mps=rng.normal(0, 10, (tick.size, 3)), yaw_rate_rad_s=rng.normal(0, 0.1, tick.size))
+                          velocity_mps=rng.normal(0, 10, (tick.size, 3)), yaw_rate_rad_s=rng.normal(0, 0.1, tick.size),
+                          tangent_mps=rng.normal(0, 10, (tick.size, 3)))
     world = d.StaticWorldTruth(
         kind=[0, 1, 3], pose=rng.normal(0, 30, (3, 4)), size_m=rng.uniform(0.2, 8, (3, 3)),
         rcs_dbsm=[10.0, 5.0, -5.0], road_polygon=[0, 0, 0, 0, 1, 1, 1], road_points_m=rng.normal(0, 9, (7, 3)),
@@ -67,7 +68,8 @@ def _tables(seed: int) -> dict[str, object]:
     ego = d.EgoMotion(t_ns=cam_t, velocity_mps=rng.normal(0, 1, (n_frames, 3)),
                       yaw_rate_rad_s=rng.normal(0, 0.1, n_frames))
     poses = d.EgoPoses(t_ns=np.arange(5, dtype=np.int64) * 100_000_000, pose=rng.normal(0, 1, (5, 4)),
-                       velocity_mps=rng.normal(0, 1, (5, 3)), yaw_rate_rad_s=rng.normal(0, 1, 5))
+                       velocity_mps=rng.normal(0, 1, (5, 3)), yaw_rate_rad_s=rng.normal(0, 1, 5),
+                       tangent_mps=rng.normal(0, 1, (5, 3)))
     images = {i: rng.integers(0, 256, (120, 160, 3), dtype=np.uint8) for i in rendered}
     return {"cam_t": cam_t, "radar": radar, "radar_truth": radar_truth, "det": det, "truth": truth, "ego": ego,
             "poses": poses, "images": images, "actors": actors, "world": world}
@@ -308,7 +310,8 @@ def test_schema_validation_names_the_field() -> None:
                     merged_true_range_m=[1.0], merged_true_azimuth_rad=[0.0], merged_true_range_rate_mps=[0.0])
     with pytest.raises(ValueError, match="actor_index: rows must be sorted by tick, then actor"):
         d.ActorTruth(t_ns=[0, 1], actor_id=[1, 2], actor_class=[0, 0], size_m=[[4, 2, 1.5]] * 2, tick_index=[0, 0],
-                     actor_index=[1, 1], pose=np.zeros((2, 4)), velocity_mps=np.zeros((2, 3)), yaw_rate_rad_s=[0, 0])
+                     actor_index=[1, 1], pose=np.zeros((2, 4)), velocity_mps=np.zeros((2, 3)), yaw_rate_rad_s=[0, 0],
+                     tangent_mps=np.zeros((2, 3)))
 
 
 def test_a_drive_of_another_format_version_is_refused_in_one_line(tmp_path: Path, written: tuple[Path, dict]) -> None:

@@ -6,9 +6,11 @@ Each bound, and why it is physical:
   ``|a_lat| <= 4 m/s^2`` (0.4 g: a brisk evasive lane change; normal lane changes stay near
   1 m/s^2), both per tick (second differences of the tick positions) and at the camera rate
   (positions from ``TrafficRun.state_at`` at 30 Hz, as the cameras sample them). ``state_at``
-  interpolates linearly, so a tick's whole change of velocity shows in the one 30 Hz second
-  difference that straddles the tick: up to three times the per-tick value. The backend caps
-  its lateral acceleration command at 1 m/s^2, so both hold.
+  interpolates C1 (a cubic through the tick positions with the velocities at the ticks), so the
+  30 Hz value follows the per-tick one, within ``CAMERA_OVER_TICK`` of it (linear interpolation
+  showed a tick's whole change of velocity in the one 30 Hz second difference that straddles
+  the tick: up to three times the per-tick value). The backend caps its lateral acceleration
+  command at 1 m/s^2, so both hold.
 * Yaw rate ``|yaw_rate| <= 0.5 rad/s``: on a straight motorway a vehicle turns only to change
   lanes, at a yaw rate of about its lateral acceleration over its speed: 4 m/s^2 at 8 m/s
   (slow, congested traffic) is 0.5 rad/s, and a lane change at 25 m/s turns at some 0.05.
@@ -41,6 +43,8 @@ A_LON_MAX = 6.5
 J_LON_MAX = 20.0
 SPEED_AGREEMENT = 0.01
 CAMERA_HZ = 30
+#: The 30 Hz lateral acceleration over the per-tick one, per run (measured 1.0-1.1).
+CAMERA_OVER_TICK = 1.2
 
 #: (scenario, seeds, seconds): ci-tiny (25 vehicles, 3 lanes) and highway-env (50, 4 lanes,
 #: trucks and buses); the file takes about 45 s on one core.
@@ -106,7 +110,9 @@ def test_motion_is_physical_for_every_actor_and_the_ego(name: str, seeds: range,
     for seed in seeds:
         run = run_traffic(s.traffic, s.ego, s.world, seconds, seed)
         assert run.backend == "highway-env"
-        for key, value in motion_maxima(run).items():
+        maxima = motion_maxima(run)
+        assert maxima["a_lat_30hz"] <= CAMERA_OVER_TICK * maxima["a_lat_tick"], (name, seed, maxima)
+        for key, value in maxima.items():
             if value > worst.get(key, (-1.0, 0))[0]:
                 worst[key] = (value, seed)
     print(f"\n{name}, {len(seeds)} seeds x {seconds:g} s, maxima: "
@@ -127,8 +133,13 @@ def test_a_shorter_run_is_the_first_part_of_a_longer_one_with_the_same_horizon()
     assert n == 101 and len(long.times_ns) == 201
     assert np.array_equal(short.actor_ids, long.actor_ids)
     for field in ("times_ns", "present", "pose", "velocity_mps", "yaw_rate_rad_s", "ego_pose",
-                  "ego_velocity_mps", "ego_yaw_rate_rad_s"):
+                  "ego_velocity_mps", "ego_yaw_rate_rad_s", "tangent_mps", "ego_tangent_mps"):
         assert np.array_equal(getattr(short, field), getattr(long, field)[:n]), field
+    # so what the sensors sample is the same too, up to and at the short run's last tick
+    for t_ns in (0, 3_333_333, 9_950_000_000, 9_999_999_999, 10_000_000_000):
+        a, b = short.state_at(t_ns), long.state_at(t_ns)
+        for field in ("actor_ids", "pose", "velocity_mps", "yaw_rate_rad_s", "ego_pose", "ego_velocity_mps"):
+            assert np.array_equal(getattr(a, field), getattr(b, field)), (t_ns, field)
     for field in ("actor_ids", "classes", "size_m", "ego_size_m"):
         assert np.array_equal(getattr(short, field), getattr(long, field)), field
     a, b = short.static_world, long.static_world

@@ -40,6 +40,28 @@ def test_a_longer_horizon_keeps_the_first_seconds() -> None:
     assert_runs_equal(short, long)
 
 
+def test_a_shorter_run_is_the_first_part_of_a_longer_one() -> None:
+    """With the same horizon, a 3 s run is the first 3 s of a 6 s run, the interpolation's tick
+    velocities (central differences with the look-ahead tick) included, so the sensors sample
+    the same world up to the short run's last tick (at that tick itself an actor that leaves at
+    the next one is still in the short run's state: it has no next tick to leave at)."""
+    s = load_scenario("sumo-urban")
+    short = run_traffic(s.traffic, s.ego, s.world, SECONDS, s.seed, horizon_s=10.0)
+    long = run_traffic(s.traffic, s.ego, s.world, 2 * SECONDS, s.seed, horizon_s=10.0)
+    n, m = len(short.times_ns), len(short.actor_ids)
+    assert np.array_equal(short.actor_ids, long.actor_ids[:m])
+    for name in ("present", "pose", "velocity_mps", "yaw_rate_rad_s", "tangent_mps"):
+        a, b = getattr(short, name), getattr(long, name)[:n, :m]
+        assert np.array_equal(a[short.present], b[short.present]), name
+        assert not long.present[:n, m:].any()  # later ids appear only later
+    for name in ("ego_pose", "ego_velocity_mps", "ego_yaw_rate_rad_s", "ego_tangent_mps"):
+        assert np.array_equal(getattr(short, name), getattr(long, name)[:n]), name
+    for t_ns in (0, 1_234_567_890, short.duration_ns - 1):
+        a, b = short.state_at(t_ns), long.state_at(t_ns)
+        for name in ("actor_ids", "pose", "velocity_mps", "yaw_rate_rad_s", "ego_pose", "ego_velocity_mps"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (t_ns, name)
+
+
 def test_two_runs_at_once_do_not_interfere() -> None:
     alone = [run_scenario("sumo-suburban", SECONDS), run_scenario("sumo-highway", SECONDS)]
     jobs = []
@@ -83,7 +105,9 @@ def test_highway_ego_starts_where_asked() -> None:
 
 
 def test_velocity_is_the_displacement_over_the_tick() -> None:
-    run = run_scenario("sumo-urban", SECONDS)
+    # 12 s: past the first batch of ticks the backend converts at once (sim.backend._CHUNK_TICKS)
+    run = run_scenario("sumo-urban", 12.0)
+    assert len(run.times_ns) > 100
     dt = run.tick_ns / 1e9
     vehicles = run.classes != CLASS_INDEX["pedestrian"]
     both = run.present[1:] & run.present[:-1] & vehicles[None]
@@ -157,12 +181,21 @@ def test_a_bad_network_gives_one_line_with_what_sumo_said(tmp_path: Path) -> Non
 # stop and turn on the spot. Bounds (docs/traffic.md, "Motion"):
 
 #: Lateral acceleration, per tick and at the camera rate, m/s^2 (what a driver pulls in a brisk
-#: lane change or junction turn; SUMO's turn speeds are limited to 1.7 m/s^2 on average).
+#: lane change or junction turn; SUMO's turn speeds are limited to 1.5 m/s^2 on average). Every
+#: class, motorcycles included: they used to reach 4.6 per tick when placed at t = 0 on a lane
+#: that did not lead on along their route (a late lane change at speed, then a turn at 1.4 x its
+#: limit); vehicles of t = 0 now start on a lane that does.
 A_LAT_MAX = 4.0
-#: Motorcycles lean into turns: SUMO takes some grid turns faster than their internal lanes'
-#: limit (urban seed 1: one motorcycle at 7.5 m/s on a 14 m radius, 4.04 m/s^2, 0.41 g; a
-#: motorcycle corners at 0.5 g without effort). The one class allowed more than A_LAT_MAX.
-A_LAT_MAX_MOTORCYCLE = 4.5
+#: At the camera rate (second differences over +-1/30 s of ``state_at``'s C1 interpolation) the
+#: bound holds for all but one or two actor-frames in 10^4: SUMO's sublane model ends some lateral
+#: moves by stopping sideways within one tick (a lane change given up at motorway speed, a
+#: shuffle in a queue) and some junction lanes start at a kink, a one-tick step of the velocity
+#: that any curve through the tick positions must turn into an acceleration at least as large
+#: as the tick's; the cubic shows up to about 1.8 times it there. Bounds: the share of
+#: actor-frames above A_LAT_MAX, and the maximum, A_LAT_MAX times this factor (linear
+#: interpolation gave up to 3.5 times, 12-14 m/s^2 on the grids).
+CAMERA_A_LAT_SHARE = 2e-4
+CAMERA_OVER_TICK = 1.5
 #: Yaw rate of a road vehicle, rad/s: |w| = |a_lat| / v and |w| = v k with a curvature k of at
 #: most 1 / 4 m, so |w| <= sqrt(4 m/s^2 / 4 m) = 1 rad/s at any speed.
 YAW_RATE_MAX = 1.0
@@ -183,40 +216,38 @@ def _lateral(a: np.ndarray, yaw: np.ndarray) -> np.ndarray:
 
 
 def tick_lateral_accel(run) -> np.ndarray:
-    """|a_lat| (m/s^2) from second differences of the positions over one tick, where defined,
-    divided by the actor's bound over A_LAT_MAX (so one threshold holds for every class)."""
+    """|a_lat| (m/s^2) from second differences of the positions over one tick, where defined."""
     dt = run.tick_ns / 1e9
     p, ok = run.pose[..., :2], run.present
     a = (p[2:] - 2 * p[1:-1] + p[:-2]) / dt**2
     valid = ok[2:] & ok[1:-1] & ok[:-2] & _road(run)[None]
-    return (np.abs(_lateral(a, run.pose[1:-1, :, 3])) / _lat_scale(run)[None])[valid]
+    return np.abs(_lateral(a, run.pose[1:-1, :, 3]))[valid]
 
 
-def _lat_scale(run) -> np.ndarray:
-    """(N,) each actor's lateral-acceleration bound over A_LAT_MAX."""
-    return np.where(run.classes == CLASS_INDEX["motorcycle"], A_LAT_MAX_MOTORCYCLE / A_LAT_MAX, 1.0)
-
-
-def camera_samples(run, hz: float = CAMERA_HZ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(S, N, 2) positions, (S, N) yaws and presence of every actor at ``hz`` through
-    ``TrafficRun.state_at`` (what the cameras sample: linear between ticks)."""
+def camera_samples(run, hz: float = CAMERA_HZ) -> dict[str, np.ndarray]:
+    """Every actor at ``hz`` through ``TrafficRun.state_at`` (what the cameras sample): (S, N, 2)
+    ``xy``, (S, N) ``yaw``, ``yaw_rate``, ``speed`` and ``ok`` (in the state)."""
     times = np.arange(0, run.duration_ns + 1, round(1e9 / hz), dtype=np.int64)
     n = len(run.actor_ids)
-    xy, yaw, ok = np.zeros((len(times), n, 2)), np.zeros((len(times), n)), np.zeros((len(times), n), dtype=bool)
+    out = {"xy": np.zeros((len(times), n, 2)), "yaw": np.zeros((len(times), n)), "yaw_rate": np.zeros((len(times), n)),
+           "speed": np.zeros((len(times), n)), "ok": np.zeros((len(times), n), dtype=bool)}
     for i, t in enumerate(times):
         s = run.state_at(int(t))
         col = s.actor_ids - 1
-        xy[i, col], yaw[i, col], ok[i, col] = s.pose[:, :2], s.pose[:, 3], True
-    return xy, yaw, ok
+        out["xy"][i, col], out["yaw"][i, col], out["ok"][i, col] = s.pose[:, :2], s.pose[:, 3], True
+        out["yaw_rate"][i, col] = s.yaw_rate_rad_s
+        out["speed"][i, col] = np.linalg.norm(s.velocity_mps[:, :2], axis=1)
+    return out
 
 
-def camera_lateral_accel(run, baseline_s: float) -> np.ndarray:
+def camera_lateral_accel(run, baseline_s: float, samples: dict | None = None) -> np.ndarray:
     """|a_lat| at every camera instant from second differences over +-``baseline_s``."""
-    xy, yaw, ok = camera_samples(run)
+    cam = samples if samples is not None else camera_samples(run)
+    xy, yaw, ok = cam["xy"], cam["yaw"], cam["ok"]
     h = round(baseline_s * CAMERA_HZ)
     a = (xy[2 * h:] - 2 * xy[h:-h] + xy[:-2 * h]) / (h / CAMERA_HZ) ** 2
     valid = ok[2 * h:] & ok[h:-h] & ok[:-2 * h] & _road(run)[None]
-    return (np.abs(_lateral(a, yaw[h:-h])) / _lat_scale(run)[None])[valid]
+    return np.abs(_lateral(a, yaw[h:-h]))[valid]
 
 
 def speed_agreement(run) -> np.ndarray:
@@ -288,15 +319,19 @@ def test_lateral_acceleration_per_tick_and_at_the_camera_rate(highway_runs: list
     for name, run in _all(highway_runs, grid_runs):
         tick = tick_lateral_accel(run)
         assert tick.max() <= A_LAT_MAX, (name, run.seed, tick.max())
-    # what the cameras see: 30 Hz samples of state_at, linear between ticks (three seeds each)
+    # what the cameras see: 30 Hz samples of state_at, C1 between ticks (three seeds each)
     for name, run in _all(highway_runs[:3], grid_runs):
-        camera = camera_lateral_accel(run, baseline_s=0.1)
-        assert camera.max() <= A_LAT_MAX, (name, run.seed, camera.max())
-        # over one camera period the second difference sees a tick's whole change of velocity at
-        # the tick's kink: three times the tick's acceleration at most, never a jump (SUMO's old
-        # instantaneous lane change gave ~1000 m/s^2 here)
-        kink = camera_lateral_accel(run, baseline_s=1 / CAMERA_HZ)
-        assert kink.max() <= 3 * A_LAT_MAX, (name, run.seed, kink.max())
+        cam = camera_samples(run)
+        camera = camera_lateral_accel(run, baseline_s=1 / CAMERA_HZ, samples=cam)
+        assert camera.size > 10_000
+        share = float(np.mean(camera > A_LAT_MAX))
+        assert share <= CAMERA_A_LAT_SHARE, (name, run.seed, share, camera.max())
+        assert camera.max() <= CAMERA_OVER_TICK * A_LAT_MAX, (name, run.seed, camera.max())
+        # over a tick's length the interpolation's own curvature averages out: the tick bound holds
+        assert camera_lateral_accel(run, baseline_s=0.1, samples=cam).max() <= A_LAT_MAX, (name, run.seed)
+        # and so do the yaw rate and speed state_at gives between the ticks (its curve's derivatives)
+        moving = cam["ok"] & _road(run)[None] & (cam["speed"] > 1.0)
+        assert np.abs(cam["yaw_rate"][moving]).max() <= YAW_RATE_MAX, (name, run.seed)
 
 
 def test_recorded_speed_agrees_with_the_position_change(highway_runs: list, grid_runs: dict) -> None:

@@ -75,6 +75,8 @@ def _check_valid(kind: str, traffic: TrafficConfig, n, path: Path) -> int:
         lane = v.get("departLane")
         if lane.isdigit():
             assert first.getLanes()[int(lane)].allows(cls), (kind, v.get("id"))
+            if v.get("id") != "ego" and len(edges) > 1:  # placed at t = 0 on a lane that leads on
+                assert edges[1] in first.getLanes()[int(lane)].getOutgoingEdges(), (kind, v.get("id"))
         pos = v.get("departPos")
         if pos[0].isdigit():
             assert 0.0 <= float(pos) <= first.getLength(), (kind, v.get("id"), pos)

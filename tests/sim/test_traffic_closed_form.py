@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.backend import Tick, footprint_centre_from_front, record_run, yaw_from_sumo_angle, yaw_rates
-from sim.state import StaticWorld, TrafficRun, interpolate_yaw, wrap_angle
+from sim.state import StaticWorld, TrafficRun, central_tangents, hermite, interpolate_yaw, wrap_angle
 
 
 def _constant_velocity_run(v_mps: np.ndarray, tick_ns: int = 100_000_000, n_ticks: int = 11) -> TrafficRun:
@@ -133,3 +133,114 @@ def test_yaw_interpolation_takes_the_short_way(yaw0: float, turn: float, alpha: 
     assert -np.pi <= got < np.pi
     # on the circle, the result is alpha of the way along the short arc
     assert abs(float(wrap_angle(got - (yaw0 + alpha * turn)))) < 1e-9
+
+
+def _accelerating_run(n_ticks: int = 11, tick_ns: int = 100_000_000) -> tuple[TrafficRun, float, np.ndarray]:
+    """One actor on a circle-free quadratic path, x = x0 + v0 t + a t^2 / 2 (a constant
+    acceleration with a sideways part), recorded as SUMO records it (velocity: the displacement
+    over the tick before); tangents left to TrafficRun (central differences)."""
+    dt = tick_ns / 1e9
+    t = np.arange(n_ticks) * dt
+    v0, a = np.array([12.0, 0.5]), np.array([1.0, 2.0])
+    xy = np.array([3.0, -1.0]) + t[:, None] * v0 + 0.5 * t[:, None] ** 2 * a
+    pose = np.zeros((n_ticks, 1, 4))
+    pose[:, 0, :2] = xy
+    pose[:, 0, 3] = 0.1 + 0.05 * t  # turning at 0.05 rad/s
+    vel = np.zeros((n_ticks, 1, 3))
+    vel[1:, 0, :2] = np.diff(xy, axis=0) / dt
+    vel[0, 0, :2] = v0
+    present = np.ones((n_ticks, 1), dtype=bool)
+    run = TrafficRun(
+        backend="test", seed=0, tick_ns=tick_ns, times_ns=np.arange(n_ticks, dtype=np.int64) * tick_ns,
+        actor_ids=np.array([1]), classes=np.array([0]), size_m=np.array([[4.5, 1.8, 1.5]]), present=present,
+        pose=pose, velocity_mps=vel, yaw_rate_rad_s=yaw_rates(pose[..., 3], present, dt),
+        ego_size_m=np.array([4.6, 1.85, 1.5]), ego_pose=pose[:, 0].copy(), ego_velocity_mps=vel[:, 0].copy(),
+        ego_yaw_rate_rad_s=np.full(n_ticks, 0.05), static_world=StaticWorld())
+    return run, dt, a
+
+
+def test_constant_acceleration_is_interpolated_exactly_and_c1() -> None:
+    """A cubic Hermite curve with central-difference tangents reproduces a quadratic path: positions,
+    velocities and the acceleration between ticks are the closed form's (on the inner ticks, whose
+    tangents are central), and the velocity is continuous across a tick (linear interpolation made
+    it jump by a tick's change of velocity, a dt)."""
+    run, dt, a = _accelerating_run()
+    v0 = np.array([12.0, 0.5])
+    for t_ns in (100_000_000, 137_000_000, 250_000_000, 512_345_678, 899_999_999):
+        s = run.state_at(t_ns)
+        t = t_ns / 1e9
+        np.testing.assert_allclose(s.pose[0, :2], [3.0, -1.0] + v0 * t + 0.5 * a * t**2, atol=1e-9)
+        np.testing.assert_allclose(s.velocity_mps[0, :2], v0 + a * t, atol=1e-9)
+        np.testing.assert_allclose(s.ego_pose[:2], s.pose[0, :2], atol=1e-12)
+        assert s.yaw_rate_rad_s[0] == pytest.approx(0.05, abs=1e-9)
+        assert s.pose[0, 3] == pytest.approx(0.1 + 0.05 * t, abs=1e-12)
+    # second differences at 30 Hz between the inner ticks: the acceleration itself
+    h = 1 / 30
+    ts = np.round(np.arange(0.2, 0.8, h) * 1e9).astype(np.int64)
+    xy = np.array([run.state_at(int(t)).pose[0, :2] for t in ts])
+    np.testing.assert_allclose((xy[2:] - 2 * xy[1:-1] + xy[:-2]) / h**2, np.broadcast_to(a, (len(ts) - 2, 2)),
+                               atol=1e-4)
+    # C1 at a tick: the velocity just before equals the velocity just after (and at) it
+    before, at, after = (run.state_at(t).velocity_mps[0] for t in (499_999_999, 500_000_000, 500_000_001))
+    np.testing.assert_allclose(before, at, atol=1e-6)
+    np.testing.assert_allclose(after, at, atol=1e-6)
+    # ... while the recorded velocity (the tick before's displacement) lags by half a tick
+    np.testing.assert_allclose(run.velocity_mps[5, 0, :2], v0 + a * (0.5 - dt / 2), atol=1e-9)
+    np.testing.assert_allclose(at[:2], v0 + a * 0.5, atol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(0, 9))
+def test_on_a_tick_the_state_is_the_tick_to_the_bit(seed: int, k: int) -> None:
+    """Whatever the motion, state_at(t_k) is tick k's pose (yaw included), tangent and yaw rate
+    exactly: the radar and the cameras see the recorded poses at the ticks."""
+    rng = np.random.default_rng(seed)
+    run = _constant_velocity_run(np.array([[20.0, 0.0, 0.0], [-3.0, 4.0, 0.0]]))
+    pose = run.pose + rng.normal(0.0, 0.3, run.pose.shape)
+    pose[..., 3] = wrap_angle(pose[..., 3] * 10.0)
+    run = TrafficRun(**{**run.__dict__, "pose": pose, "tangent_mps": None, "ego_tangent_mps": None,
+                        "yaw_rate_rad_s": rng.normal(0.0, 1.0, run.yaw_rate_rad_s.shape)})
+    s = run.state_at(int(run.times_ns[k]))
+    assert s.pose.tobytes() == run.pose[k].tobytes()
+    assert s.velocity_mps.tobytes() == run.tangent_mps[k].tobytes()
+    assert s.yaw_rate_rad_s.tobytes() == run.yaw_rate_rad_s[k].tobytes()
+    assert s.ego_pose.tobytes() == run.ego_pose[k].tobytes()
+    # and between ticks the yaw goes the short way round, staying in [-pi, pi)
+    mid = run.state_at(int(run.times_ns[k]) + 50_000_000)
+    assert np.all(mid.pose[:, 3] >= -np.pi) and np.all(mid.pose[:, 3] < np.pi)
+
+
+def test_central_tangents_and_their_one_sided_ends() -> None:
+    x = np.array([0.0, 1.0, 3.0, 6.0, 10.0, 15.0])[:, None]  # displacements 1, 2, 3, 4, 5 per 0.5 s
+    present = np.array([True, True, True, False, True, True])
+    got = central_tangents(x, present, np.full((6, 1), -9.0), 0.5)[:, 0]
+    # central where both neighbours are there; one-sided next to the gap and at the ends; the
+    # recorded velocity (-9) nowhere, as every tick has a neighbour
+    np.testing.assert_allclose(got, [2.0, 3.0, 4.0, -9.0, 10.0, 10.0])
+    alone = central_tangents(x[:1], present[:1], np.full((1, 1), -9.0), 0.5)
+    assert alone[0, 0] == -9.0
+
+
+def test_hermite_ends_and_derivative() -> None:
+    p0, m0, p1, m1 = np.array([1.0]), np.array([2.0]), np.array([4.0]), np.array([-1.0])
+    value, rate = hermite(p0, m0, p1, m1, 0.0, 0.5)
+    assert value.tobytes() == p0.tobytes() and rate[0] == pytest.approx(2.0)
+    value, rate = hermite(p0, m0, p1, m1, 1.0, 0.5)
+    assert value[0] == pytest.approx(4.0) and rate[0] == pytest.approx(-1.0)
+    eps = 1e-6  # the derivative is the value's, per second
+    v_lo, _ = hermite(p0, m0, p1, m1, 0.3 - eps, 0.5)
+    v_hi, _ = hermite(p0, m0, p1, m1, 0.3 + eps, 0.5)
+    _, rate = hermite(p0, m0, p1, m1, 0.3, 0.5)
+    assert rate[0] == pytest.approx((v_hi[0] - v_lo[0]) / (2 * eps * 0.5), rel=1e-6)
+
+
+def test_record_run_takes_the_last_ticks_tangent_with_the_look_ahead() -> None:
+    """record_run steps one tick further than it keeps: the last kept tick's tangent is central,
+    so a shorter run's tangents are the first of a longer one's."""
+    short = record_run(_ScriptedBackend(), duration_s=1.0, seed=3)
+    long = record_run(_ScriptedBackend(), duration_s=1.5, seed=3)
+    n = len(short.times_ns)
+    np.testing.assert_array_equal(short.ego_tangent_mps, long.ego_tangent_mps[:n])
+    np.testing.assert_array_equal(short.tangent_mps[:, 0], long.tangent_mps[:n, 0])
+    np.testing.assert_allclose(short.tangent_mps[:, 0, 0], 2.0)  # "a" moves 1 m per 0.5 s tick
+    np.testing.assert_allclose(short.ego_tangent_mps[:, 0], 4.0)

@@ -22,7 +22,8 @@ def run_scenario(name: str, seconds: float, seed: int | None = None) -> TrafficR
 
 def assert_runs_equal(a: TrafficRun, b: TrafficRun) -> None:
     for name in ("times_ns", "actor_ids", "classes", "size_m", "present", "pose", "velocity_mps",
-                 "yaw_rate_rad_s", "ego_pose", "ego_velocity_mps", "ego_yaw_rate_rad_s"):
+                 "yaw_rate_rad_s", "ego_pose", "ego_velocity_mps", "ego_yaw_rate_rad_s", "tangent_mps",
+                 "ego_tangent_mps"):
         x, y = getattr(a, name), getattr(b, name)
         assert x.shape == y.shape, name
         assert np.array_equal(x, y), name
