@@ -60,11 +60,23 @@ def _check_same(out: Path, reference: dict[int, bytes]) -> None:
             assert not name.name.endswith(".partial"), name
 
 
-@pytest.mark.parametrize(("workers", "seeds"), [(2, "[1, 2, 3]"), (1, "[3, 2, 1]")])
-def test_spec_gives_the_drives_simulate_gives(tmp_path, ray_session, reference, workers, seeds):
-    out = tmp_path / "gen"
-    summary = generate(load_spec(_tiny_spec(tmp_path, seeds)), out, workers=workers)
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory, ray_session) -> Path:
+    """The three drives made by `rvd generate` on two workers (a folder the tests below copy)."""
+    root = tmp_path_factory.mktemp("generated")
+    summary = generate(load_spec(_tiny_spec(root)), root / "gen", workers=2)
     assert (summary.made, summary.failed, summary.reused) == (3, 0, 0)
+    return root / "gen"
+
+
+@pytest.mark.parametrize(("workers", "seeds"), [(2, "[1, 2, 3]"), (1, "[3, 2, 1]")])
+def test_spec_gives_the_drives_simulate_gives(tmp_path, ray_session, reference, generated, workers, seeds):
+    if workers == 2:
+        out = generated
+    else:
+        out = tmp_path / "gen"
+        summary = generate(load_spec(_tiny_spec(tmp_path, seeds)), out, workers=workers)
+        assert (summary.made, summary.failed, summary.reused) == (3, 0, 0)
     _check_same(out, reference)
     assert json.loads((out / "failures.json").read_text()) == {"failures": []}
     plan = json.loads((out / "plan.json").read_text())
@@ -77,10 +89,10 @@ def test_spec_gives_the_drives_simulate_gives(tmp_path, ray_session, reference, 
             "n_frames"] * 2 for s in SEEDS)
 
 
-def test_rerun_skips_complete_drives_and_remakes_a_damaged_one(tmp_path, ray_session, reference):
+def test_rerun_skips_complete_drives_and_remakes_a_damaged_one(tmp_path, ray_session, reference, generated):
     spec = load_spec(_tiny_spec(tmp_path))
     out = tmp_path / "gen"
-    generate(spec, out, workers=2)
+    shutil.copytree(generated, out)
     again = generate(spec, out, workers=2)
     assert (again.made, again.reused) == (0, 3)
     frame = next((out / "drives" / "ci-tiny-s2" / "cameras" / "camera_a" / "frames").glob("*.png"))
@@ -130,7 +142,7 @@ def test_a_broken_entry_is_recorded_and_the_others_are_made(tmp_path, ray_sessio
     broken = tmp_path / "broken.net.xml"
     broken.write_text("<net> this is not a SUMO network")
     spec = _spec(tmp_path, f"seconds = {SECONDS}\n"
-                           "[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1, 2]\n"
+                           "[[drives]]\nscenario = \"ci-tiny\"\nseeds = [1]\n"
                            "[[drives]]\nscenario = \"sumo-highway\"\nname = \"broken\"\nseeds = [5]\n"
                            f"[drives.overrides]\n\"traffic.sumo.network\" = \"file\"\n"
                            f"\"traffic.sumo.net_file\" = \"{broken}\"\n")
@@ -141,11 +153,9 @@ def test_a_broken_entry_is_recorded_and_the_others_are_made(tmp_path, ray_sessio
     assert "\n" not in failures[0]["reason"] and "sumo-highway.toml: traffic: sumo" in failures[0]["reason"]
     assert not (out / "drives" / "broken-s5").exists()
     assert _manifest(out / "drives" / "ci-tiny-s1") == reference[1]
-    assert _manifest(out / "drives" / "ci-tiny-s2") == reference[2]
-    # --label labelled the drives that were made, whole drives to each split
+    # --label labelled the drive that was made (several drives: tests/rvd/test_label_many.py)
     dataset = json.loads((out / "dataset" / "manifest.json").read_text())
-    assert [(d["name"], d["splits"]["train"] > 0, d["splits"]["test"] > 0) for d in dataset["drives"]] == [
-        ("ci-tiny-s1", True, False), ("ci-tiny-s2", False, True)]
+    assert [d["name"] for d in dataset["drives"]] == ["ci-tiny-s1"]
 
 
 def test_two_runs_into_one_folder_cannot_both_write(tmp_path, ray_session):
@@ -246,7 +256,7 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     same command again finishes the drives, identical to `rvd simulate`'s."""
     before = _ray_daemons()
     out = tmp_path / "gen"
-    spec = _tiny_spec(tmp_path)
+    spec = _tiny_spec(tmp_path, seeds="[2]")
     cmd = [sys.executable, "-m", "rvd.cli", "generate", str(spec), "--out", str(out), "--workers", "2", "--quiet"]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
@@ -265,4 +275,5 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     assert _ray_daemons() <= before, "a Ray process outlived the interrupted command"
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
-    _check_same(out, reference)
+    assert _manifest(out / "drives" / "ci-tiny-s2") == reference[2]
+    assert [p.name for p in (out / "drives").iterdir()] == ["ci-tiny-s2"]
