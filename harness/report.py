@@ -10,6 +10,8 @@
 * the precision-recall figures, example frames like the paper's Fig. 4 (image with boxes,
   then the range and range-rate channels coloured for viewing) and the histogram of label
   sizes, automatic against true (the paper's Fig. 9);
+* the paired differences of each radar variant against RGB only ("all" and "small"), with their
+  bootstrap intervals over the test images and whether each is established;
 * the settings and seeds the run used.
 
 Every number comes from the arguments: nothing here is computed from constants.
@@ -54,6 +56,45 @@ def ap_markdown_table(rows: APTable, *, first_column: str = "") -> str:
     for name, aps in rows.items():
         lines.append(f"| {name} | " + " | ".join(_fmt(aps.get(s)) for s in SIZES) + " |")
     return "\n".join(lines)
+
+
+def _signed(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:+.3f}"
+
+
+def _interval(ci: Sequence[float] | None) -> str:
+    return "n/a" if ci is None else f"[{ci[0]:+.3f}, {ci[1]:+.3f}]"
+
+
+AGAINST_WORDS = {"auto": "automatic labels", "truth": "truth"}
+
+
+def paired_markdown(paired: Mapping[str, Any]) -> str:
+    """The paired differences (``harness.study.paired_differences``' JSON) as a Markdown table and sentences.
+
+    One row per pair, reference, class and size: a - b on the data, the bootstrap interval of
+    the difference, the resamples that had a value, and the finding in words; then one
+    sentence per pair and reference on small objects, the paper's headline.
+    """
+    if not paired:
+        return "No pair to compare: RGB only and a radar variant are both needed."
+    lines = ["| comparison | against | class | size | difference | 95 % interval | resamples | finding |",
+             "|---|---|---|---|---:|---:|---:|---|"]
+    sentences = []
+    for pair, by_ref in paired.items():
+        for against, by_class in by_ref.items():
+            for cls, by_size in by_class.items():
+                for size, d in by_size.items():
+                    lines.append(f"| {pair} | {AGAINST_WORDS.get(against, against)} | {cls} | {size} | "
+                                 f"{_signed(d['difference'])} | {_interval(d['ci'])} | "
+                                 f"{d['n_defined']}/{d['resamples']} | {d['verdict']} |")
+                d = by_size.get("small")
+                if d is not None:
+                    words = AGAINST_WORDS.get(against, against)
+                    sentences.append(f"- {pair}, {cls}, small objects, against the {words}: "
+                                     f"{_signed(d['difference'])}, 95 % interval {_interval(d['ci'])}: the difference "
+                                     f"is {d['verdict']}.")
+    return "\n".join(lines) + ("\n\n" + "\n".join(sentences) if sentences else "")
 
 
 def colour_radar_channels(radar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -157,12 +198,14 @@ def label_size_histogram(dataset: Dataset, splits: Sequence[str], path: Path, *,
 
 def write_report(path: Path, *, title: str, settings: Mapping[str, Any], table_i: APTable,
                  table_ii: Mapping[str, APTable], table_iii: Mapping[str, APTable],
-                 figures: Mapping[str, Path], notes: Sequence[str] = ()) -> Path:
+                 figures: Mapping[str, Path], notes: Sequence[str] = (), paired: Mapping[str, Any] | None = None,
+                 paired_note: str = "") -> Path:
     """Write the Markdown report to ``path`` (atomically); figures are linked relative to it.
 
     ``table_i`` maps a comparison ("wide vs truth", ...) to AP by size; ``table_ii`` and
     ``table_iii`` map a fusion variant to {class name: AP by size}; ``figures`` maps a caption
-    to a PNG path.
+    to a PNG path; ``paired`` (when given) the paired differences (:func:`paired_markdown`),
+    explained by ``paired_note``.
     """
     def rel(p: Path) -> str:
         return os.path.relpath(p, path.parent)
@@ -182,6 +225,10 @@ def write_report(path: Path, *, title: str, settings: Mapping[str, Any], table_i
               ap_markdown_table(variant_rows(table_iii), first_column="fusion (class)"), "",
               "Paper (hand-labelled subset): " + "; ".join(f"{k}: " + ", ".join(f"{s} {v:.3f}" for s, v in aps.items())
                                                            for k, aps in PAPER_TABLE_III.items()), ""]
+    if paired is not None:
+        parts += ["## Paired differences: each radar variant minus RGB only", "", paired_markdown(paired), ""]
+        if paired_note:
+            parts += [paired_note, ""]
     if notes:
         parts += ["## Notes", "", *[f"- {n}" for n in notes], ""]
     parts += ["## Figures", ""]

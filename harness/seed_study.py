@@ -13,6 +13,14 @@ then each seed's :func:`harness.study.run_study` in this process, which finds it
 runs complete and only evaluates and writes its report. The paper's three tables come out as mean
 +- standard deviation over the seeds (``OUT/summary.md`` and ``OUT/summary.json``), with how many
 seeds had a value (an AP is undefined where the test split has no object of that size).
+
+The paired differences (each radar variant minus RGB only, "all" and "small", against the
+automatic labels and the truth) come twice: per seed with the interval of a bootstrap over that
+seed's test images (the seed's study computes it), and over seeds as the mean of the seeds'
+differences with a 95 % Student t interval (:func:`rvd.evaluation.bootstrap.seed_interval`: the
+seeds are independent replications of the whole experiment, drive and training included, so their
+spread is the one that matters; a bootstrap over two to five seeds would understate it). Each says
+in words whether the difference is established (its interval excludes zero).
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ from harness.study import FUSIONS, VARIANT_TITLES, StudySettings, run_study, sim
 from rvd.atomic import write_json_atomic, write_text_atomic
 from rvd.engine import Engine
 from rvd.errors import UserError
+from rvd.evaluation.bootstrap import seed_interval
 
 SIZES = ("all", "small", "medium", "large")
 
@@ -175,7 +184,7 @@ def run_seed_study(scenario: Scenario, seeds: Sequence[int], out: str | Path, se
         for s in seeds:
             r = run_study(scenarios[s], dirs[s], settings, progress=False, say=_silent)
             per_seed[s] = {"table_i": r.table_i, "table_ii": r.table_ii, "table_iii": r.table_iii,
-                           "report": str(r.report)}
+                           "paired": r.paired, "report": str(r.report)}
 
     timed("evaluate", evaluate)
     wall = time.perf_counter() - t0
@@ -185,8 +194,11 @@ def run_seed_study(scenario: Scenario, seeds: Sequence[int], out: str | Path, se
     write_json_atomic(out / "summary.json", {"scenario": scenario.name, "seeds": list(seeds),
                                              "settings": {"train_config": settings.train_config,
                                                           "variants": list(settings.variants),
-                                                          "iterations": settings.iterations},
-                                             "per_seed": per_seed, "wall_s": wall, "stage_s": seconds}, indent=2)
+                                                          "iterations": settings.iterations,
+                                                          "ci_resamples": settings.ci_resamples,
+                                                          "ci_seed": settings.ci_seed},
+                                             "per_seed": per_seed, "paired": paired_over_seeds(per_seed),
+                                             "wall_s": wall, "stage_s": seconds}, indent=2)
     return SeedStudyResult(out=out, per_seed=per_seed, summary_md=md, wall_s=wall, seconds=seconds)
 
 
@@ -194,6 +206,67 @@ def _cuda_here(configs: dict[str, Any]) -> bool:
     import torch
 
     return torch.cuda.is_available() and any(getattr(c, "device", "auto") in ("auto", "cuda") for c in configs.values())
+
+
+def paired_over_seeds(per_seed: dict[int, dict[str, Any]]) -> dict[str, Any]:
+    """Pair -> against -> class -> size -> {"per_seed": {seed: difference JSON}, "over_seeds": t interval JSON}.
+
+    The seeds' own paired differences (each with its interval over its test images) and, over
+    the seeds, the mean of their differences with its 95 % t interval.
+    """
+    out: dict[str, Any] = {}
+    for seed, r in per_seed.items():
+        for pair, by_ref in r.get("paired", {}).items():
+            for against, by_class in by_ref.items():
+                for cls, by_size in by_class.items():
+                    for size, d in by_size.items():
+                        cell = out.setdefault(pair, {}).setdefault(against, {}).setdefault(cls, {}).setdefault(
+                            size, {"per_seed": {}})
+                        cell["per_seed"][str(seed)] = d
+    for by_ref in out.values():
+        for by_class in by_ref.values():
+            for by_size in by_class.values():
+                for cell in by_size.values():
+                    diffs = [d["difference"] for d in cell["per_seed"].values()]
+                    cell["over_seeds"] = seed_interval(diffs).to_json()
+    return out
+
+
+def _signed(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:+.3f}"
+
+
+def _ci(ci: Sequence[float] | None) -> str:
+    return "n/a" if ci is None else f"[{ci[0]:+.3f}, {ci[1]:+.3f}]"
+
+
+def paired_markdown(paired: dict[str, Any]) -> str:
+    """:func:`paired_over_seeds` as a Markdown table and one sentence per pair on small objects."""
+    if not paired:
+        return "No pair to compare: RGB only and a radar variant are both needed."
+    words = {"auto": "automatic labels", "truth": "truth"}
+    lines = ["| comparison | against | class | size | per seed: difference [95 % interval over test images] | "
+             "over seeds: mean [95 % t interval] | finding over seeds |", "|---|---|---|---|---|---:|---|"]
+    sentences = []
+    for pair, by_ref in paired.items():
+        for against, by_class in by_ref.items():
+            for cls, by_size in by_class.items():
+                for size, cell in by_size.items():
+                    seeds = "; ".join(f"seed {k}: {_signed(d['difference'])} {_ci(d['ci'])}"
+                                      for k, d in cell["per_seed"].items())
+                    o = cell["over_seeds"]
+                    lines.append(f"| {pair} | {words.get(against, against)} | {cls} | {size} | {seeds} | "
+                                 f"{_signed(o['mean'])} {_ci(o['ci'])} | {o['verdict']} |")
+                cell = by_size.get("small")
+                if cell is not None:
+                    o = cell["over_seeds"]
+                    est = sum(1 for d in cell["per_seed"].values() if d["established"])
+                    sentences.append(
+                        f"- {pair}, {cls}, small objects, against the {words.get(against, against)}: mean "
+                        f"{_signed(o['mean'])} over {o['n']} seed(s), 95 % t interval {_ci(o['ci'])}: "
+                        f"{o['verdict']}; established on its own test images in {est} of {len(cell['per_seed'])} "
+                        "seed(s).")
+    return "\n".join(lines) + ("\n\n" + "\n".join(sentences) if sentences else "")
 
 
 def summary_markdown(per_seed: dict[int, dict[str, Any]], title: str, wall_s: float) -> str:
@@ -213,9 +286,13 @@ def summary_markdown(per_seed: dict[int, dict[str, Any]], title: str, wall_s: fl
                      f"{'n/a' if m_cat is None else round(m_cat, 3)} against "
                      f"{'n/a' if m_rgb is None else round(m_rgb, 3)} (mean over {len(per_seed)} seeds); "
                      f"concatenation higher in {wins} of {len(per_seed)} seeds. Paper: 0.346 against 0.287.")
+    parts += ["## Paired differences: each radar variant minus RGB only", paired_markdown(paired_over_seeds(per_seed)),
+              "Per seed: both variants' detections on that seed's test frames, resampled together (image-level "
+              "bootstrap, percentile interval). Over seeds: the mean of the seeds' differences and its Student t "
+              "interval. Established only where the interval excludes zero (docs/evaluation.md)."]
     parts += [f"Wall time: {wall_s / 60:.1f} min.", ""]
     return "\n\n".join(parts)
 
 
-__all__ = ["FUSIONS", "SeedStudyResult", "collect", "markdown_table", "mean_sd", "parse_seed_list",
-           "run_seed_study", "summary_markdown"]
+__all__ = ["FUSIONS", "SeedStudyResult", "collect", "markdown_table", "mean_sd", "paired_markdown", "paired_over_seeds",
+           "parse_seed_list", "run_seed_study", "summary_markdown"]

@@ -10,6 +10,8 @@ last checkpoint)::
     OUT/runs/<fusion>/         one training run per variant (rvd train), evaluated on the test
                                split against the automatic labels and the truth (rvd evaluate)
     OUT/report/report.md       the report (harness.report)
+    OUT/report/paired.json     each radar variant minus RGB only, "all" and "small", with its
+                               bootstrap interval over the test images (rvd.evaluation.bootstrap)
 
 This lives in the harness because it needs the simulator; every stage after the first is
 ``rvd``'s own code, run exactly as the commands run it.
@@ -29,10 +31,12 @@ from typing import Any
 from harness.recording import record_drive
 from harness.report import example_frames, label_size_histogram, write_report
 from harness.scenario import Scenario
+from rvd.atomic import write_json_atomic
 from rvd.dataset import Dataset, open_dataset
 from rvd.drive import is_complete_drive, open_drive
 from rvd.errors import DataError, UserError
-from rvd.evaluation.coco import results_to_json
+from rvd.evaluation.bootstrap import DEFAULT_RESAMPLES, paired_difference_coco
+from rvd.evaluation.coco import CocoDetections, load_truth, results_to_json
 from rvd.evaluation.plots import plot_compare_runs
 from rvd.evaluation.run_scoring import predict_split, score_detections
 from rvd.labelling.pipeline import label_drives
@@ -43,6 +47,10 @@ from rvd.typed_config import FieldError
 
 FUSIONS: tuple[str, ...] = ("none", "concat", "add")
 VARIANT_TITLES = {"none": "RGB only", "concat": "RGB + radar, concatenation", "add": "RGB + radar, element-wise"}
+#: The paired comparisons the report makes: each radar variant against RGB only.
+PAIRS: tuple[tuple[str, str], ...] = (("concat", "none"), ("add", "none"))
+#: The size categories the paired differences are given for (the paper's headline and its small objects).
+PAIRED_SIZES: tuple[str, ...] = ("all", "small")
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,9 @@ class StudySettings:
     variants: tuple[str, ...] = FUSIONS
     iterations: int | None = None
     split: str = "test"
+    #: Bootstrap resamples and their seed for the paired differences (docs/evaluation.md).
+    ci_resamples: int = DEFAULT_RESAMPLES
+    ci_seed: int = 0
 
     def __post_init__(self) -> None:
         unknown = [v for v in self.variants if v not in FUSIONS]
@@ -60,6 +71,8 @@ class StudySettings:
             raise FieldError("variants", f"each must be one of {', '.join(FUSIONS)}, got {list(self.variants)}")
         if self.iterations is not None and self.iterations < 1:
             raise FieldError("iterations", f"must be >= 1, got {self.iterations}")
+        if self.ci_resamples < 1:
+            raise FieldError("ci_resamples", f"must be >= 1, got {self.ci_resamples}")
 
 
 @dataclass(frozen=True)
@@ -72,6 +85,8 @@ class StudyResult:
     table_ii: dict[str, dict[str, dict[str, float | None]]]
     table_iii: dict[str, dict[str, dict[str, float | None]]]
     seconds: dict[str, float]
+    #: :func:`paired_differences`' JSON: "<variant> - RGB only" -> against -> class -> size -> difference
+    paired: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -84,6 +99,10 @@ class _Evaluations:
     configs: dict[str, Any] = field(default_factory=dict)
     examples: list[dict[str, Any]] = field(default_factory=list)
     compare: dict[str, dict[str, dict[str, Any]]] = field(default_factory=lambda: {"auto": {}, "truth": {}})
+    #: each variant's detections on the split (predicted once, scored against both references)
+    detections: dict[str, CocoDetections] = field(default_factory=dict)
+    category_ids: list[int] = field(default_factory=list)
+    paired: dict[str, Any] = field(default_factory=dict)
 
 
 def _say(message: str) -> None:
@@ -134,6 +153,8 @@ def train_evaluate_stage(fusion: str, config: TrainConfig, dataset_dir: Path, ru
     auto = score_detections(run_dir, dataset_dir, split, "auto", dets, cats)
     truth = score_detections(run_dir, dataset_dir, split, "truth", dets, cats)
     title = VARIANT_TITLES[fusion]
+    found.detections[fusion] = dets
+    found.category_ids = list(cats)
     found.compare["auto"][title] = auto.curves["vehicle"]
     found.compare["truth"][title] = truth.curves["vehicle"]
     found.table_ii[title] = auto.table
@@ -142,6 +163,38 @@ def train_evaluate_stage(fusion: str, config: TrainConfig, dataset_dir: Path, ru
     found.figures[f"PR curves, {title}, against the truth"] = truth.out_dir / "pr.png"
     if fusion == "concat" or not found.examples:
         found.examples = results_to_json(dets.image_ids, dets.category_ids, dets.boxes_xyxy_px, dets.scores)
+
+
+def pair_title(a: str, b: str) -> str:
+    """``"RGB + radar, concatenation - RGB only"``."""
+    return f"{VARIANT_TITLES[a]} - {VARIANT_TITLES[b]}"
+
+
+def paired_differences(dataset: Dataset, split: str, detections: dict[str, CocoDetections],
+                       category_ids: Sequence[int], *, resamples: int, seed: int) -> dict[str, Any]:
+    """Each radar variant minus RGB only on ``split``, "all" and "small", against both references.
+
+    The detections are those the variants' evaluation made (predicted once); every pair and
+    reference uses the same resamples of the split's images (``resamples``, ``seed``). Returns
+    JSON: pair title -> "auto"/"truth" -> class -> size -> :class:`PairedDifference` as JSON;
+    empty when RGB only or both radar variants are missing.
+    """
+    out: dict[str, Any] = {}
+    for a, b in PAIRS:
+        if a not in detections or b not in detections:
+            continue
+        by_ref = {}
+        for against in ("auto", "truth"):
+            path = dataset.labels_path(split) if against == "auto" else dataset.truth_path(split)
+            truth = load_truth(path)
+            try:
+                diffs = paired_difference_coco(truth, detections[a], detections[b], category_ids=category_ids,
+                                               sizes=PAIRED_SIZES, resamples=resamples, seed=seed)
+            except ValueError as exc:
+                raise DataError(f"{path}: {exc}") from None
+            by_ref[against] = {name: {size: d.to_json() for size, d in row.items()} for name, row in diffs.items()}
+        out[pair_title(a, b)] = by_ref
+    return out
 
 
 def report_stage(scenario: Scenario, settings: StudySettings, out: Path, dataset: Dataset,
@@ -171,9 +224,16 @@ def report_stage(scenario: Scenario, settings: StudySettings, out: Path, dataset
              "large >= 2.5 % of the image.",
              "The truth is the tight box of each actor's visible pixels from the renderer's instance pass, "
              "cropped and scaled like the images: the simulation's counterpart of the paper's hand labels."]
+    found.paired = paired_differences(dataset, settings.split, found.detections, found.category_ids,
+                                      resamples=settings.ci_resamples, seed=settings.ci_seed)
+    write_json_atomic(report_dir / "paired.json", found.paired, indent=2)
+    paired_note = (f"Paired differences: both variants' detections on the same {splits.get(settings.split)} "
+                   f"{settings.split} frames, resampled together (image-level bootstrap, {settings.ci_resamples} "
+                   f"resamples, seed {settings.ci_seed}, 95 % percentile interval); a difference is established "
+                   "only when its interval excludes zero (docs/evaluation.md).")
     return write_report(report_dir / "report.md", title=f"rvd study: {scenario.name}", settings=run_settings,
                         table_i=table_i, table_ii=found.table_ii, table_iii=found.table_iii, figures=figures,
-                        notes=notes)
+                        notes=notes, paired=found.paired, paired_note=paired_note)
 
 
 def run_study(scenario: Scenario, out: str | Path, settings: StudySettings | None = None, *, force: bool = False,
@@ -209,7 +269,7 @@ def run_study(scenario: Scenario, out: str | Path, settings: StudySettings | Non
     report = timed("report", len(names) - 1,
                    lambda: report_stage(scenario, settings, out, dataset, table_i, quality_files, found))
     return StudyResult(out=out, report=report, table_i=table_i, table_ii=found.table_ii, table_iii=found.table_iii,
-                       seconds=seconds)
+                       seconds=seconds, paired=found.paired)
 
 
 def variants_from_text(text: str) -> Sequence[str]:

@@ -11,6 +11,10 @@ Two forms:
   split's automatic labels or its truth.
 
 Both print the table and write ``{"<category>": {"all", "small", "medium", "large"}}``.
+``--ci [--resamples N] [--ci-seed S]`` adds each AP's 95 % bootstrap interval over images
+(:mod:`rvd.evaluation.bootstrap`): printed as a second table of the same shape, and written
+beside the values as ``"ci95": {"all": [lo, hi], ...}`` and ``"ci": {how}`` in each category's
+row (and, for RUN DATASET, in ``RUN/eval/<split>-<against>/ci.json``).
 ``--compare RUN_OR_CURVES ...`` draws the PR curves of several runs in one plot (``--plot``).
 """
 
@@ -23,6 +27,14 @@ from rvd.atomic import read_json, write_json_atomic
 from rvd.errors import DataError, UserError
 from rvd.evaluation import format_table
 from rvd.evaluation.ap import PRCurve, ap_table, evaluate_arrays
+from rvd.evaluation.bootstrap import (
+    DEFAULT_LEVEL,
+    DEFAULT_RESAMPLES,
+    Estimate,
+    bootstrap_coco,
+    format_interval_table,
+    with_intervals,
+)
 from rvd.evaluation.coco import load_results, load_truth
 from rvd.evaluation.plots import plot_compare_runs, plot_pr_curves
 
@@ -44,14 +56,41 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="PR.png", help="write the PR curves (per size category) as PNG")
     p.add_argument("--compare", nargs="+", metavar="CURVES",
                    help="curves.json files (or run folders, with --split/--against) to plot together (--plot)")
+    p.add_argument("--ci", action="store_true",
+                   help="add each AP's 95%% confidence interval: bootstrap over images (docs/evaluation.md)")
+    p.add_argument("--resamples", type=int, metavar="N",
+                   help=f"with --ci: bootstrap resamples (default {DEFAULT_RESAMPLES})")
+    p.add_argument("--ci-seed", type=int, metavar="S", help="with --ci: seed of the resamples (default 0)")
     p.add_argument("--batch-size", type=int, default=16, help="frames per forward pass (default 16)")
     p.add_argument("--num-workers", type=int, default=0, help="loader processes (default 0)")
     p.set_defaults(func=run)
 
 
-def _write_outputs(table: dict, curves: dict, args: argparse.Namespace) -> None:
+def _ci_settings(args: argparse.Namespace) -> tuple[int, int] | None:
+    """(resamples, seed) with --ci, None without; --resamples or --ci-seed without --ci is an error."""
+    if not args.ci:
+        if args.resamples is not None or args.ci_seed is not None:
+            raise UserError("--resamples and --ci-seed: only with --ci")
+        return None
+    resamples = DEFAULT_RESAMPLES if args.resamples is None else args.resamples
+    if resamples < 1:
+        raise UserError(f"--resamples: must be >= 1, got {resamples}")
+    return resamples, 0 if args.ci_seed is None else args.ci_seed
+
+
+def _print_intervals(estimates: dict[str, dict[str, Estimate]], n_images: int, resamples: int, seed: int) -> None:
+    print(f"\n{100 * DEFAULT_LEVEL:g} % intervals (bootstrap over {n_images} images, {resamples} resamples, "
+          f"seed {seed}, percentile):")
+    print(format_interval_table(estimates))
+
+
+def _write_outputs(table: dict, curves: dict, args: argparse.Namespace,
+                   ci: tuple[dict[str, dict[str, Estimate]], int, int, int] | None = None) -> None:
 
     print(format_table(table))
+    if ci is not None:
+        _print_intervals(*ci)
+        table = with_intervals(table, ci[0], n_images=ci[1], resamples=ci[2], seed=ci[3])
     if args.json:
         write_json_atomic(args.json, table, indent=2)
     if args.plot:
@@ -66,29 +105,42 @@ def _files(args: argparse.Namespace) -> int:
 
     if not args.labels or not args.detections:
         raise UserError("--labels and --detections: both are needed (or give RUN DATASET)")
+    ci_settings = _ci_settings(args)
     truth = load_truth(args.labels)
     dets = load_results(args.detections)
     try:
         by_id = evaluate_arrays(truth, dets)
+        ci = None
+        if ci_settings is not None:
+            resamples, seed = ci_settings
+            ci = (bootstrap_coco(truth, dets, resamples=resamples, seed=seed), len(truth.image_ids), resamples, seed)
     except ValueError as exc:
         raise DataError(f"{args.detections}: {exc}") from None
     curves = {truth.categories.get(c, str(c)): v for c, v in by_id.items()}
-    _write_outputs(ap_table(curves), curves, args)
+    _write_outputs(ap_table(curves), curves, args, ci)
     return 0
 
 
 def _run(args: argparse.Namespace) -> int:
     # Scoring a run loads torch, which evaluating COCO files never needs.
-    from rvd.evaluation.run_scoring import predict_split, score_detections
+    from rvd.evaluation.run_scoring import interval_detections, predict_split, score_detections
 
     if not args.dataset:
         raise UserError("DATASET: missing (rvd evaluate RUN DATASET)")
+    ci_settings = _ci_settings(args)
     dets, category_ids = predict_split(args.run, args.dataset, args.split, batch_size=args.batch_size,
                                        num_workers=args.num_workers, progress=True)
     score = score_detections(args.run, args.dataset, args.split, args.against, dets, category_ids)
-    print(format_table(score.table))
+    table = score.table
+    print(format_table(table))
+    if ci_settings is not None:
+        resamples, seed = ci_settings
+        iv = interval_detections(args.run, args.dataset, args.split, args.against, dets, category_ids,
+                                 resamples=resamples, seed=seed)
+        _print_intervals(iv.estimates, iv.n_images, resamples, seed)
+        table = iv.table
     if args.json:
-        write_json_atomic(args.json, score.table, indent=2)
+        write_json_atomic(args.json, table, indent=2)
     print(f"wrote {score.out_dir}")
     return 0
 
@@ -120,6 +172,8 @@ def _compare(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     if args.compare:
+        if args.ci:
+            raise UserError("--ci: not with --compare (it plots curves; give RUN DATASET or --labels/--detections)")
         return _compare(args)
     if args.labels or args.detections:
         if args.run:

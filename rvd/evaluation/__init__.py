@@ -6,6 +6,10 @@ The public API::
     pr_curves_coco(truth: dict, results: list[dict]) -> {category: {size: PRCurve}}
     evaluate_class(det_image, det_boxes_xyxy_px, det_scores, det_area_fraction,
                    gt_image, gt_boxes_xyxy_px, gt_area_fraction) -> {size: PRCurve}
+
+Built on it (docs/evaluation.md): :mod:`rvd.evaluation.bootstrap` (intervals over images,
+paired differences, intervals over seeds) and :mod:`rvd.evaluation.binned` (AP and recall at a
+precision by distance and box height, non-perceivable truth counted apart).
 """
 
 from __future__ import annotations

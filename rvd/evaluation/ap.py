@@ -21,6 +21,12 @@ with this module, so their numbers are comparable. The rules, exactly (issue 7):
 Everything is vectorised numpy: the greedy matching of VOC reduces to "the first detection,
 in score order, whose best truth box is that box", because each detection only ever looks at
 its single best box.
+
+The steps are public so that binned metrics (:mod:`rvd.evaluation.binned`) and the image
+bootstrap (:mod:`rvd.evaluation.bootstrap`) score with exactly these rules:
+:func:`match_class` matches once, :func:`count_detections` flags TPs and FPs for any
+category (or many at once), :class:`Counted` holds what AP needs per image, and
+:func:`voc2012_ap_rows` is :func:`voc2012_ap` over many curves at once.
 """
 
 from __future__ import annotations
@@ -95,6 +101,23 @@ def voc2012_ap(recall: ArrayLike, precision: ArrayLike) -> float:
     return float(np.sum((r[i + 1] - r[i]) * p[i + 1]))
 
 
+def voc2012_ap_rows(recall: ArrayLike, precision: ArrayLike) -> NDArray[np.float64]:
+    """:func:`voc2012_ap` of each row of (B, K) curves at once: (B,) float64.
+
+    The same definition, vectorised over rows (the bootstrap's resamples): sentinels (0, 0)
+    and (1, 0), the envelope from the right, the area under it. Points that repeat the one
+    before them (a detection of a resample's weight 0) add no area, so rows of one length
+    serve curves with different numbers of points.
+    """
+    rec = np.asarray(recall, dtype=np.float64)
+    pre = np.asarray(precision, dtype=np.float64)
+    b = rec.shape[0]
+    r = np.concatenate([np.zeros((b, 1)), rec, np.ones((b, 1))], axis=1)
+    p = np.concatenate([np.zeros((b, 1)), pre, np.zeros((b, 1))], axis=1)
+    p = np.maximum.accumulate(p[:, ::-1], axis=1)[:, ::-1]
+    return np.sum(np.diff(r, axis=1) * p[:, 1:], axis=1)
+
+
 def best_truth(det_image: NDArray[np.int64], det_boxes: NDArray[np.float64], gt_image: NDArray[np.int64],
                gt_boxes: NDArray[np.float64], n_images: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """For each detection the highest IoU with a truth box of its image, and that box's index.
@@ -148,6 +171,149 @@ def best_truth(det_image: NDArray[np.int64], det_boxes: NDArray[np.float64], gt_
     return best_iou, best_idx
 
 
+@dataclass(frozen=True)
+class ClassMatches:
+    """The VOC matching of one class's detections to its truth, done once (module docstring).
+
+    In descending score order (ties in input order): ``order`` (D,) int64, the input index of
+    each detection; ``det_image`` (D,) int64 its image; ``scores`` (D,) float64;
+    ``truth_index`` (D,) int64 its best truth box (-1 where its image has no truth); ``hit``
+    (D,) bool, best IoU >= the threshold; ``first`` (D,) bool, the first hit on its box (the
+    detection that matches the box when the box is in the category). Truth: ``gt_image`` (T,).
+    Matching depends only on the detections and truth of each image, so it is the same for any
+    category and for any resample of whole images (``rvd.evaluation.bootstrap``).
+    """
+
+    order: NDArray[np.int64]
+    det_image: NDArray[np.int64]
+    scores: NDArray[np.float64]
+    truth_index: NDArray[np.int64]
+    hit: NDArray[np.bool_]
+    first: NDArray[np.bool_]
+    gt_image: NDArray[np.int64]
+    n_images: int
+
+
+@dataclass(frozen=True)
+class Counted:
+    """The counted detections (TP or FP) of one class and category, and its truth, for AP.
+
+    ``det_image`` (K,) int64 and ``scores`` (K,) float64 in descending score order, ``tp`` (K,)
+    bool (False: an FP); ``truth_image`` (N,) int64, the image of each truth box in the
+    category; images are indices in ``[0, n_images)``. Everything AP needs, per image, which
+    is what the image bootstrap reweights.
+    """
+
+    det_image: NDArray[np.int64]
+    scores: NDArray[np.float64]
+    tp: NDArray[np.bool_]
+    truth_image: NDArray[np.int64]
+    n_images: int
+
+    @property
+    def n_truth(self) -> int:
+        return int(self.truth_image.shape[0])
+
+    def truth_per_image(self) -> NDArray[np.int64]:
+        """(n_images,) int64: truth boxes in the category per image."""
+        return np.bincount(self.truth_image, minlength=self.n_images).astype(np.int64)
+
+    def curve(self) -> PRCurve:
+        """The precision-recall curve and VOC2012 AP (None without truth)."""
+        tp_c = np.cumsum(self.tp, dtype=np.float64)
+        fp_c = np.cumsum(~self.tp, dtype=np.float64)
+        n_truth = self.n_truth
+        precision = tp_c / np.maximum(tp_c + fp_c, 1.0)
+        recall = tp_c / n_truth if n_truth else np.zeros_like(tp_c)
+        ap = voc2012_ap(recall, precision) if n_truth else None
+        n_tp = int(self.tp.sum())
+        return PRCurve(precision, recall, self.scores, n_truth, n_tp, int(self.tp.shape[0]) - n_tp, ap)
+
+
+def match_class(det_image: ArrayLike, det_boxes_xyxy_px: ArrayLike, det_scores: ArrayLike, gt_image: ArrayLike,
+                gt_boxes_xyxy_px: ArrayLike, *, n_images: int | None = None,
+                iou_threshold: float = IOU_THRESHOLD) -> ClassMatches:
+    """Match one class's detections (D,) to its truth (T,) once: :class:`ClassMatches`."""
+    di = np.asarray(det_image, dtype=np.int64).reshape(-1)
+    db = np.asarray(det_boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
+    ds = np.asarray(det_scores, dtype=np.float64).reshape(-1)
+    gi = np.asarray(gt_image, dtype=np.int64).reshape(-1)
+    gb = np.asarray(gt_boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
+    if not (di.shape[0] == db.shape[0] == ds.shape[0]):
+        raise ValueError("detections: image, boxes and scores differ in length")
+    if gi.shape[0] != gb.shape[0]:
+        raise ValueError("truth: image and boxes differ in length")
+    if n_images is None:
+        n_images = int(max(di.max(initial=-1), gi.max(initial=-1)) + 1)
+    order = np.argsort(-ds, kind="stable")
+    di, db, ds = di[order], db[order], ds[order]
+    iou, idx = best_truth(di, db, gi, gb, n_images)
+    hit = (idx >= 0) & (iou >= iou_threshold)
+    # the first detection (in score order) whose best box is a given box is the one that matches it
+    first = np.zeros(hit.shape, dtype=bool)
+    hit_pos = np.flatnonzero(hit)
+    if hit_pos.size:
+        _, first_of_box = np.unique(idx[hit_pos], return_index=True)
+        first[hit_pos[first_of_box]] = True
+    return ClassMatches(order.astype(np.int64), di, ds, idx, hit, first, gi, int(n_images))
+
+
+def count_detections(m: ClassMatches, gt_in: NDArray[np.bool_], det_in: NDArray[np.bool_]
+                     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Which detections are TPs and FPs for one category (the module docstring's rules).
+
+    ``gt_in`` (..., T) bool: the truth boxes in the category; ``det_in`` (..., D) bool, in
+    :class:`ClassMatches`' score order: the detections that count as FPs in the category when
+    they are neither TP nor ignored (for the size categories: by their own area). Leading axes
+    broadcast, so several categories (bins) are flagged in one pass. Returns (tp, fp), each
+    (..., D) bool.
+    """
+    gt_in = np.asarray(gt_in, dtype=bool)
+    det_in = np.asarray(det_in, dtype=bool)
+    safe_idx = np.where(m.truth_index >= 0, m.truth_index, 0)
+    if m.gt_image.size:
+        truth_in = m.hit & np.take(gt_in, safe_idx, axis=-1)
+    else:
+        truth_in = np.zeros(gt_in.shape[:-1] + m.hit.shape, dtype=bool)
+    ignored = m.hit & ~truth_in
+    tp = truth_in & m.first
+    fp = ~tp & ~ignored & det_in
+    return tp, fp
+
+
+def counted(m: ClassMatches, tp: NDArray[np.bool_], fp: NDArray[np.bool_], gt_in: NDArray[np.bool_]) -> Counted:
+    """The :class:`Counted` of one category from :func:`count_detections`' (D,) flags and ``gt_in`` (T,)."""
+    keep = tp | fp
+    return Counted(m.det_image[keep], m.scores[keep], tp[keep], m.gt_image[np.asarray(gt_in, dtype=bool)],
+                   m.n_images)
+
+
+def counted_by_size(det_image: ArrayLike, det_boxes_xyxy_px: ArrayLike, det_scores: ArrayLike,
+                    det_area_fraction: ArrayLike, gt_image: ArrayLike, gt_boxes_xyxy_px: ArrayLike,
+                    gt_area_fraction: ArrayLike, *, n_images: int | None = None,
+                    iou_threshold: float = IOU_THRESHOLD) -> dict[str, Counted]:
+    """:class:`Counted` detections and truth of one class for every size category (arguments as
+    :func:`evaluate_class`)."""
+    dfrac = np.asarray(det_area_fraction, dtype=np.float64).reshape(-1)
+    gfrac = np.asarray(gt_area_fraction, dtype=np.float64).reshape(-1)
+    n_det = np.asarray(det_scores).reshape(-1).shape[0]
+    n_gt = np.asarray(gt_image).reshape(-1).shape[0]
+    if not (n_det == np.asarray(det_image).reshape(-1).shape[0] == np.asarray(det_boxes_xyxy_px).reshape(-1, 4).shape[0]
+            == dfrac.shape[0]):
+        raise ValueError("detections: image, boxes, scores and area fractions differ in length")
+    if not (n_gt == np.asarray(gt_boxes_xyxy_px).reshape(-1, 4).shape[0] == gfrac.shape[0]):
+        raise ValueError("truth: image, boxes and area fractions differ in length")
+    m = match_class(det_image, det_boxes_xyxy_px, det_scores, gt_image, gt_boxes_xyxy_px, n_images=n_images,
+                    iou_threshold=iou_threshold)
+    gt_masks = size_category_masks(gfrac)
+    det_masks = size_category_masks(dfrac[m.order])
+    out: dict[str, Counted] = {}
+    for cat in SIZE_CATEGORIES:
+        tp, fp = count_detections(m, gt_masks[cat], det_masks[cat])
+        out[cat] = counted(m, tp, fp, gt_masks[cat])
+    return out
+
+
 def evaluate_class(det_image: ArrayLike, det_boxes_xyxy_px: ArrayLike, det_scores: ArrayLike,
                    det_area_fraction: ArrayLike, gt_image: ArrayLike, gt_boxes_xyxy_px: ArrayLike,
                    gt_area_fraction: ArrayLike, *, n_images: int | None = None,
@@ -158,48 +324,33 @@ def evaluate_class(det_image: ArrayLike, det_boxes_xyxy_px: ArrayLike, det_score
     ``det_scores`` (D,), ``det_area_fraction`` (D,) box area / its image's area; the same for
     the truth (T,) without scores. Image indices must be in ``[0, n_images)``.
     """
-    di = np.asarray(det_image, dtype=np.int64).reshape(-1)
-    db = np.asarray(det_boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
-    ds = np.asarray(det_scores, dtype=np.float64).reshape(-1)
-    dfrac = np.asarray(det_area_fraction, dtype=np.float64).reshape(-1)
-    gi = np.asarray(gt_image, dtype=np.int64).reshape(-1)
-    gb = np.asarray(gt_boxes_xyxy_px, dtype=np.float64).reshape(-1, 4)
-    gfrac = np.asarray(gt_area_fraction, dtype=np.float64).reshape(-1)
-    if not (di.shape[0] == db.shape[0] == ds.shape[0] == dfrac.shape[0]):
-        raise ValueError("detections: image, boxes, scores and area fractions differ in length")
-    if not (gi.shape[0] == gb.shape[0] == gfrac.shape[0]):
-        raise ValueError("truth: image, boxes and area fractions differ in length")
-    if n_images is None:
-        n_images = int(max(di.max(initial=-1), gi.max(initial=-1)) + 1)
-    order = np.argsort(-ds, kind="stable")
-    di, db, ds, dfrac = di[order], db[order], ds[order], dfrac[order]
-    iou, idx = best_truth(di, db, gi, gb, n_images)
-    hit = (idx >= 0) & (iou >= iou_threshold)
-    # the first detection (in score order) whose best box is a given box is the one that matches it
-    first = np.zeros(hit.shape, dtype=bool)
-    hit_pos = np.flatnonzero(hit)
-    if hit_pos.size:
-        _, first_of_box = np.unique(idx[hit_pos], return_index=True)
-        first[hit_pos[first_of_box]] = True
-    safe_idx = np.where(idx >= 0, idx, 0)
-    gt_masks = size_category_masks(gfrac)
-    det_masks = size_category_masks(dfrac)
-    curves: dict[str, PRCurve] = {}
-    for cat in SIZE_CATEGORIES:
-        gt_in = gt_masks[cat]
-        truth_in = hit & gt_in[safe_idx] if gi.size else np.zeros_like(hit)
-        ignored = hit & ~truth_in
-        tp = truth_in & first
-        fp = ~tp & ~ignored & det_masks[cat]
-        counted = tp | fp
-        tp_c = np.cumsum(tp[counted], dtype=np.float64)
-        fp_c = np.cumsum(fp[counted], dtype=np.float64)
-        n_truth = int(gt_in.sum())
-        precision = tp_c / np.maximum(tp_c + fp_c, 1.0)
-        recall = tp_c / n_truth if n_truth else np.zeros_like(tp_c)
-        ap = voc2012_ap(recall, precision) if n_truth else None
-        curves[cat] = PRCurve(precision, recall, ds[counted], n_truth, int(tp.sum()), int(fp.sum()), ap)
-    return curves
+    by_size = counted_by_size(det_image, det_boxes_xyxy_px, det_scores, det_area_fraction, gt_image,
+                              gt_boxes_xyxy_px, gt_area_fraction, n_images=n_images, iou_threshold=iou_threshold)
+    return {cat: c.curve() for cat, c in by_size.items()}
+
+
+def counted_arrays(truth: Any, detections: Any, *, category_ids: Iterable[int] | None = None,
+                   iou_threshold: float = IOU_THRESHOLD) -> dict[int, dict[str, Counted]]:
+    """:class:`Counted` per category id and size category for parsed COCO truth and detections.
+
+    Images are indexed by their position in ``truth.image_ids``. Arguments and errors as
+    :func:`evaluate_arrays`.
+    """
+    img_index = {int(i): k for k, i in enumerate(truth.image_ids.tolist())}
+    image_area = truth.widths_px * truth.heights_px
+    gt_img = np.array([img_index[i] for i in truth.ann_image_ids.tolist()], dtype=np.int64)
+    det_img = image_positions(truth.image_ids, detections.image_ids)
+    cats = sorted(truth.categories) if category_ids is None else [int(c) for c in category_ids]
+    det_frac = bx.area(detections.boxes_xyxy_px) / image_area[det_img] if det_img.size else np.zeros(0)
+    gt_frac = bx.area(truth.ann_boxes_xyxy_px) / image_area[gt_img] if gt_img.size else np.zeros(0)
+    out: dict[int, dict[str, Counted]] = {}
+    for c in cats:
+        dm = detections.category_ids == c
+        gm = truth.ann_category_ids == c
+        out[c] = counted_by_size(det_img[dm], detections.boxes_xyxy_px[dm], detections.scores[dm], det_frac[dm],
+                                 gt_img[gm], truth.ann_boxes_xyxy_px[gm], gt_frac[gm],
+                                 n_images=len(img_index), iou_threshold=iou_threshold)
+    return out
 
 
 def evaluate_arrays(truth: Any, detections: Any, *, category_ids: Iterable[int] | None = None,
@@ -210,24 +361,11 @@ def evaluate_arrays(truth: Any, detections: Any, *, category_ids: Iterable[int] 
     :class:`rvd.evaluation.coco.CocoDetections`. Detections of images not in the truth are an
     error (ValueError naming the first such image id).
     """
-    img_index = {int(i): k for k, i in enumerate(truth.image_ids.tolist())}
-    image_area = truth.widths_px * truth.heights_px
-    gt_img = np.array([img_index[i] for i in truth.ann_image_ids.tolist()], dtype=np.int64)
-    det_img = _index_of(truth.image_ids, detections.image_ids)
-    cats = sorted(truth.categories) if category_ids is None else [int(c) for c in category_ids]
-    det_frac = bx.area(detections.boxes_xyxy_px) / image_area[det_img] if det_img.size else np.zeros(0)
-    gt_frac = bx.area(truth.ann_boxes_xyxy_px) / image_area[gt_img] if gt_img.size else np.zeros(0)
-    out: dict[int, dict[str, PRCurve]] = {}
-    for c in cats:
-        dm = detections.category_ids == c
-        gm = truth.ann_category_ids == c
-        out[c] = evaluate_class(det_img[dm], detections.boxes_xyxy_px[dm], detections.scores[dm], det_frac[dm],
-                                gt_img[gm], truth.ann_boxes_xyxy_px[gm], gt_frac[gm],
-                                n_images=len(img_index), iou_threshold=iou_threshold)
-    return out
+    by_id = counted_arrays(truth, detections, category_ids=category_ids, iou_threshold=iou_threshold)
+    return {c: {cat: k.curve() for cat, k in by_size.items()} for c, by_size in by_id.items()}
 
 
-def _index_of(image_ids: NDArray[np.int64], query: NDArray[np.int64]) -> NDArray[np.int64]:
+def image_positions(image_ids: NDArray[np.int64], query: NDArray[np.int64]) -> NDArray[np.int64]:
     """Positions of ``query`` ids in ``image_ids``; ValueError for an id that is not there."""
     if query.size == 0:
         return np.zeros(0, dtype=np.int64)

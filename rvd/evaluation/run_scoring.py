@@ -7,6 +7,8 @@ run's numbers are the same whichever way it is evaluated. Files written under th
     RUN/eval/<split>-<against>/ap.json        {"<class>": {"all", "small", "medium", "large"}}
     RUN/eval/<split>-<against>/curves.json    the PR curves behind it
     RUN/eval/<split>-<against>/pr.png         PR curves per size category
+    RUN/eval/<split>-<against>/ci.json        with ``rvd evaluate --ci``: the AP table with its
+                                              bootstrap intervals (rvd.evaluation.bootstrap)
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from rvd.atomic import write_json_atomic
 from rvd.dataset import open_dataset
 from rvd.errors import DataError
 from rvd.evaluation.ap import PRCurve, ap_table, evaluate_arrays
+from rvd.evaluation.bootstrap import DEFAULT_RESAMPLES, Estimate, bootstrap_coco, with_intervals
 from rvd.evaluation.coco import CocoDetections, load_truth, results_to_json
 from rvd.evaluation.plots import plot_pr_curves
 from rvd.evaluation.predict import predict_source
@@ -35,6 +38,21 @@ class RunScore:
     table: dict[str, dict[str, float | None]]
     curves: dict[str, dict[str, PRCurve]]
     out_dir: Path
+
+
+@dataclass(frozen=True)
+class RunIntervals:
+    """AP with bootstrap intervals of one run against one reference: estimates, the JSON table, images."""
+
+    estimates: dict[str, dict[str, Estimate]]
+    table: dict[str, dict[str, object]]
+    n_images: int
+    path: Path
+
+
+def _reference(dataset_path: str | Path, split: str, against: Against) -> Path:
+    ds = open_dataset(dataset_path)
+    return ds.labels_path(split) if against == "auto" else ds.truth_path(split)
 
 
 def predict_split(run_dir: str | Path, dataset_path: str | Path, split: str, *, batch_size: int = 16,
@@ -53,8 +71,7 @@ def predict_split(run_dir: str | Path, dataset_path: str | Path, split: str, *, 
 def score_detections(run_dir: str | Path, dataset_path: str | Path, split: str, against: Against,
                      detections: CocoDetections, category_ids: Sequence[int]) -> RunScore:
     """Score ``detections`` against the split's automatic labels or its truth; write ap/curves/pr.png."""
-    ds = open_dataset(dataset_path)
-    truth_path = ds.labels_path(split) if against == "auto" else ds.truth_path(split)
+    truth_path = _reference(dataset_path, split, against)
     truth = load_truth(truth_path)
     try:
         by_id = evaluate_arrays(truth, detections, category_ids=category_ids)
@@ -71,3 +88,21 @@ def score_detections(run_dir: str | Path, dataset_path: str | Path, split: str, 
                        title=f"{Path(run_dir).name}: {name}, {split} vs {against}")
     return RunScore(table, curves, out_dir)
 
+
+
+def interval_detections(run_dir: str | Path, dataset_path: str | Path, split: str, against: Against,
+                        detections: CocoDetections, category_ids: Sequence[int], *,
+                        resamples: int = DEFAULT_RESAMPLES, seed: int = 0) -> RunIntervals:
+    """AP by size with its 95 % image-bootstrap interval; writes ``RUN/eval/<split>-<against>/ci.json``."""
+    truth_path = _reference(dataset_path, split, against)
+    truth = load_truth(truth_path)
+    try:
+        by_id = evaluate_arrays(truth, detections, category_ids=category_ids)
+        estimates = bootstrap_coco(truth, detections, category_ids=category_ids, resamples=resamples, seed=seed)
+    except ValueError as exc:
+        raise DataError(f"{truth_path}: {exc}") from None
+    table = ap_table({truth.categories.get(c, str(c)): v for c, v in by_id.items()})
+    n_images = len(truth.image_ids)
+    out = with_intervals(table, estimates, n_images=n_images, resamples=resamples, seed=seed)
+    path = write_json_atomic(Path(run_dir) / "eval" / f"{split}-{against}" / "ci.json", out, indent=2)
+    return RunIntervals(estimates, out, n_images, Path(path))

@@ -82,3 +82,71 @@ def test_empty_truth_and_results_parse_and_score_as_null() -> None:
     assert evaluate_coco(truth, [])["vehicle"]["all"] is None
     one = [{"image_id": 1, "category_id": 1, "bbox": [1, 1, 2, 2], "score": 0.5}]
     assert evaluate_coco(truth, one)["vehicle"]["small"] is None
+
+
+def test_evaluate_ci_prints_and_writes_intervals_beside_the_values(tmp_path, capsys):
+    gt = tmp_path / "gt.json"
+    res = tmp_path / "res.json"
+    gt.write_text(json.dumps(coco_truth({1: [LARGE, SMALL], 2: [LARGE], 3: [SMALL], 4: [LARGE]})))
+    res.write_text(json.dumps([coco_det(1, [60, 60, 30, 30], 0.9), coco_det(1, LARGE, 0.8),
+                               coco_det(2, LARGE, 0.7), coco_det(3, SMALL, 0.6)]))
+    plain = tmp_path / "plain.json"
+    assert main(["evaluate", "--labels", str(gt), "--detections", str(res), "--json", str(plain)]) == 0
+    plain_out = capsys.readouterr().out
+    out = tmp_path / "ci.json"
+    assert main(["evaluate", "--labels", str(gt), "--detections", str(res), "--json", str(out), "--ci",
+                 "--resamples", "300", "--ci-seed", "5"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith(plain_out.rstrip("\n"))  # the table as before, then the intervals
+    assert "95 % intervals (bootstrap over 4 images, 300 resamples, seed 5, percentile)" in printed
+    table, before = json.loads(out.read_text()), json.loads(plain.read_text())
+    for name, row in before.items():
+        assert {s: table[name][s] for s in row} == row  # the values are where they were
+    ci = table["vehicle"]["ci95"]
+    assert ci["medium"] is None and ci["all"][0] <= table["vehicle"]["all"] <= ci["all"][1]
+    assert table["vehicle"]["ci"]["resamples"] == 300 and table["vehicle"]["ci"]["seed"] == 5
+    assert table["vehicle"]["ci"]["images"] == 4
+    assert f"[{ci['all'][0]:.3f}, {ci['all'][1]:.3f}]" in printed
+    assert table["pedestrian_cyclist"]["ci95"]["all"] is None
+    # the same seed gives the same intervals
+    again = tmp_path / "again.json"
+    assert main(["evaluate", "--labels", str(gt), "--detections", str(res), "--json", str(again), "--ci",
+                 "--resamples", "300", "--ci-seed", "5"]) == 0
+    assert json.loads(again.read_text()) == table
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize(("extra", "message"), [(["--resamples", "10"], "only with --ci"),
+                                                (["--ci-seed", "1"], "only with --ci"),
+                                                (["--ci", "--resamples", "0"], "--resamples: must be >= 1")])
+def test_evaluate_ci_options_are_checked(tmp_path, capsys, extra, message):
+    gt = tmp_path / "gt.json"
+    res = tmp_path / "res.json"
+    gt.write_text(json.dumps(coco_truth({1: [LARGE]})))
+    res.write_text(json.dumps([coco_det(1, LARGE, 0.8)]))
+    assert main(["evaluate", "--labels", str(gt), "--detections", str(res), *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_evaluate_run_with_ci_writes_the_intervals_beside_the_run_s_table(tmp_path, capsys):
+    # A trained run loads torch: the tiny dataset and training of tests/rvd/test_train.py.
+    from test_train import H, W, write_dataset
+
+    dataset = write_dataset(tmp_path / "ds", n=(2, 1, 3))
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text('iterations = 1\nbatch_size = 2\nnum_workers = 0\ncheckpoint_every = 1\nlog_every = 1\n'
+                   f'device = "cpu"\n[model]\ninput_width_px = {W}\ninput_height_px = {H}\n')
+    run = tmp_path / "run"
+    assert main(["train", str(dataset), "--out", str(run), "--fusion", "none", "--config", str(cfg)]) == 0
+    out = tmp_path / "ap.json"
+    assert main(["evaluate", str(run), str(dataset), "--against", "truth", "--json", str(out), "--ci",
+                 "--resamples", "50"]) == 0
+    printed = capsys.readouterr().out
+    assert "95 % intervals (bootstrap over 3 images, 50 resamples, seed 0, percentile)" in printed
+    table = json.loads(out.read_text())
+    plain = json.loads((run / "eval" / "test-truth" / "ap.json").read_text())
+    assert {s: table["vehicle"][s] for s in plain["vehicle"]} == plain["vehicle"]
+    assert json.loads((run / "eval" / "test-truth" / "ci.json").read_text()) == table
+    assert set(table["vehicle"]["ci95"]) == {"all", "small", "medium", "large"}
