@@ -91,9 +91,12 @@ def folder_lock(out: Path, command: str = "rvd generate") -> Iterator[None]:
     """Hold ``out/.lock`` (flock, released by the kernel when this process ends, even by kill -9).
 
     A second run into the same folder is refused with one line naming the holder."""
-    out.mkdir(parents=True, exist_ok=True)
     path = out / LOCK
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise UserError(f"{out}: cannot write here: {exc.strerror or exc}") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

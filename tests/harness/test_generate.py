@@ -277,3 +277,11 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     assert done.returncode == 0, done.stderr[-2000:]
     assert _manifest(out / "drives" / "ci-tiny-s2") == reference[2]
     assert [p.name for p in (out / "drives").iterdir()] == ["ci-tiny-s2"]
+
+
+def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert main(["generate", str(_tiny_spec(tmp_path, seeds="[1]")), "--out", str(blocker / "gen"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and f"{blocker / 'gen'}: cannot write here" in err
