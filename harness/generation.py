@@ -236,9 +236,8 @@ def label_generated(out: str | Path, *, workers: int | None = None, address: str
     ``out/dataset`` on the engine (whole drives to each split); returns the dataset's manifest.
 
     A complete dataset of exactly these drives is kept; any other is replaced."""
-    # Labelling loads the dataset writer and the label pipeline, which generation alone never needs.
-    from rvd.dataset import open_dataset
-    from rvd.labelling.pipeline import format_manifest_statistics, label_drives
+    # Labelling loads the label pipeline, which generation alone never needs.
+    from rvd.labelling.pipeline import format_manifest_statistics
 
     out = Path(out)
     plan = json.loads((out / "plan.json").read_text())
@@ -246,21 +245,38 @@ def label_generated(out: str | Path, *, workers: int | None = None, address: str
     if not drives:
         raise UserError(f"{out / 'drives'}: no complete drive to label")
     dataset_dir = out / "dataset"
+    engine = Engine(workers=workers, address=address)  # started only if there is labelling to do
     with folder_lock(out, "rvd generate --label"):
+        t0 = time.perf_counter()
         try:
-            manifest = open_dataset(dataset_dir).manifest
-            if [d["name"] for d in manifest["drives"]] == [d.name for d in drives]:
-                if not quiet:
-                    print(f"{dataset_dir}: complete, of these {len(drives)} drives: kept")
-                return manifest
-        except UserError:
-            pass
-        with Engine(workers=workers, address=address) as engine:
-            t0 = time.perf_counter()
-            manifest = label_drives(drives, dataset_dir, force=dataset_dir.exists(), engine=engine)
-            dt = time.perf_counter() - t0
+            manifest, labelled = label_once(drives, dataset_dir, engine)
+        finally:
+            engine.close()
+        dt = time.perf_counter() - t0
+    if not labelled:
+        if not quiet:
+            print(f"{dataset_dir}: complete, of these {len(drives)} drives: kept")
+        return manifest
     if not quiet:
         n = sum(manifest["splits"].values())
         print(f"wrote {dataset_dir}: {n} frames from {len(drives)} drives in {dt:.1f} s ({n / dt:.1f} frames/s)")
         print(format_manifest_statistics(manifest))
     return manifest
+
+
+def label_once(drives: list[Path], dataset_dir: Path, engine: Engine) -> tuple[dict[str, Any], bool]:
+    """The dataset of ``drives`` (in this order) at ``dataset_dir``: kept when a complete one of exactly
+    these drives is there, else labelled on ``engine`` (started here if it is not yet; any other dataset
+    there is replaced). Returns (manifest, whether it was labelled now)."""
+    # The dataset reader and the label pipeline load only when something is labelled.
+    from rvd.dataset import open_dataset
+    from rvd.labelling.pipeline import label_drives
+
+    try:
+        manifest = open_dataset(dataset_dir).manifest
+        if [d["name"] for d in manifest["drives"]] == [d.name for d in drives]:
+            return manifest, False
+    except UserError:
+        pass
+    engine.start()
+    return label_drives(drives, dataset_dir, force=dataset_dir.exists(), engine=engine), True

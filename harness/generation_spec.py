@@ -73,13 +73,13 @@ class GenerationPlan:
     units: tuple[DriveUnit, ...]
 
 
-def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+def flatten_keys(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """``{"a": {"b": 1}}`` and ``{"a.b": 1}`` alike become ``{"a.b": 1}``."""
     out: dict[str, Any] = {}
     for key, value in table.items():
         full = f"{prefix}.{key}" if prefix else key
         if isinstance(value, Mapping):
-            out.update(_flatten(value, full))
+            out.update(flatten_keys(value, full))
         else:
             out[full] = value
     return out
@@ -115,8 +115,9 @@ def parse_seeds(value: Any, file: str, key: str) -> list[int]:
     return seeds
 
 
-def _matrix_points(matrix: Mapping[str, Any], file: str, where: str) -> list[dict[str, Any]]:
-    flat = _flatten(matrix)
+def matrix_points(matrix: Mapping[str, Any], file: str, where: str) -> list[dict[str, Any]]:
+    """Every combination of a matrix's levels, in the order its keys and levels are written."""
+    flat = flatten_keys(matrix)
     for key, levels in flat.items():
         if not isinstance(levels, list) or not levels:
             raise ConfigError(file, f"{where}.matrix.{key}", "expected a non-empty list of levels")
@@ -170,8 +171,8 @@ def entry_units(entry: Any, index: int, spec: Path, file: str, default_seconds: 
     for table in ("overrides", "matrix"):
         if table in entry and not isinstance(entry[table], Mapping):
             raise ConfigError(file, f"{where}.{table}", "expected a table of dotted scenario keys")
-    fixed = _flatten(entry.get("overrides", {}))
-    points = _matrix_points(entry.get("matrix", {}), file, where)
+    fixed = flatten_keys(entry.get("overrides", {}))
+    points = matrix_points(entry.get("matrix", {}), file, where)
     _check_override_keys(list(fixed), file, f"{where}.overrides")
     _check_override_keys(list(points[0]), file, f"{where}.matrix")
     clash = sorted(set(fixed) & set(points[0]))
@@ -203,17 +204,29 @@ def _seconds(value: Any, file: str, key: str) -> float | None:
     return float(value)
 
 
+def load_spec_table(spec: Path, allowed: tuple[str, ...]) -> dict[str, Any]:
+    """A SPEC file's top-level table, refusing keys not in ``allowed`` (one line naming file and key)."""
+    data = typed_config.load_toml(spec)
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ConfigError(str(spec), unknown[0], f"unknown key (allowed: {', '.join(allowed)})")
+    return data
+
+
+def spec_retries(data: Mapping[str, Any], file: str) -> int:
+    """The SPEC's ``retries`` (default 2, 0-10)."""
+    retries = data.get("retries", 2)
+    if isinstance(retries, bool) or not isinstance(retries, int) or not 0 <= retries <= 10:
+        raise ConfigError(file, "retries", f"expected an integer in [0, 10], got {retries!r}")
+    return retries
+
+
 def load_spec(path: str | Path) -> GenerationPlan:
     """Read and validate the SPEC at ``path`` and expand it (module docstring)."""
     spec = Path(path)
     file = str(spec)
-    data = typed_config.load_toml(spec)
-    unknown = sorted(set(data) - set(_TOP_KEYS))
-    if unknown:
-        raise ConfigError(file, unknown[0], f"unknown key (allowed: {', '.join(_TOP_KEYS)})")
-    retries = data.get("retries", 2)
-    if isinstance(retries, bool) or not isinstance(retries, int) or not 0 <= retries <= 10:
-        raise ConfigError(file, "retries", f"expected an integer in [0, 10], got {retries!r}")
+    data = load_spec_table(spec, _TOP_KEYS)
+    retries = spec_retries(data, file)
     entries = data.get("drives")
     if not isinstance(entries, list) or not entries:
         raise ConfigError(file, "drives", "needs at least one [[drives]] table")

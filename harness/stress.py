@@ -43,11 +43,17 @@ from typing import Any
 
 import numpy as np
 
-from harness.generation import generate
-from harness.generation_spec import GenerationPlan, entry_units
-from rvd import typed_config
+from harness.generation import generate, label_once
+from harness.generation_spec import (
+    GenerationPlan,
+    entry_units,
+    flatten_keys,
+    load_spec_table,
+    matrix_points,
+    spec_retries,
+)
 from rvd.atomic import write_json_atomic, write_text_atomic
-from rvd.dataset import SPLITS, open_dataset
+from rvd.dataset import SPLITS, Dataset, open_dataset
 from rvd.engine import Engine
 from rvd.errors import ConfigError, DataError, UserError
 from rvd.evaluation.binned import DISTANCE_EDGES_M, HEIGHT_EDGES_PX, Binning, binned_metrics, tables_from_coco
@@ -119,20 +125,17 @@ def load_stress_spec(path: str | Path) -> StressPlan:
     """Read and validate a stress SPEC (module docstring); errors are one line naming file and key."""
     spec = Path(path)
     file = str(spec)
-    data = typed_config.load_toml(spec)
-    unknown = sorted(set(data) - set(_TOP_KEYS))
-    if unknown:
-        raise ConfigError(file, unknown[0], f"unknown key (allowed: {', '.join(_TOP_KEYS)})")
+    data = load_spec_table(spec, _TOP_KEYS)
+    retries = spec_retries(data, file)
     for key in ("scenario", "seeds", "knobs"):
         if key not in data:
             raise ConfigError(file, key, "required key is missing")
     knobs = data["knobs"]
-    if not isinstance(knobs, Mapping) or not 1 <= len(_flat(knobs)) <= 2:
+    if not isinstance(knobs, Mapping) or not 1 <= len(flatten_keys(knobs)) <= 2:
         raise ConfigError(file, "knobs", "expected a table of one or two dotted scenario keys, each a list of levels")
     score = data.get("score", ["detector", "labels"])
     if not isinstance(score, list) or any(s not in SYSTEMS for s in score):
         raise ConfigError(file, "score", f"expected a list of {', '.join(SYSTEMS)}, got {score!r}")
-    retries = data.get("retries", 2)
     entry = {"scenario": data["scenario"], "name": "stress", "seeds": data["seeds"], "matrix": knobs}
     if "overrides" in data:
         entry["overrides"] = data["overrides"]
@@ -143,35 +146,18 @@ def load_stress_spec(path: str | Path) -> StressPlan:
     except ConfigError as exc:  # name the stress SPEC's own keys, not the entry's
         raise ConfigError(file, exc.key.replace("drives[0].matrix", "knobs").replace("drives[0].", ""),
                           exc.reason) from None
-    flat = _flat(knobs)
-    levels = [dict(zip(flat, combo, strict=True)) for combo in _product(list(flat.values()))]
+    levels = matrix_points(knobs, file, "knobs")  # the drives' matrix points, k = 0, 1, ...
     metrics = _metrics(data.get("metrics", {}), file)
-    if isinstance(retries, bool) or not isinstance(retries, int) or not 0 <= retries <= 10:
-        raise ConfigError(file, "retries", f"expected an integer in [0, 10], got {retries!r}")
-    return StressPlan(file, flat, levels, GenerationPlan(file, retries, tuple(units)), tuple(score), metrics)
-
-
-def _flat(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in table.items():
-        full = f"{prefix}.{key}" if prefix else key
-        out.update(_flat(value, full) if isinstance(value, Mapping) else {full: value})
-    return out
-
-
-def _product(lists: list[list[Any]]) -> list[tuple[Any, ...]]:
-    import itertools
-
-    return list(itertools.product(*lists))
+    return StressPlan(file, flatten_keys(knobs), levels, GenerationPlan(file, retries, tuple(units)), tuple(score),
+                      metrics)
 
 
 # --------------------------------------------------------------------------------------------------
 # Scoring one level
 # --------------------------------------------------------------------------------------------------
 
-def level_truth(dataset_dir: Path) -> dict[str, Any]:
+def level_truth(ds: Dataset) -> dict[str, Any]:
     """The truth of every split of a dataset as one COCO dict (image ids are unique across splits)."""
-    ds = open_dataset(dataset_dir)
     images, annotations, categories = [], [], None
     for split in SPLITS:
         if not ds.manifest["splits"].get(split):
@@ -181,13 +167,12 @@ def level_truth(dataset_dir: Path) -> dict[str, Any]:
         annotations += coco["annotations"]
         categories = coco["categories"]
     if categories is None:
-        raise DataError(f"{dataset_dir}: no frames with truth")
+        raise DataError(f"{ds.path}: no frames with truth")
     return {"images": images, "annotations": annotations, "categories": categories}
 
 
-def system_results(system: str, dataset_dir: Path) -> list[dict[str, Any]]:
+def system_results(system: str, ds: Dataset) -> list[dict[str, Any]]:
     """A system's scored boxes on every split of the dataset, as COCO results."""
-    ds = open_dataset(dataset_dir)
     out: list[dict[str, Any]] = []
     for split in SPLITS:
         if not ds.manifest["splits"].get(split):
@@ -199,7 +184,7 @@ def system_results(system: str, dataset_dir: Path) -> list[dict[str, Any]]:
             out += [{"image_id": a["image_id"], "category_id": a["category_id"], "bbox": a["bbox"],
                      "score": a["score"]} for a in labels["annotations"]]
         else:
-            out += model_results(Path(system), dataset_dir, split)
+            out += model_results(Path(system), ds.path, split)
     return out
 
 
@@ -216,11 +201,10 @@ def model_results(run_dir: Path, dataset_dir: Path, split: str) -> list[dict[str
 NOMINAL_HEIGHT_M = {1: 1.5, 2: 1.7}
 
 
-def focal_px(dataset_dir: Path) -> float:
+def focal_px(ds: Dataset) -> float:
     """Camera A's vertical focal length in the dataset's pixels (the drive's K, over the downscale)."""
     from rvd.drive import open_drive
 
-    ds = open_dataset(dataset_dir)
     rig = open_drive(ds.manifest["drives"][0]["path"]).rig
     return float(rig.camera_a.K[1, 1]) / float(ds.settings["downscale_factor"])
 
@@ -231,11 +215,12 @@ def score_level(dataset_dir: Path, systems: Sequence[str], metrics: MetricSettin
     A detection that matches no truth box is put in the distance bin of a pinhole estimate from its
     box height (:func:`rvd.evaluation.binned.distance_from_height_m`, camera A's focal length, the
     class's nominal height: 1.5 m vehicles, 1.7 m pedestrians and cyclists)."""
-    truth = level_truth(dataset_dir)
-    f = focal_px(dataset_dir)
+    ds = open_dataset(dataset_dir)
+    truth = level_truth(ds)
+    f = focal_px(ds)
     out = {}
     for system in systems:
-        results = system_results(system, dataset_dir)
+        results = system_results(system, ds)
         height = np.array([r["bbox"][3] for r in results], dtype=np.float64)
         nominal = np.array([NOMINAL_HEIGHT_M.get(int(r["category_id"]), 1.5) for r in results], dtype=np.float64)
         depth = f * nominal / np.maximum(height, 1e-9)
@@ -259,8 +244,6 @@ def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (),
                address: str | None = None, force: bool = False, say: Callable[[str], None] = print
                ) -> dict[str, Any]:
     """Generate, label and score every level of ``plan`` into ``out`` (module docstring); the results."""
-    from rvd.labelling.pipeline import label_drives
-
     out = Path(out)
     for run in models:
         if not (Path(run) / "manifest.json").is_file():
@@ -275,12 +258,7 @@ def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (),
         for k in range(len(plan.levels)):
             drives = [out / "drives" / n for n in plan.drives_of(k)]
             dataset_dir = out / "levels" / f"m{k}" / "dataset"
-            try:
-                manifest = open_dataset(dataset_dir).manifest
-                if [d["name"] for d in manifest["drives"]] != [d.name for d in drives]:
-                    raise DataError("other drives")
-            except UserError:
-                label_drives(drives, dataset_dir, force=dataset_dir.exists(), engine=engine)
+            label_once(drives, dataset_dir, engine)
             datasets.append(dataset_dir)
     say(f"[3/3] scoring {', '.join([*plan.systems, *models])} against the truth")
     systems = [*plan.systems, *models]
