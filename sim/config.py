@@ -12,6 +12,7 @@ raises :class:`SettingError`, as it does for the checks that cover more than one
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
@@ -118,26 +119,65 @@ class HighwayEnvConfig(_Bounded):
 
 
 @dataclass(frozen=True)
+class PlacedConfig(_Bounded):
+    """``[traffic.placed]``: a straight road on which vehicles keep controlled distances ahead of the ego.
+
+    The stress-test traffic (docs/stress.md, "The stress scenarios"): at each distance of
+    ``distances_m`` (metres ahead of the ego, centre to centre along the road, at t = 0) stand
+    ``per_distance`` vehicles, side by side in different lanes, each in the lane where the nearer
+    vehicles hide it least as seen from the ego (``sim.placed_backend.choose_lanes``). Each vehicle
+    moves at the ego's speed plus a relative speed drawn uniformly from ``relative_speed_mps``
+    (lo, hi) m/s, and keeps its lane, offset sideways by up to ``lateral_jitter_m``. Lanes count
+    from the right-most, 0; the ego drives in ``[ego] start_lane`` at its target speed.
+    """
+
+    lanes_count: int = _bounded(3, ge=1, le=8)
+    lane_width_m: float = _bounded(3.5, ge=2.5, le=5.0)
+    distances_m: tuple[float, ...] = (25.0, 50.0, 75.0, 100.0, 125.0, 150.0, 175.0, 200.0, 225.0)
+    per_distance: int = _bounded(2, ge=1, le=8)
+    lateral_jitter_m: float = _bounded(0.3, ge=0.0, le=1.0)
+    relative_speed_mps: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        d = self.distances_m
+        if not d or any(isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) for v in d):
+            raise SettingError("distances_m", f"expected one or more finite numbers, got {d!r}")
+        if min(d) < 10.0 or max(d) > 1000.0:
+            raise SettingError("distances_m", f"each must be in [10, 1000] m, got {min(d)} .. {max(d)}")
+        if any(b <= a for a, b in itertools.pairwise(d)):
+            raise SettingError("distances_m", "must increase")
+        if self.per_distance > self.lanes_count:
+            raise SettingError("per_distance", f"at most one vehicle per lane at a distance: must be <= "
+                               f"lanes_count ({self.lanes_count}), got {self.per_distance}")
+        lo, hi = self.relative_speed_mps
+        if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi or max(abs(lo), abs(hi)) > 10.0:
+            raise SettingError("relative_speed_mps", f"expected [lo, hi] with lo <= hi inside [-10, 10] m/s, "
+                               f"got {list(self.relative_speed_mps)}")
+
+
+@dataclass(frozen=True)
 class TrafficConfig(_Bounded):
     """``[traffic]``: which backend, its tick and its parameters, and the class mix."""
 
-    backend: Literal["sumo", "highway-env"]
+    backend: Literal["sumo", "highway-env", "placed"]
     tick_s: float = _bounded(0.1, ge=0.01, le=1.0)
     class_mix: ClassMix = field(default_factory=ClassMix)
     sumo: SumoConfig | None = None
     highway_env: HighwayEnvConfig | None = None
+    placed: PlacedConfig | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.backend == "sumo" and self.highway_env is not None:
-            raise SettingError("highway_env", "given, but backend is \"sumo\"")
-        if self.backend == "highway-env" and self.sumo is not None:
-            raise SettingError("sumo", "given, but backend is \"highway-env\"")
+        tables = {"sumo": ("sumo", SumoConfig), "highway-env": ("highway_env", HighwayEnvConfig),
+                  "placed": ("placed", PlacedConfig)}
+        for backend, (name, _) in tables.items():
+            if backend != self.backend and getattr(self, name) is not None:
+                raise SettingError(name, f"given, but backend is \"{self.backend}\"")
         # Fill in the chosen backend's defaults so the scenario as run is explicit.
-        if self.backend == "sumo" and self.sumo is None:
-            object.__setattr__(self, "sumo", SumoConfig())
-        if self.backend == "highway-env" and self.highway_env is None:
-            object.__setattr__(self, "highway_env", HighwayEnvConfig())
+        name, default = tables[self.backend]
+        if getattr(self, name) is None:
+            object.__setattr__(self, name, default())
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from concurrent.futures.process import BrokenProcessPool
 from sim.backend import record_run
 from sim.config import EgoConfig, TrafficConfig, WorldConfig
 from sim.errors import TrafficError
+from sim.placed_backend import PlacedBackend
 from sim.state import TrafficRun
 
 
@@ -25,6 +26,8 @@ def _run_here(traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, durati
     if traffic.backend == "highway-env":
         # a backend's simulator loads only when that backend runs.
         from sim.highway_env_backend import HighwayEnvBackend as Backend
+    elif traffic.backend == "placed":
+        Backend = PlacedBackend  # closed-form, nothing heavy to load
     elif traffic.backend == "sumo":
         # a backend's simulator loads only when that backend runs.
         from sim.sumo_backend import SumoBackend as Backend

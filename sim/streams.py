@@ -37,6 +37,8 @@ class Stream(IntEnum):
     SUMO_DEMAND = _code("SDEM")
     #: highway-env: each vehicle's class and size (highway-env's own seeded RNG places them).
     HIGHWAY_ENV_CLASSES = _code("HCLS")
+    #: sim.placed_backend: each placed vehicle's class, size, lateral offset and relative speed.
+    PLACED_TRAFFIC = _code("PLCD")
     #: sim.static_world: where roadside objects stand and how big they are.
     STATIC_WORLD = _code("SWLD")
     #: sensors.render: the light, haze and noise level of a drive.

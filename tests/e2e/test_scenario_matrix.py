@@ -17,9 +17,9 @@ SCENARIOS = [p.stem for p in shipped_scenarios()]
 SEEDS = (1, 2, 3)
 
 
-def test_the_matrix_covers_every_shipped_scenario_and_both_backends() -> None:
+def test_the_matrix_covers_every_shipped_scenario_and_every_backend() -> None:
     assert len(SCENARIOS) >= 5
-    assert {load_scenario(name).traffic.backend for name in SCENARIOS} == {"sumo", "highway-env"}
+    assert {load_scenario(name).traffic.backend for name in SCENARIOS} == {"sumo", "highway-env", "placed"}
 
 
 @pytest.mark.parametrize("seed", SEEDS)
