@@ -2,7 +2,8 @@
 
 Layout of the output folder ``DIR`` (docs/generation.md)::
 
-    DIR/.lock              held (flock) by the run writing here; a second run is refused
+    DIR/.lock              held (flock, :func:`rvd.locks.folder_lock`) by the run writing here; a second run
+                           is refused with one line naming its pid
     DIR/plan.json          the SPEC expanded: every drive's name, scenario, seed and overrides
     DIR/drives/<name>/     one drive each, written by :func:`harness.recording.record_drive` exactly as
                            ``rvd simulate`` writes it (atomic: ``<name>.partial/`` until complete)
@@ -19,13 +20,11 @@ fails by itself is recorded in ``failures.json`` and the others go on.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
 import os
 import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,10 +36,9 @@ from rvd.atomic import write_json_atomic
 from rvd.drive import DRIVE_KIND, Drive
 from rvd.engine import Engine, Outcome
 from rvd.errors import DataError, UserError
+from rvd.locks import folder_lock
 from rvd.manifest import is_complete, open_folder
 from sim.errors import TrafficError
-
-LOCK = ".lock"
 
 
 @dataclass
@@ -80,35 +78,6 @@ def format_summary(summary: GenerationSummary, out: Path) -> str:
         lines.append(f"failures ({out / 'failures.json'}):")
         lines += [f"  {f['drive']}: {f['reason']}" for f in summary.failures]
     return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------------------------------
-# The lock
-# --------------------------------------------------------------------------------------------------
-
-@contextlib.contextmanager
-def folder_lock(out: Path, command: str = "rvd generate") -> Iterator[None]:
-    """Hold ``out/.lock`` (flock, released by the kernel when this process ends, even by kill -9).
-
-    A second run into the same folder is refused with one line naming the holder."""
-    path = out / LOCK
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise UserError(f"{out}: cannot write here: {exc.strerror or exc}") from None
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
-            raise UserError(f"{out}: another {command} is writing here ({holder}); wait for it to end "
-                            "or choose another --out") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
-        yield
-    finally:
-        os.close(fd)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -187,7 +156,7 @@ def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = Non
     """
     out = Path(out)
     t0 = time.perf_counter()
-    with folder_lock(out):
+    with folder_lock(out, "generate"):
         drives_dir, running = out / "drives", out / "running"
         drives_dir.mkdir(exist_ok=True)
         for stale in running.glob("*.json") if running.exists() else ():  # from a run that was killed
@@ -246,7 +215,7 @@ def label_generated(out: str | Path, *, workers: int | None = None, address: str
         raise UserError(f"{out / 'drives'}: no complete drive to label")
     dataset_dir = out / "dataset"
     engine = Engine(workers=workers, address=address)  # started only if there is labelling to do
-    with folder_lock(out, "rvd generate --label"):
+    with folder_lock(out, "generate --label"):
         t0 = time.perf_counter()
         try:
             manifest, labelled = label_once(drives, dataset_dir, engine)

@@ -50,6 +50,7 @@ from harness.scenario import RecordingSettings, Scenario
 from rvd import drive as rd
 from rvd.calibration import Rig
 from rvd.frame_selection import select_frames
+from rvd.locks import folder_lock, running_command
 from rvd.progress import progress as progress_bar
 from rvd.timing import StageTimer
 from rvd.typed_config import to_dict
@@ -192,16 +193,19 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
                  camera_factory: CameraFactory | None = None) -> Path:
     """Run ``scenario`` and write its drive to ``out`` (see the module docstring); returns ``out``.
 
-    ``force`` replaces an existing drive. ``progress`` shows a bar over the frames rendered (on a
-    terminal). ``times`` collects per-stage wall-clock times. ``on_frame(done, total)`` is called after
-    each rendered frame set (tests use it to interrupt a run). ``camera_factory(rig, traffic,
+    ``force`` replaces an existing drive. While it runs, ``OUT.lock`` beside the drive is held
+    (:func:`rvd.locks.folder_lock`): a second writer of the same drive is refused naming this pid.
+    ``progress`` shows a bar over the frames rendered (on a terminal). ``times`` collects per-stage
+    wall-clock times. ``on_frame(done, total)`` is called after each rendered frame set (tests use it
+    to interrupt a run). ``camera_factory(rig, traffic,
     camera_settings, seed)`` builds the camera stage (default: the pyrender renderer).
     """
     times = times if times is not None else StageTimes()
     rig = build_rig(scenario.rig)
     names = tuple(c.name for c in rig.cameras)
-    # The writer checks the destination first, so a refused --force costs nothing.
-    with rd.DriveWriter(Path(out), force=force) as writer:
+    # The writer checks the destination first, so a refused --force costs nothing. The lock (OUT.lock, beside
+    # the drive: rvd.locks) is taken before that, so a second writer is refused before it touches OUT.partial.
+    with folder_lock(out, running_command("simulate"), sibling=True), rd.DriveWriter(Path(out), force=force) as writer:
         writer.write_calibration(rig)
         with times.stage("traffic"):
             traffic = sim.run_traffic(scenario.traffic, scenario.ego, scenario.world, scenario.duration_s,

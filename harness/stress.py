@@ -56,7 +56,14 @@ from rvd.atomic import write_json_atomic, write_text_atomic
 from rvd.dataset import SPLITS, Dataset, open_dataset
 from rvd.engine import Engine
 from rvd.errors import ConfigError, DataError, UserError
-from rvd.evaluation.binned import DISTANCE_EDGES_M, HEIGHT_EDGES_PX, Binning, binned_metrics, tables_from_coco
+from rvd.evaluation.binned import (
+    DISTANCE_EDGES_M,
+    HEIGHT_EDGES_PX,
+    Binning,
+    binned_metrics,
+    binned_paired_differences,
+    tables_from_coco,
+)
 
 _TOP_KEYS = ("scenario", "seconds", "seeds", "score", "knobs", "overrides", "metrics", "retries")
 _METRIC_KEYS = ("precision", "resamples", "seed", "distance_edges_m", "height_edges_px")
@@ -209,26 +216,37 @@ def focal_px(ds: Dataset) -> float:
     return float(rig.camera_a.K[1, 1]) / float(ds.settings["downscale_factor"])
 
 
-def score_level(dataset_dir: Path, systems: Sequence[str], metrics: MetricSettings) -> dict[str, Any]:
-    """Binned metrics (JSON) of each system on the level's frames.
+def score_level(dataset_dir: Path, systems: Sequence[str], metrics: MetricSettings,
+                compare: Sequence[tuple[str, str]] = ()) -> dict[str, Any]:
+    """Binned metrics (JSON) of each system on the level's frames, and the paired differences asked for.
 
     A detection that matches no truth box is put in the distance bin of a pinhole estimate from its
     box height (:func:`rvd.evaluation.binned.distance_from_height_m`, camera A's focal length, the
-    class's nominal height: 1.5 m vehicles, 1.7 m pedestrians and cyclists)."""
+    class's nominal height: 1.5 m vehicles, 1.7 m pedestrians and cyclists). ``compare`` lists
+    (a, b) pairs of systems: AP(a) - AP(b) by distance with the interval of the difference
+    (:func:`rvd.evaluation.binned.binned_paired_differences`, the same resamples for both), returned
+    under ``"differences"`` as ``{"a - b": {class: {"all": ..., "bins": [...]}}}``."""
     ds = open_dataset(dataset_dir)
     truth = level_truth(ds)
     f = focal_px(ds)
-    out = {}
+    out: dict[str, Any] = {}
+    tables = {}
     for system in systems:
         results = system_results(system, ds)
         height = np.array([r["bbox"][3] for r in results], dtype=np.float64)
         nominal = np.array([NOMINAL_HEIGHT_M.get(int(r["category_id"]), 1.5) for r in results], dtype=np.float64)
         depth = f * nominal / np.maximum(height, 1e-9)
         gt, det, n_images, names = tables_from_coco(truth, results, det_attributes={"depth_m": depth})
+        tables[system] = det
         out[system_name(system)] = binned_metrics(
             gt, det, n_images=n_images, binnings=metrics.binnings(), precision_level=metrics.precision,
             class_names=names, resamples=metrics.resamples, seed=metrics.seed).to_json()
-    return out
+    differences = {}
+    for a, b in compare:
+        differences[f"{system_name(a)} - {system_name(b)}"] = binned_paired_differences(
+            gt, tables[a], tables[b], n_images=n_images, binning=metrics.binnings()[0], class_names=names,
+            resamples=max(metrics.resamples, 1), seed=metrics.seed)
+    return {"systems": out, "differences": differences}
 
 
 def system_name(system: str) -> str:
@@ -262,10 +280,12 @@ def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (),
             datasets.append(dataset_dir)
     say(f"[3/3] scoring {', '.join([*plan.systems, *models])} against the truth")
     systems = [*plan.systems, *models]
+    # Each further model against the first (e.g. --model RGB-only --model concatenation): its advantage.
+    compare = [(m, models[0]) for m in models[1:]]
     levels = []
     for k, values in enumerate(plan.levels):
         levels.append({"k": k, "values": values, "drives": plan.drives_of(k), "dataset": str(datasets[k]),
-                       "systems": score_level(datasets[k], systems, plan.metrics)})
+                       **score_level(datasets[k], systems, plan.metrics, compare)})
     result = {"spec": plan.source, "knobs": plan.knobs, "seeds": sorted({u.seed for u in plan.generation.units}),
               "duration_s": plan.generation.units[0].scenario.duration_s,
               "scenario": plan.generation.units[0].scenario.name,
@@ -322,9 +342,38 @@ def report_markdown(result: Mapping[str, Any], figures: Mapping[str, Path], cls:
                     + f" | {c['all']['n_truth']} ({c['all']['n_nonperceivable']}/"
                       f"{c['all']['n_nonperceivable_found']}) |")
             lines.append("")
+    lines += _differences_markdown(result, cls)
     for title, path in figures.items():
         lines += [f"![{title}]({path.parent.name}/{path.name})", ""]
     return "\n".join(lines)
+
+
+def _differences_markdown(result: Mapping[str, Any], cls: str) -> list[str]:
+    """Per compared pair: AP(a) - AP(b) by distance and level, with the interval and a verdict."""
+    lines: list[str] = []
+    pairs = list(result["levels"][0].get("differences", {})) if result["levels"] else []
+    for pair in pairs:
+        first = result["levels"][0]["differences"][pair].get(cls)
+        if first is None:
+            continue
+        bins = [r["bin"] for r in first["bins"]]
+        lines += [f"## Advantage {pair}: AP difference by distance", "",
+                  "Paired over the same images and resamples; **bold** where the 95 % interval excludes zero.", "",
+                  "| level | " + " | ".join(bins) + " | all |", "|---|" + "---:|" * (len(bins) + 1)]
+        for level in result["levels"]:
+            d = level["differences"][pair][cls]
+            cells = [_fmt_difference(r) for r in [*d["bins"], d["all"]]]
+            lines.append(f"| {_level_name(level['values'])} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
+def _fmt_difference(row: Mapping[str, Any]) -> str:
+    d, ci = row["difference"], row["ci"]
+    if d is None:
+        return "n/a"
+    text = f"{d:+.2f}" if ci is None else f"{d:+.2f} [{ci[0]:+.2f}, {ci[1]:+.2f}]"
+    return f"**{text}**" if row.get("established") else text
 
 
 def plots(result: Mapping[str, Any], folder: Path, cls: str = "vehicle") -> dict[str, Path]:

@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from harness.export.overlays import Overlays
+from harness.export.video import write_preview
 from harness.recording import record_drive
 from harness.report import example_frames, label_size_histogram, write_report
 from harness.scenario import Scenario
@@ -38,7 +40,7 @@ from rvd.errors import DataError, UserError
 from rvd.evaluation.bootstrap import DEFAULT_RESAMPLES, paired_difference_coco
 from rvd.evaluation.coco import CocoDetections, load_truth, results_to_json
 from rvd.evaluation.plots import plot_compare_runs
-from rvd.evaluation.run_scoring import predict_split, score_detections
+from rvd.evaluation.run_scoring import evaluation_lock, predict_split, score_detections
 from rvd.labelling.pipeline import label_drives
 from rvd.labelling.quality import COMPARISONS, label_quality, write_quality
 from rvd.training import train
@@ -149,9 +151,10 @@ def train_evaluate_stage(fusion: str, config: TrainConfig, dataset_dir: Path, ru
     """3. One variant: train it (resuming), score it against the automatic labels and the truth."""
     found.configs[fusion] = dataclasses.asdict(config)
     train(dataset_dir, run_dir, config, progress=progress)
-    dets, cats = predict_split(run_dir, dataset_dir, split)
-    auto = score_detections(run_dir, dataset_dir, split, "auto", dets, cats)
-    truth = score_detections(run_dir, dataset_dir, split, "truth", dets, cats)
+    with evaluation_lock(run_dir, dataset_dir):  # RUN/eval/<DS>/, filed by the dataset's identity
+        dets, cats = predict_split(run_dir, dataset_dir, split)
+        auto = score_detections(run_dir, dataset_dir, split, "auto", dets, cats)
+        truth = score_detections(run_dir, dataset_dir, split, "truth", dets, cats)
     title = VARIANT_TITLES[fusion]
     found.detections[fusion] = dets
     found.category_ids = list(cats)
@@ -212,18 +215,27 @@ def report_stage(scenario: Scenario, settings: StudySettings, out: Path, dataset
         example_frames(dataset, settings.split, report_dir / "examples.png", detections=found.examples)
     figures["Label sizes, automatic against true (paper Fig. 9)"] = label_size_histogram(
         dataset, ("train", "val", "test"), report_dir / "label_sizes.png")
+    drive = open_drive(out / "drive")
+    figures["The drive's first seconds (rvd show): cameras A and B, truth (blue), detector (magenta), automatic "
+            "labels (red), radar targets by range rate"] = write_preview(
+        drive, report_dir / "drive_preview.gif", overlays=Overlays(drive, dataset=dataset)).path
     splits = dataset.manifest["splits"]
     run_settings = {
         "scenario": scenario.to_dict(), "scenario_file": scenario.source, "seed": scenario.seed,
         "study": dataclasses.asdict(settings), "train_configs": found.configs,
         "dataset": {"splits": splits, "statistics": dataset.statistics, "settings": dataset.settings},
-        "drive_meta": {k: v for k, v in open_drive(out / "drive").meta.items() if k != "scenario"},
+        "drive_meta": {k: v for k, v in drive.meta.items() if k != "scenario"},
     }
     notes = [f"Evaluated on the {settings.split} split ({splits.get(settings.split)} frames). "
              "AP is VOC2012 at IoU 0.5; size categories by box area: small < 0.25 %, medium < 2.5 %, "
              "large >= 2.5 % of the image.",
              "The truth is the tight box of each actor's visible pixels from the renderer's instance pass, "
-             "cropped and scaled like the images: the simulation's counterpart of the paper's hand labels."]
+             "cropped and scaled like the images: the simulation's counterpart of the paper's hand labels.",
+             f"To look at the whole drive: `rvd show {out / 'drive'} --out drive.mp4` writes the video; "
+             f"`rvd export {out / 'drive'} --format mcap --out drive.mcap --dataset {out / 'dataset'}` writes an "
+             "MCAP file that Foxglove opens as it is (Open local file, or drop it on the window): the 3-D panel "
+             "shows the cars, radar points and cameras together, the Image panel each camera with its boxes "
+             "(docs/export.md)."]
     found.paired = paired_differences(dataset, settings.split, found.detections, found.category_ids,
                                       resamples=settings.ci_resamples, seed=settings.ci_seed)
     write_json_atomic(report_dir / "paired.json", found.paired, indent=2)

@@ -9,6 +9,11 @@ fsync is done, so a power cut may still lose the newest files.)
 :func:`read_json` (a file) and :func:`parse_json` (bytes already read) are how rvd reads JSON:
 a missing file, bytes that are not UTF-8 and text that is not valid JSON are each a
 :class:`~rvd.errors.DataError` of one line naming the file.
+
+An output that cannot be written (its parent cannot be made, a read-only file system, a full disk, no
+permission, a file where a folder should be) is an :class:`~rvd.errors.OutputError` of one line
+``PATH: cannot be written: REASON`` (:func:`make_folder`: ``PATH: cannot be created: REASON``), exit
+code 1; the temporary file is removed, so nothing that looks complete is left behind.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from rvd.errors import DataError
+from rvd.errors import DataError, OutputError
 
 # The temporary names of _tmp_name (".stem.tmp-PID.suffix") and of memory-mapped arrays being built ("x.npy.tmp").
 _TEMPORARY = re.compile(r"^\..*\.tmp-\d+(\.[^.]*)?$|\.tmp$")
@@ -42,20 +47,45 @@ def is_temporary(name: str) -> bool:
     return bool(_TEMPORARY.search(name))
 
 
+def make_folder(path: str | Path) -> Path:
+    """Create the folder ``path`` and its parents (an existing one is fine); an :class:`OutputError` naming
+    ``path`` when it cannot be (``/proc/x``, a read-only file system, a file in the way)."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:  # exists, and not as a folder
+        raise OutputError(p, "cannot be created: a file is in the way") from None
+    except OSError as exc:
+        raise OutputError.from_os(exc, p, "cannot be created") from None
+    return p
+
+
+def _is_about(exc: OSError, *paths: Path) -> bool:
+    """Whether an OS error raised inside an ``atomic_path`` block is about writing its file (not, say, a
+    failed read of an input by the caller's code): it names no file, or one of ``paths``."""
+    return exc.filename is None or str(exc.filename) in {str(p) for p in paths}
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """``with atomic_path(p) as tmp: write tmp`` -- ``tmp`` becomes ``p`` when the block succeeds.
 
-    The parent folder is created. On an exception the temporary file is removed.
+    The parent folder is created. On an exception the temporary file is removed; an OS error of the
+    write or the rename (a full disk, a read-only file system) becomes an :class:`OutputError` naming ``p``.
     """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(target.parent)
     tmp = _tmp_name(target)
     try:
         yield tmp
         os.replace(tmp, target)
+    except OSError as exc:
+        if not _is_about(exc, tmp, target):
+            raise
+        raise OutputError.from_os(exc, target) from None
     finally:
-        tmp.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:

@@ -9,7 +9,10 @@ Subcommands come from two places:
 
 Each command module exposes ``register(subparsers)`` which adds one parser and sets
 ``func`` to a callable taking the parsed namespace and returning an exit code.
-A :class:`rvd.errors.UserError` is printed as one line, with no traceback.
+A :class:`rvd.errors.UserError` is printed as one line, with no traceback. An ``OSError`` that reaches
+here (a file the command could not write or read that no writer named itself) is printed the same way,
+``rvd CMD: error: FILENAME: STRERROR``, with exit status 1: the safety net behind the writers of
+:mod:`rvd.atomic` and :mod:`rvd.manifest`, which raise :class:`rvd.errors.OutputError` naming the path.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from importlib.metadata import entry_points
 
 from rvd import __version__
 from rvd.errors import UserError
+from rvd.locks import set_running_command
 
 _BUILTIN_MODULES: tuple[str, ...] = (
     "rvd.commands.label",
@@ -64,6 +68,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _os_error_line(exc: OSError) -> str:
+    """``FILENAME: STRERROR`` (``FILENAME -> FILENAME2`` for a rename) of an OS error, on one line."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    if exc.filename is None:
+        return reason.replace("\n", " ")
+    where = f"{exc.filename} -> {exc.filename2}" if exc.filename2 is not None else str(exc.filename)
+    return f"{where}: {reason}".replace("\n", " ")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -72,14 +85,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         for line in args._missing:
             print(f"unavailable: {line}", file=sys.stderr)
         return 2
+    set_running_command(args.command)
     try:
         return int(args.func(args) or 0)
     except UserError as exc:
         print(f"rvd {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:  # the safety net: a file no writer named itself (rvd.errors.OutputError)
+        print(f"rvd {args.command}: error: {_os_error_line(exc)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"rvd {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        set_running_command(None)
 
 
 if __name__ == "__main__":

@@ -49,6 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 from rvd import __version__
 from rvd.boxes import area, as_boxes, xywh_to_xyxy, xyxy_to_xywh
 from rvd.errors import DataError, UserError
+from rvd.locks import running_command
 from rvd.manifest import MANIFEST, Folder, FolderKind, FolderWriter, StreamedFile, open_folder
 
 FORMAT = "rvd-dataset"
@@ -312,12 +313,18 @@ class DatasetWriter:
     manifest (:mod:`rvd.manifest`). An existing dataset at ``path`` is refused unless ``force``
     (then it is replaced when the new one is complete); a folder holding anything that is not
     part of a dataset is refused rather than replaced. :meth:`abort` drops what was written.
+
+    From construction to :meth:`finish` or :meth:`abort` the writer holds ``PARENT/DATASET.lock``
+    (:mod:`rvd.locks`): a second writer of the same dataset is refused in one line naming this one's pid.
+    An OS error on any file (a full disk, a read-only file system) is an :class:`~rvd.errors.OutputError`
+    naming it; arrays are written with plain buffered writes (never a memory map, so a full disk is
+    ``ENOSPC``, not ``SIGBUS``).
     """
 
     def __init__(self, path: str | Path, *, width_px: int, height_px: int, force: bool = False) -> None:
         if width_px <= 0 or height_px <= 0:
             raise ValueError(f"width_px: image size must be positive, got {width_px} x {height_px}")
-        self._folder = FolderWriter(path, DATASET_KIND, force=force)
+        self._folder = FolderWriter(path, DATASET_KIND, force=force, lock=running_command("label"))
         self.path = self._folder.path
         self.partial = self._folder.partial
         self.width_px = int(width_px)

@@ -43,6 +43,7 @@ evaluation and is never used by labelling or training.
 from __future__ import annotations
 
 import io
+import math
 import os
 import re
 import zipfile
@@ -908,6 +909,160 @@ class DriveWriter:
 
 
 # --------------------------------------------------------------------------------------------------
+# Invariants the format promises (docs/drive-format.md, "Invariants"). The reader checks them once per
+# open: the cameras' when the drive is opened, each table's when it is first read (tables are cached).
+# --------------------------------------------------------------------------------------------------
+
+#: Targets per beam and scan when meta does not give the beam's ``max_targets`` (the ESR 2.5's 64, paper III).
+MAX_TARGETS_PER_BEAM = 64
+#: A beam's half field of view when meta does not give it: the radar looks forward.
+MAX_HALF_FOV_DEG = 90.0
+#: The name of each ``beam`` code in meta's ``sensors.radar.settings``.
+BEAM_NAMES: dict[int, str] = {BEAM_MEDIUM_RANGE: "medium", BEAM_LONG_RANGE: "long"}
+
+
+def meta_value(meta: Mapping[str, Any], key: str, source: str | Path) -> Any:
+    """meta's value at the dotted ``key`` (``"sensors.cameras.camera_a.n_frames"``), None where meta does not
+    have it; a DataError naming ``source`` and the key when something on the way is not a table."""
+    value: Any = meta
+    parts = key.split(".")
+    for i, part in enumerate(parts):
+        if not isinstance(value, Mapping):
+            raise DataError(f"{source}: {'.'.join(parts[:i])}: expected a table, got {type(value).__name__}")
+        if part not in value:
+            return None
+        value = value[part]
+    return value
+
+
+def _meta_number(meta: Mapping[str, Any], key: str, source: str | Path, *, count: bool = False) -> Any:
+    """A number of meta (``count``: an integer >= 0, else a finite number > 0), None where meta does not say;
+    a DataError naming ``source`` and the key for anything else (a string, a boolean, NaN)."""
+    value = meta_value(meta, key, source)
+    if value is None:
+        return None
+    number = not isinstance(value, bool) and isinstance(value, int if count else int | float)
+    if not number or not math.isfinite(value) or (value < 0 if count else value <= 0):
+        kind = "a count (an integer >= 0)" if count else "a number > 0"
+        raise DataError(f"{source}: {key}: expected {kind}, got {value!r}")
+    return value
+
+
+def _check_index_array(a: np.ndarray, source: str | Path, field: str) -> None:
+    if a.ndim != 1 or a.dtype != np.int64:
+        raise DataError(f"{source}: {field}: expected a (N,) int64 array, got shape {a.shape} {a.dtype}")
+
+
+def _check_strictly_increasing(a: np.ndarray, source: str | Path, field: str, what: str) -> None:
+    """Refuse the first entry of ``a`` (N,) that does not exceed the one before, naming it."""
+    bad = np.flatnonzero(np.diff(a) <= 0) if a.size > 1 else np.zeros(0, np.int64)
+    if bad.size:
+        k = int(bad[0]) + 1
+        raise DataError(f"{source}: {field}: must be strictly increasing, but {what} {k} ({a[k]}) "
+                        f"follows {a[k - 1]}")
+
+
+def _check_count(meta: Mapping[str, Any], key: str, found: int, meta_file: Path, what: str) -> None:
+    said = _meta_number(meta, key, meta_file, count=True)
+    if said is not None and said != found:
+        raise DataError(f"{meta_file}: {key}: says {said}, but {what} {found}")
+
+
+def check_camera_files(drive_path: Path, meta: Mapping[str, Any], camera: str, width_px: int, height_px: int,
+                       t_ns: np.ndarray, rendered: np.ndarray, pngs: np.ndarray) -> None:
+    """The invariants of camera ``camera``'s files: ``t_ns`` (F,) int64 strictly increasing (its
+    timestamps_ns.npy); ``rendered`` (K,) int64 strictly increasing in [0, F), the same frames as the PNGs
+    the manifest lists (``pngs`` (P,) int64, sorted); meta's ``n_frames``, ``width_px``, ``height_px``,
+    ``rendering.n_rendered`` (and mode "all": every frame) equal to them. DataError naming file and field."""
+    meta_file = drive_path / "meta.json"
+    t_file = drive_path / "cameras" / camera / "timestamps_ns.npy"
+    _check_index_array(t_ns, t_file, "t_ns")
+    _check_strictly_increasing(t_ns, t_file, "t_ns", "frame")
+    _check_count(meta, f"sensors.cameras.{camera}.n_frames", t_ns.size, meta_file, f"{t_file.name} holds")
+    for key, size in (("width_px", width_px), ("height_px", height_px)):
+        _check_count(meta, f"sensors.cameras.{camera}.{key}", size, meta_file, "calibration.json has")
+    r_file = drive_path / "cameras" / camera / "rendered.npy"
+    _check_index_array(rendered, r_file, "rendered")
+    _check_strictly_increasing(rendered, r_file, "rendered", "entry")
+    if rendered.size and (rendered[0] < 0 or rendered[-1] >= t_ns.size):
+        bad = int(rendered[0] if rendered[0] < 0 else rendered[-1])
+        raise DataError(f"{r_file}: rendered: frame {bad} is not in [0, {t_ns.size}) ({t_file.name} has "
+                        f"{t_ns.size} frames)")
+    if not np.array_equal(rendered, pngs):
+        extra = np.setdiff1d(pngs, rendered)
+        if extra.size:
+            raise DataError(f"{drive_path / frame_path(camera, int(extra[0]))}: frame {int(extra[0])} has an image "
+                            f"but is not listed in {r_file.name}")
+        lost = int(np.setdiff1d(rendered, pngs)[0])
+        raise DataError(f"{r_file}: rendered: frame {lost} is listed but {frame_path(camera, lost)} is not in "
+                        "the manifest")
+    _check_count(meta, "rendering.n_rendered", rendered.size, meta_file, f"cameras/{camera}/{r_file.name} lists")
+    if meta_value(meta, "rendering.mode", meta_file) == "all" and rendered.size != t_ns.size:
+        raise DataError(f"{meta_file}: rendering.mode: \"all\", but cameras/{camera} has images of "
+                        f"{rendered.size} of its {t_ns.size} frames")
+
+
+def check_boxes_in_image(boxes: np.ndarray, frames: np.ndarray, n_frames: int, width_px: int,
+                         height_px: int, source: str | Path) -> None:
+    """A camera table's boxes (M, 4) xyxy px lie inside the ``width_px`` x ``height_px`` image (x2 <= W,
+    y2 <= H; the table itself checked x1, y1 >= 0 and x1 < x2, y1 < y2), and its ``frames`` (K,), sorted,
+    are frames the camera took (in [0, ``n_frames``))."""
+    if boxes.size:
+        out = np.flatnonzero((boxes[:, 2] > width_px) | (boxes[:, 3] > height_px))
+        if out.size:
+            k = int(out[0])
+            raise DataError(f"{source}: boxes_xyxy_px: row {k} {boxes[k].tolist()} reaches outside the "
+                            f"{width_px} x {height_px} image (x2 <= {width_px}, y2 <= {height_px})")
+    if frames.size and (frames[0] < 0 or frames[-1] >= n_frames):
+        bad = int(frames[0] if frames[0] < 0 else frames[-1])
+        raise DataError(f"{source}: frames: frame {bad} is not one the camera took (its timestamps_ns.npy has "
+                        f"{n_frames} frames)")
+
+
+def _beam_limits(meta: Mapping[str, Any], meta_file: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per beam code: (max targets per scan (2,) int64, half field of view (2,) float32 rad, max range (2,)
+    float32 m) from meta's ``sensors.radar.settings``, or the format's bounds where meta does not say."""
+    n_max, half_fov, max_range = [], [], []
+    for code in sorted(BEAM_NAMES):
+        key = f"sensors.radar.settings.{BEAM_NAMES[code]}"
+        n = _meta_number(meta, f"{key}.max_targets", meta_file, count=True)
+        fov = _meta_number(meta, f"{key}.half_fov_deg", meta_file)
+        reach = _meta_number(meta, f"{key}.max_range_m", meta_file)
+        n_max.append(MAX_TARGETS_PER_BEAM if n is None else n)
+        half_fov.append(np.deg2rad(MAX_HALF_FOV_DEG if fov is None else fov))
+        max_range.append(np.inf if reach is None else reach)
+    # Compared in float32, as the targets are stored: rounding keeps order, so a target the radar kept
+    # inside its beam (in float64) is inside the float32 limit too.
+    return np.array(n_max, np.int64), np.array(half_fov, np.float32), np.array(max_range, np.float32)
+
+
+def check_radar_scans(scans: RadarScans, meta: Mapping[str, Any], drive_path: Path) -> None:
+    """The radar's invariants: meta's ``sensors.radar.n_scans`` equal to the scans; per scan and beam at most
+    the beam's ``max_targets`` targets (64 where meta does not say); every target inside its beam
+    (|azimuth| <= half_fov_deg, range <= max_range_m, of meta's ``sensors.radar.settings``; without them
+    |azimuth| <= 90 deg). Vectorised over the targets."""
+    meta_file, source = drive_path / "meta.json", drive_path / "radar" / "scans.npz"
+    _check_count(meta, "sensors.radar.n_scans", scans.n_scans, meta_file, f"{source.name} holds")
+    n_max, half_fov, max_range = _beam_limits(meta, meta_file)
+    counts = np.bincount(scans.scan_index * 2 + scans.beam, minlength=2 * scans.n_scans).reshape(-1, 2)
+    over = np.argwhere(counts > n_max)
+    if over.size:
+        s, b = (int(v) for v in over[0])
+        raise DataError(f"{source}: beam: scan {s} has {int(counts[s, b])} {BEAM_NAMES[b]}-range targets, more "
+                        f"than the beam's {int(n_max[b])} (max_targets)")
+    wide = np.abs(scans.azimuth_rad) > half_fov[scans.beam]
+    outside = np.flatnonzero(wide | (scans.range_m > max_range[scans.beam]))
+    if outside.size:
+        k = int(outside[0])
+        b = int(scans.beam[k])
+        field = "azimuth_rad" if wide[k] else "range_m"
+        raise DataError(f"{source}: {field}: target {k} (scan {int(scans.scan_index[k])}, "
+                        f"{BEAM_NAMES[b]} range) at {float(scans.range_m[k]):.2f} m, "
+                        f"{np.rad2deg(float(scans.azimuth_rad[k])):.2f} deg lies outside its beam "
+                        f"(+-{np.rad2deg(float(half_fov[b])):.4g} deg, {float(max_range[b]):.4g} m)")
+
+
+# --------------------------------------------------------------------------------------------------
 # Reader
 # --------------------------------------------------------------------------------------------------
 
@@ -932,6 +1087,7 @@ class Drive:
             raise DataError(DRIVE_KIND.version_message(path / "meta.json", self.meta.get("version")))
         self.rig: Rig = rig_from_json(self._read("calibration.json"),
                                       source=str(path / "calibration.json"))
+        self._check_cameras()
 
     def __repr__(self) -> str:
         return f"Drive({str(self.path)!r})"
@@ -954,7 +1110,9 @@ class Drive:
             self._cache[relpath] = arr
         return self._cache[relpath]
 
-    def _table(self, relpath: str, cls: type[_Table]) -> Any:
+    def _table(self, relpath: str, cls: type[_Table], check: Callable[[Any], None] | None = None) -> Any:
+        """The table in ``relpath``, validated (its own checks, then ``check``, the drive's invariants that
+        involve other files) on its first read and cached, so each check runs once per open."""
         if relpath not in self._cache:
             data = self._read(relpath)
             try:
@@ -962,13 +1120,51 @@ class Drive:
                     arrays = {k: npz[k] for k in npz.files}
             except (ValueError, OSError, zipfile.BadZipFile) as exc:
                 raise DataError(f"{self.path / relpath}: not a valid .npz: {exc}") from None
-            self._cache[relpath] = cls.from_arrays(arrays, source=str(self.path / relpath))
+            table = cls.from_arrays(arrays, source=str(self.path / relpath))
+            if check is not None:
+                check(table)
+            self._cache[relpath] = table
         return self._cache[relpath]
 
     def verify(self) -> None:
-        """Hash every file of the drive against the manifest (images included)."""
+        """Hash every file of the drive against the manifest (images included), and read every table, so
+        that each invariant of the format is checked (docs/drive-format.md, "Invariants")."""
         for relpath in self._files:
             self._read(relpath)
+        readers: dict[str, Callable[[], Any]] = {
+            "radar/scans.npz": self.radar_scans, "egomotion.npz": self.egomotion,
+            "truth/ego_poses.npz": self.truth_ego_poses, "truth/radar.npz": self.truth_radar,
+            "truth/actors.npz": self.truth_actors, "truth/static_world.npz": self.truth_static_world}
+        for name in self.camera_names:
+            readers[f"detections/{name}.npz"] = lambda name=name: self.detections(name)
+            readers[f"truth/cameras/{name}.npz"] = lambda name=name: self.truth_camera(name)
+        for relpath, read in readers.items():
+            if self.has(relpath):
+                read()
+
+    # -- invariants -------------------------------------------------------------------------------
+    def _check_cameras(self) -> None:
+        """Each camera's timestamps, rendered list, PNGs and meta's counts (:func:`check_camera_files`)."""
+        pngs: dict[str, list[int]] = {}
+        for rel in self._files:
+            parts = rel.split("/")  # cameras/<camera>/frames/<i:06d>.png
+            if len(parts) == 4 and parts[0] == "cameras" and parts[2] == "frames" and rel.endswith(".png") \
+                    and parts[3][:-4].isdigit():
+                pngs.setdefault(parts[1], []).append(int(parts[3][:-4]))
+        for name in self.camera_names:
+            size = self.rig.camera(name).image_size
+            t_ns, rendered = self._npy(f"cameras/{name}/timestamps_ns.npy"), self._npy(f"cameras/{name}/rendered.npy")
+            check_camera_files(self.path, self.meta, name, size.width_px, size.height_px, t_ns, rendered,
+                               np.array(sorted(pngs.get(name, [])), dtype=np.int64))
+
+    def _in_image(self, name: str, relpath: str) -> Callable[[Any], None]:
+        """The check of a camera table (:class:`Detections`, :class:`CameraTruth`) against camera ``name``."""
+        size = self.rig.camera(name).image_size
+
+        def check(table: Any) -> None:
+            check_boxes_in_image(table.boxes_xyxy_px, table.frames, self.camera_timestamps_ns(name).size,
+                                 size.width_px, size.height_px, self.path / relpath)
+        return check
 
     # -- cameras ----------------------------------------------------------------------------------
     @property
@@ -998,6 +1194,17 @@ class Drive:
             raise DataError(f"{self.path}: camera {name} has no image for frame {i} "
                             f"(rendering: {self.meta.get('rendering', {}).get('mode', '?')})")
         return png_rgb(self._read(rel), source=self.path / rel)
+
+    def frame_png(self, name: str, i: int) -> bytes:
+        """Frame ``i`` of camera ``name`` as its PNG bytes, as recorded (hashed against the manifest, not decoded):
+        for writers that pass the image on as it is (``rvd export --format mcap``). Errors as :meth:`frame`'s."""
+        self._check_camera(name)
+        i = int(i)
+        rel = frame_path(name, i)
+        if rel not in self._files:
+            raise DataError(f"{self.path}: camera {name} has no image for frame {i} "
+                            f"(rendering: {self.meta.get('rendering', {}).get('mode', '?')})")
+        return self._read(rel)
 
     def frame(self, name: str, i: int) -> np.ndarray:
         """Frame ``i`` of camera ``name``: (H, W, 3) uint8 RGB.
@@ -1068,7 +1275,7 @@ class Drive:
 
     # -- other sensors ----------------------------------------------------------------------------
     def radar_scans(self) -> RadarScans:
-        return self._table("radar/scans.npz", RadarScans)
+        return self._table("radar/scans.npz", RadarScans, lambda t: check_radar_scans(t, self.meta, self.path))
 
     def egomotion(self) -> EgoMotion:
         return self._table("egomotion.npz", EgoMotion)
@@ -1078,7 +1285,8 @@ class Drive:
 
     def detections(self, name: str) -> Detections:
         self._check_camera(name)
-        return self._table(f"detections/{name}.npz", Detections)
+        rel = f"detections/{name}.npz"
+        return self._table(rel, Detections, self._in_image(name, rel))
 
     # -- truth ------------------------------------------------------------------------------------
     def truth_ego_poses(self) -> EgoPoses:
@@ -1086,7 +1294,8 @@ class Drive:
 
     def truth_camera(self, name: str) -> CameraTruth:
         self._check_camera(name)
-        return self._table(f"truth/cameras/{name}.npz", CameraTruth)
+        rel = f"truth/cameras/{name}.npz"
+        return self._table(rel, CameraTruth, self._in_image(name, rel))
 
     def truth_radar(self) -> RadarTruth:
         truth = self._table("truth/radar.npz", RadarTruth)

@@ -15,6 +15,12 @@ writes the manifest last and only then renames the folder to ``FOLDER`` (an exis
 only when the writer was told ``force``). An interrupted writer leaves at most ``FOLDER.partial/``,
 which the next writer removes, or, for a kind that resumes (a training run), carries on in.
 
+A writer given ``lock`` (the command's name) holds ``PARENT/FOLDER.lock`` (:func:`rvd.locks.folder_lock`,
+beside the folder because ``FOLDER.partial`` is removed and renamed) from before it looks at the folder
+until it is closed or aborted, so a second writer of the same folder is refused in one line naming the
+first's pid instead of deleting its ``.partial``. An OS error while writing (a full disk, a read-only file
+system, no permission) is an :class:`~rvd.errors.OutputError` of one line naming the file.
+
 Reading (:func:`open_folder`): a folder without its manifest is incomplete and refused; a manifest of
 another format or version is refused in one line naming both versions and what changed
 (:meth:`FolderKind.version_message`); every listed file must exist with its listed size. Small files
@@ -38,8 +44,17 @@ from typing import Any
 
 import numpy as np
 
-from rvd.atomic import atomic_path, is_temporary, parse_json, read_json, temporary_path, write_bytes_atomic
-from rvd.errors import DataError, UserError
+from rvd.atomic import (
+    atomic_path,
+    is_temporary,
+    make_folder,
+    parse_json,
+    read_json,
+    temporary_path,
+    write_bytes_atomic,
+)
+from rvd.errors import DataError, OutputError, UserError
+from rvd.locks import folder_lock
 
 MANIFEST = "manifest.json"
 PARTIAL_SUFFIX = ".partial"
@@ -157,25 +172,47 @@ class FolderWriter:
     ``resume``: an existing ``path.partial/`` is kept and carried on in (its files are hashed at
     :meth:`close`); without it a stale one is removed.
 
+    ``lock``: the command writing (``"simulate"``, ``"label"``): ``PARENT/FOLDER.lock`` is held from now
+    until :meth:`close` or :meth:`abort` (module docstring); a folder another process is writing is a
+    :class:`~rvd.errors.LockedError`.
+
     As a context manager, leaving the block by an exception removes the partial folder (:meth:`abort`)
     and leaving it normally closes the folder. A writer whose partial folder must survive an error (a
     training run, to resume) is used without ``with``.
     """
 
-    def __init__(self, path: str | Path, kind: FolderKind, *, force: bool = False, resume: bool = False) -> None:
+    def __init__(self, path: str | Path, kind: FolderKind, *, force: bool = False, resume: bool = False,
+                 lock: str | None = None) -> None:
         self.path = Path(path)
         self.kind = kind
         self.force = force
         if self.path.name.endswith(PARTIAL_SUFFIX):
             raise UserError(f"{self.path}: a {kind.what}'s name may not end with {PARTIAL_SUFFIX}")
-        check_replaceable(self.path, kind, force=force)
-        self.partial = partial_path(self.path)
-        if self.partial.exists() and not resume:
-            shutil.rmtree(self.partial)
-        self.partial.mkdir(parents=True, exist_ok=resume)
+        self._lock = contextlib.ExitStack()
+        if lock is not None:  # before anything is looked at: the folder may be another writer's
+            self._lock.enter_context(folder_lock(self.path, lock, sibling=True))
+        try:
+            check_replaceable(self.path, kind, force=force)
+            self.partial = partial_path(self.path)
+            self._make_partial(resume)
+        except BaseException:
+            self._lock.close()
+            raise
         self._files: dict[str, dict[str, Any]] = {}
         self._closed = False
         self.manifest: dict[str, Any] | None = None
+
+    def _make_partial(self, resume: bool) -> None:
+        try:
+            if self.partial.exists() and not resume:
+                shutil.rmtree(self.partial)
+        except OSError as exc:
+            raise OutputError.from_os(exc, self.partial, "cannot be removed (a stale partial folder)") from None
+        make_folder(self.partial.parent)
+        try:
+            self.partial.mkdir(exist_ok=resume)
+        except OSError as exc:
+            raise OutputError.from_os(exc, self.partial, "cannot be created") from None
 
     # -- context manager --------------------------------------------------------------------------
     def __enter__(self) -> FolderWriter:
@@ -188,9 +225,10 @@ class FolderWriter:
             self.close()
 
     def abort(self) -> None:
-        """Remove everything written; the folder at ``path`` (if any) is untouched."""
+        """Remove everything written and release the lock; the folder at ``path`` (if any) is untouched."""
         self._closed = True
         shutil.rmtree(self.partial, ignore_errors=True)
+        self._lock.close()
 
     # -- files ------------------------------------------------------------------------------------
     @property
@@ -271,15 +309,25 @@ class FolderWriter:
                     "files": {k: self._files[k] for k in sorted(self._files)}}
         write_bytes_atomic(self.partial / MANIFEST, json_bytes(manifest))
         self._closed = True
-        if self.path.exists():
-            old = self.path.with_name(f".{self.path.name}.old-{os.getpid()}")
-            os.replace(self.path, old)
-            os.replace(self.partial, self.path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(self.partial, self.path)
+        try:
+            self._move_into_place()
+        finally:
+            self._lock.close()
         self.manifest = manifest
         return manifest
+
+    def _move_into_place(self) -> None:
+        """Rename the partial folder to ``path`` (an existing folder there is moved aside, then removed)."""
+        try:
+            if self.path.exists():
+                old = self.path.with_name(f".{self.path.name}.old-{os.getpid()}")
+                os.replace(self.path, old)
+                os.replace(self.partial, self.path)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(self.partial, self.path)
+        except OSError as exc:
+            raise OutputError.from_os(exc, self.path, f"cannot be moved into place from {self.partial.name}") from None
 
 
 class StreamedFile:
@@ -296,8 +344,11 @@ class StreamedFile:
         self.path = target
         self.tmp = tmp
         self._owner = owner
-        target.parent.mkdir(parents=True, exist_ok=True)
-        self._fh: Any = tmp.open("wb")
+        make_folder(target.parent)
+        try:
+            self._fh: Any = tmp.open("wb")
+        except OSError as exc:
+            raise OutputError.from_os(exc, target) from None
         self._hash = hashlib.sha256()
         self.size = 0
 
@@ -310,7 +361,10 @@ class StreamedFile:
         if self._fh is None:
             raise RuntimeError(f"{self.tmp}: already committed or aborted")
         view = memoryview(data).cast("B") if not isinstance(data, bytes) else data
-        self._fh.write(view)
+        try:
+            self._fh.write(view)
+        except OSError as exc:  # a full disk: ENOSPC here (plain writes, never a memory map: no SIGBUS)
+            raise OutputError.from_os(exc, self.path) from None
         self._hash.update(view)
         self.size += len(view)
 
@@ -322,6 +376,10 @@ class StreamedFile:
         try:
             fh.close()
             os.replace(self.tmp, self.path)
+        except OSError as exc:  # the buffered tail cannot be flushed (a full disk), or the rename fails
+            with contextlib.suppress(OSError):
+                self.tmp.unlink(missing_ok=True)
+            raise OutputError.from_os(exc, self.path) from None
         except BaseException:
             self.tmp.unlink(missing_ok=True)
             raise
@@ -331,15 +389,19 @@ class StreamedFile:
         """Close and remove the temporary file; nothing is recorded (a second call does nothing)."""
         fh, self._fh = self._fh, None
         if fh is not None:
-            fh.close()
-        self.tmp.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):  # the buffered tail of a full disk cannot be flushed: dropped
+                fh.close()
+        with contextlib.suppress(OSError):
+            self.tmp.unlink(missing_ok=True)
 
 
 def check_replaceable(path: Path, kind: FolderKind, *, force: bool) -> None:
     """Refuse (:class:`UserError`) to write a folder of ``kind`` over what is at ``path``.
 
     Nothing there, or an empty folder: fine. A folder of this kind: only with ``force``. Anything else
-    (a file, a folder of something else): never.
+    (a file, a folder of something else): never. For a kind that lists its ``entries``, a folder holding
+    only those and no manifest is an incomplete one of this kind (a skeleton an interrupted writer left):
+    it is replaced without ``force``, since it holds no result.
     """
     if not path.exists():
         return
@@ -353,6 +415,8 @@ def check_replaceable(path: Path, kind: FolderKind, *, force: bool) -> None:
         if foreign:
             raise UserError(f"{path}: exists and is not a {kind.what} ({foreign[0]!r} is not part of one); "
                             "refusing to replace it")
+        if not is_complete(path) and not any((path / m).is_file() for m in kind.markers):
+            return  # a skeleton of this kind: no result to lose
     elif not (is_complete(path) or any((path / m).is_file() for m in kind.markers)):
         raise UserError(f"{path}: exists and is not a {kind.what}; refusing to replace it")
     if not force:

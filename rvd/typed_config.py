@@ -19,10 +19,11 @@ The loader runs it on every table before the class is built, and each config cla
 first thing in ``__post_init__``, so objects built in code are checked the same way. Checks
 that involve more than one field stay in ``__post_init__`` and raise :class:`FieldError`.
 
-Rejected, each with one line ``FILE: KEY: REASON``: unknown keys, wrong types, missing
-required fields, values out of bounds or not finite, a :class:`FieldError` from
-``__post_init__`` (its ``field``, under the table's dotted prefix, is the key) and TOML
-syntax errors.
+Rejected, each with one line ``FILE: KEY: REASON``: unknown keys, wrong types (checked before
+any conversion: ``"0.5"`` or ``true`` where a number is due), missing required fields, values out
+of bounds or not finite (NaN, ``inf``), integers beyond 64 bits, a :class:`FieldError` from
+``__post_init__`` (its ``field``, under the table's dotted prefix, is the key), TOML syntax
+errors, and a file that is not UTF-8 or cannot be read.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from rvd.errors import ConfigError
 T = TypeVar("T")
 
 _TYPE_NAMES = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 
 
 class FieldError(ValueError):
@@ -214,7 +216,10 @@ def _check_values(cls: type, values: Mapping[str, Any]) -> None:
             raise FieldError(spec.name, f"expected {kind}, got {_describe(value)}")
 
 
-def _check_number(key: str, value: Any, number: type, bounds: Bounds | None) -> None:
+def _check_number(key: str, value: Any, number: type, bounds: Bounds | None, *, fit_int64: bool = True) -> None:
+    """Refuse ``value`` for a field of type ``number`` (int or float): the type first, before any conversion
+    (a string or a bool is never taken for a number), then NaN and infinities, the bounds, and (``fit_int64``)
+    an integer beyond 64 bits (Python's, and so TOML's, integers are unbounded; numpy arrays' are not)."""
     if number is int:
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             raise FieldError(key, f"expected an integer, got {_describe(value)}")
@@ -224,6 +229,8 @@ def _check_number(key: str, value: Any, number: type, bounds: Bounds | None) -> 
         if not math.isfinite(value):
             raise FieldError(key, f"must be a finite number, got {value}")
     reason = bounds.violation(value) if bounds is not None else None
+    if reason is None and fit_int64 and number is int and not _INT64_MIN <= value <= _INT64_MAX:
+        reason = f"must fit in a 64-bit integer, got {value}"
     if reason is not None:
         raise FieldError(key, reason)
 
@@ -240,6 +247,10 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(str(path), "-", "is a directory, not a TOML file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(str(path), "-", f"not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(path), "-", f"not UTF-8 text: byte {exc.start}: {exc.reason}") from None
+    except OSError as exc:
+        raise ConfigError(str(path), "-", f"cannot be read: {exc.strerror or exc}") from None
 
 
 def from_dict(cls: type[T], data: Mapping[str, Any], *, file: str = "<config>", prefix: str = "") -> T:
@@ -368,9 +379,10 @@ def _convert_tuple(tp: Any, value: Any, file: str, key: str) -> tuple:
 
 def _convert_scalar(tp: Any, value: Any, file: str, key: str) -> Any:
     if tp in (float, int):
-        # The same type and finiteness check as check_fields (a NaN never gets past the loader).
+        # The same type and finiteness check as check_fields (a NaN never gets past the loader); the range,
+        # the 64-bit one included, is checked with the field's bounds (_check_values), so that it is named.
         try:
-            _check_number(key, value, tp, None)
+            _check_number(key, value, tp, None, fit_int64=False)
         except FieldError as exc:
             raise ConfigError(file, exc.field, exc.reason) from None
         return float(value) if tp is float else value
@@ -388,8 +400,13 @@ def check_range(name: str, value: float, lo: float | None = None, hi: float | No
     """Raise :class:`FieldError` unless lo <= value <= hi (open ends where asked).
 
     Superseded by :func:`bounded` fields and :func:`check_fields`; kept for classes not yet
-    converted (harness.recording).
+    converted (harness.recording). NaN and infinities are refused whatever the range (every
+    comparison with NaN is false, so a range alone lets it through).
     """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise FieldError(name, f"expected a number, got {_describe(value)}")
+    if not math.isfinite(value):
+        raise FieldError(name, f"must be a finite number, got {value}")
     if lo is not None and (value <= lo if lo_open else value < lo):
         raise FieldError(name, f"must be {'>' if lo_open else '>='} {lo}, got {value}")
     if hi is not None and (value >= hi if hi_open else value > hi):

@@ -1,4 +1,9 @@
-"""``rvd run [SCENARIO] [--out DIR]``: the main job, the whole study end to end (harness.study)."""
+"""``rvd run [SCENARIO] [--out DIR]``: the main job, the whole study end to end (harness.study).
+
+While it runs, ``DIR.lock`` beside the output folder is held (:func:`rvd.locks.folder_lock`; beside it,
+since ``--force`` deletes ``DIR``): a second ``rvd run`` into the same ``DIR`` is refused in one line naming
+the first's pid. An output that cannot be written is one line ``PATH: REASON``, exit status 1.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,9 @@ from typing import Any
 
 from harness.report import ap_markdown_table
 from harness.scenario import load_scenario
+from rvd.atomic import make_folder
 from rvd.errors import UserError
+from rvd.locks import folder_lock
 from rvd.typed_config import FieldError
 
 DEFAULT_SCENARIO = "ci-tiny"
@@ -47,11 +54,14 @@ def run(args: argparse.Namespace) -> int:
                                  iterations=args.iterations)
     except FieldError as exc:
         raise UserError(f"--{exc.field}: {exc.reason}") from None
-    if args.seeds is not None:
-        return _run_seeds(args, scenario, settings)
-    if args.workers is not None or args.address is not None:
+    if args.seeds is None and (args.workers is not None or args.address is not None):
         raise UserError("--workers and --address: only with --seeds (one study runs in this process)")
-    result = run_study(scenario, args.out, settings, force=args.force, progress=not args.quiet)
+    make_folder(args.out)  # "OUT: cannot be created: REASON" before anything runs
+    if args.seeds is not None:
+        with folder_lock(args.out, "run --seeds", sibling=True):
+            return _run_seeds(args, scenario, settings)
+    with folder_lock(args.out, "run", sibling=True):
+        result = run_study(scenario, args.out, settings, force=args.force, progress=not args.quiet)
     print("\nTable I (label quality, vehicles):")
     print(ap_markdown_table(result.table_i, first_column="comparison"))
     for title, table in (("Table II (against the automatic labels)", result.table_ii),

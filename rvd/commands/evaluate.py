@@ -3,24 +3,30 @@
 Two forms:
 
 * ``rvd evaluate --labels GT.json --detections RESULTS.json [--json OUT.json] [--plot PR.png]``
-  scores any detector's COCO results against COCO truth;
+  scores any detector's COCO results against COCO truth, both decoded strictly
+  (:mod:`rvd.evaluation.coco`; ``--ignore-unknown-categories`` leaves out, and counts, results of
+  categories the truth does not have, which are refused otherwise);
 * ``rvd evaluate RUN DATASET [--split test] [--against auto|truth] [--json OUT.json]`` runs a
-  trained model over a split, writes its results and PR curves in the run folder
-  (``RUN/eval/<split>/detections.json``, ``RUN/eval/<split>-<against>/``, through
-  :mod:`rvd.evaluation.run_scoring`, which ``rvd run`` uses too) and scores them against the
-  split's automatic labels or its truth.
+  trained model over a split, writes its results and PR curves in the run folder, filed by the
+  dataset's identity ``<DS>`` (its folder name and its manifest's sha256, so two datasets keep two
+  sets of results: ``RUN/eval/<DS>/<split>/detections.json``, ``RUN/eval/<DS>/<split>-<against>/``,
+  through :mod:`rvd.evaluation.run_scoring`, which ``rvd run`` uses too; ``RUN/eval/<DS>/.lock`` is
+  held meanwhile) and scores them against the split's automatic labels or its truth.
 
 Both print the table and write ``{"<category>": {"all", "small", "medium", "large"}}``.
 ``--ci [--resamples N] [--ci-seed S]`` adds each AP's 95 % bootstrap interval over images
 (:mod:`rvd.evaluation.bootstrap`): printed as a second table of the same shape, and written
 beside the values as ``"ci95": {"all": [lo, hi], ...}`` and ``"ci": {how}`` in each category's
 row (and, for RUN DATASET, in ``RUN/eval/<split>-<against>/ci.json``).
-``--compare RUN_OR_CURVES ...`` draws the PR curves of several runs in one plot (``--plot``).
+``--compare RUN_OR_CURVES ...`` draws the PR curves of several runs in one plot (``--plot``); a run
+folder stands for its ``eval/<DS>/<split>-<against>/curves.json`` and must have been evaluated on one
+dataset only (else give the curves.json file).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from rvd.atomic import read_json, write_json_atomic
@@ -35,7 +41,7 @@ from rvd.evaluation.bootstrap import (
     format_interval_table,
     with_intervals,
 )
-from rvd.evaluation.coco import load_results, load_truth
+from rvd.evaluation.coco import check_results, load_results, load_truth
 from rvd.evaluation.plots import plot_compare_runs, plot_pr_curves
 
 
@@ -52,6 +58,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="score against the automatic labels (auto) or the truth (default auto)")
     p.add_argument("--labels", metavar="GT.json", help="COCO truth file")
     p.add_argument("--detections", metavar="RESULTS.json", help="COCO results file")
+    p.add_argument("--ignore-unknown-categories", action="store_true",
+                   help="leave out results of categories the truth does not have (say how many) instead of "
+                        "refusing the file")
     p.add_argument("--json", metavar="OUT.json", help="write the AP table as JSON")
     p.add_argument("--plot", metavar="PR.png", help="write the PR curves (per size category) as PNG")
     p.add_argument("--compare", nargs="+", metavar="CURVES",
@@ -107,7 +116,10 @@ def _files(args: argparse.Namespace) -> int:
         raise UserError("--labels and --detections: both are needed (or give RUN DATASET)")
     ci_settings = _ci_settings(args)
     truth = load_truth(args.labels)
-    dets = load_results(args.detections)
+    dets, note = check_results(truth, load_results(args.detections), source=args.detections,
+                               ignore_unknown_categories=args.ignore_unknown_categories)
+    if note:
+        print(f"rvd evaluate: {note}", file=sys.stderr)
     try:
         by_id = evaluate_arrays(truth, dets)
         ci = None
@@ -123,26 +135,37 @@ def _files(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     # Scoring a run loads torch, which evaluating COCO files never needs.
-    from rvd.evaluation.run_scoring import interval_detections, predict_split, score_detections
+    from rvd.evaluation.run_scoring import evaluation_lock, interval_detections, predict_split, score_detections
 
     if not args.dataset:
         raise UserError("DATASET: missing (rvd evaluate RUN DATASET)")
     ci_settings = _ci_settings(args)
-    dets, category_ids = predict_split(args.run, args.dataset, args.split, batch_size=args.batch_size,
-                                       num_workers=args.num_workers, progress=True)
-    score = score_detections(args.run, args.dataset, args.split, args.against, dets, category_ids)
-    table = score.table
-    print(format_table(table))
-    if ci_settings is not None:
-        resamples, seed = ci_settings
-        iv = interval_detections(args.run, args.dataset, args.split, args.against, dets, category_ids,
-                                 resamples=resamples, seed=seed)
-        _print_intervals(iv.estimates, iv.n_images, resamples, seed)
-        table = iv.table
+    with evaluation_lock(args.run, args.dataset):
+        dets, category_ids = predict_split(args.run, args.dataset, args.split, batch_size=args.batch_size,
+                                           num_workers=args.num_workers, progress=True)
+        score = score_detections(args.run, args.dataset, args.split, args.against, dets, category_ids)
+        table = score.table
+        print(format_table(table))
+        if ci_settings is not None:
+            resamples, seed = ci_settings
+            iv = interval_detections(args.run, args.dataset, args.split, args.against, dets, category_ids,
+                                     resamples=resamples, seed=seed)
+            _print_intervals(iv.estimates, iv.n_images, resamples, seed)
+            table = iv.table
     if args.json:
         write_json_atomic(args.json, table, indent=2)
     print(f"wrote {score.out_dir}")
     return 0
+
+
+def _run_curves(run: Path, scored: str) -> Path:
+    """The ``curves.json`` of ``run`` for ``scored`` (``<split>-<against>``): the one dataset's it was scored on."""
+    found = sorted(run.glob(f"eval/*/{scored}/curves.json"))
+    if len(found) > 1:
+        names = ", ".join(f.parent.parent.name for f in found)
+        raise UserError(f"{run / 'eval'}: {scored} was scored on {len(found)} datasets ({names}); "
+                        "give the curves.json of the one to plot")
+    return found[0] if found else run / "eval" / "<dataset>" / scored / "curves.json"
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -155,7 +178,7 @@ def _compare(args: argparse.Namespace) -> int:
         label = p.stem
         if p.is_dir():
             label = p.name
-            p = p / "eval" / f"{args.split}-{args.against}" / "curves.json"
+            p = _run_curves(p, f"{args.split}-{args.against}")
         data = read_json(p, what="run `rvd evaluate RUN DATASET` first")
         if not isinstance(data, dict):
             raise DataError(f"{p}: expected an object of PR curves by category")

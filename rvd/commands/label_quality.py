@@ -1,7 +1,8 @@
 """``rvd label-quality DATASET``: the paper's Table I (label quality) with its PR curves (Fig. 6).
 
 Prints the table, writes it as JSON and saves the precision-recall curves as PNG (one figure per
-class, three panels: wide vs truth, combined vs truth, wide vs combined labels).
+class, three panels: wide vs truth, combined vs truth, wide vs combined labels). An output folder that
+cannot be written is one line ``PATH: REASON``, exit status 1 (:class:`rvd.errors.OutputError`).
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rvd.atomic import make_folder
 from rvd.dataset import open_dataset
 from rvd.labelling.quality import format_quality, label_quality, write_quality
 
@@ -31,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     ds = open_dataset(args.dataset)
     result = label_quality(ds, args.split)
     out = Path(args.out) if args.out else ds.path / "label_quality"
-    paths = write_quality(result, out)
+    paths = write_quality(result, make_folder(out))
     print(format_quality(result))
     for name, p in paths.items():
         print(f"wrote {p}" + ("" if name == "json" else f"  (precision-recall, {name})"))

@@ -60,6 +60,7 @@ from rvd.evaluation.ap import IOU_THRESHOLD, Counted, count_detections, counted,
 from rvd.evaluation.bootstrap import (
     DEFAULT_LEVEL,
     image_resamples,
+    paired_difference,
     percentile_interval,
     recall_at_precision,
     resampled_metrics,
@@ -257,6 +258,57 @@ def _row(label: str, lo: float, hi: float, c: Counted, nonperceivable: NDArray[n
                   curve.n_tp, curve.n_fp, curve.ap, rec, ap_ci, rec_ci)
 
 
+@dataclass(frozen=True)
+class _ClassCounts:
+    """One class's matching, counted for "all" and for every bin of every binning (one pass each)."""
+
+    all: Counted
+    nonperceivable: NDArray[np.bool_]
+    found: NDArray[np.bool_]
+    #: {attribute: [(Counted, in_bin (T,) bool) per bin]}
+    bins: dict[str, list[tuple[Counted, NDArray[np.bool_]]]]
+    outside: dict[str, int]
+
+
+def _class_counts(truth: TruthTable, detections: DetectionTable, cid: int, binnings: Sequence[Binning],
+                  n_images: int, iou_threshold: float) -> _ClassCounts:
+    """Match class ``cid`` once and count TPs and FPs of the "all" row and of every bin (module rules)."""
+    gm = truth.category == cid
+    dm = detections.category == cid
+    m = match_class(detections.image[dm], detections.boxes_xyxy_px[dm], detections.scores[dm], truth.image[gm],
+                    truth.boxes_xyxy_px[gm], n_images=n_images, iou_threshold=iou_threshold)
+    perceivable = truth.perceivable[gm]
+    # a truth box is found when the detection that matches it (the first hit) exists
+    found = np.zeros(perceivable.shape, dtype=bool)
+    found[m.truth_index[m.first]] = True
+    tp, fp = count_detections(m, perceivable, np.ones(m.hit.shape, dtype=bool))
+    bins: dict[str, list[tuple[Counted, NDArray[np.bool_]]]] = {}
+    outside: dict[str, int] = {}
+    safe_idx = np.where(m.truth_index >= 0, m.truth_index, 0)
+    for b in binnings:
+        gt_bin = b.index(truth.values(b.attribute)[gm])
+        own = detections.values(b.attribute)
+        ks = np.arange(b.n_bins)[:, None]
+        in_bin = gt_bin[None, :] == ks  # (K, T)
+        gt_in = in_bin & perceivable[None, :]
+        truth_bin = gt_bin[safe_idx] if gt_bin.size else np.full(m.hit.shape, -1)
+        if own is None:
+            det_in = np.where(m.hit[None, :], truth_bin[None, :] == ks, True)
+        else:
+            own_bin = b.index(own[dm][m.order])
+            det_in = np.where(m.hit[None, :], truth_bin[None, :] == ks, own_bin[None, :] == ks)
+        tp_k, fp_k = count_detections(m, gt_in, det_in)  # (K, D): every bin in one pass
+        bins[b.attribute] = [(counted(m, tp_k[k], fp_k[k], gt_in[k]), in_bin[k]) for k in range(b.n_bins)]
+        outside[b.attribute] = int(((gt_bin < 0) & perceivable).sum())
+    return _ClassCounts(counted(m, tp, fp, perceivable), ~perceivable, found, bins, outside)
+
+
+def _class_names(truth: TruthTable, detections: DetectionTable, class_names: Mapping[int, str] | None
+                 ) -> dict[int, str]:
+    return dict(class_names) if class_names is not None else {
+        int(c): str(int(c)) for c in np.union1d(truth.category, detections.category).tolist()}
+
+
 def binned_metrics(truth: TruthTable, detections: DetectionTable, *, n_images: int,
                    binnings: Sequence[Binning] = (DISTANCE_BINS, HEIGHT_BINS),
                    precision_level: float = DEFAULT_PRECISION, class_names: Mapping[int, str] | None = None,
@@ -271,48 +323,45 @@ def binned_metrics(truth: TruthTable, detections: DetectionTable, *, n_images: i
     """
     if not 0.0 <= precision_level <= 1.0:
         raise ValueError(f"precision_level: must be in [0, 1], got {precision_level}")
-    names = dict(class_names) if class_names is not None else {
-        int(c): str(int(c)) for c in np.union1d(truth.category, detections.category).tolist()}
     weights = image_resamples(n_images, resamples, seed) if resamples > 0 else None
-    gt_values = {b.attribute: truth.values(b.attribute) for b in binnings}
-    det_values = {b.attribute: detections.values(b.attribute) for b in binnings}
     out: dict[str, ClassBins] = {}
-    for cid, name in names.items():
-        gm = truth.category == cid
-        dm = detections.category == cid
-        m = match_class(detections.image[dm], detections.boxes_xyxy_px[dm], detections.scores[dm], truth.image[gm],
-                        truth.boxes_xyxy_px[gm], n_images=n_images, iou_threshold=iou_threshold)
-        perceivable = truth.perceivable[gm]
-        # a truth box is found when the detection that matches it (the first hit) exists
-        found = np.zeros(perceivable.shape, dtype=bool)
-        found[m.truth_index[m.first]] = True
-        everywhere = np.ones(m.hit.shape, dtype=bool)
-        tp, fp = count_detections(m, perceivable, everywhere)
-        all_row = _row("all", -math.inf, math.inf, counted(m, tp, fp, perceivable), ~perceivable, found,
-                       precision_level, weights, level)
+    for cid, name in _class_names(truth, detections, class_names).items():
+        cc = _class_counts(truth, detections, cid, binnings, n_images, iou_threshold)
+        all_row = _row("all", -math.inf, math.inf, cc.all, cc.nonperceivable, cc.found, precision_level, weights,
+                       level)
         rows: dict[str, list[BinRow]] = {}
-        outside: dict[str, int] = {}
-        safe_idx = np.where(m.truth_index >= 0, m.truth_index, 0)
         for b in binnings:
-            gt_bin = b.index(gt_values[b.attribute][gm])
-            own = det_values[b.attribute]
-            ks = np.arange(b.n_bins)[:, None]
-            in_bin = gt_bin[None, :] == ks  # (K, T)
-            gt_in = in_bin & perceivable[None, :]
-            truth_bin = gt_bin[safe_idx] if gt_bin.size else np.full(m.hit.shape, -1)
-            if own is None:
-                det_in = np.where(m.hit[None, :], truth_bin[None, :] == ks, True)
-            else:
-                own_bin = b.index(own[dm][m.order])
-                det_in = np.where(m.hit[None, :], truth_bin[None, :] == ks, own_bin[None, :] == ks)
-            tp_k, fp_k = count_detections(m, gt_in, det_in)  # (K, D): every bin in one pass
             labels = b.labels()
             rows[b.attribute] = [
-                _row(labels[k], b.edges[k], b.edges[k + 1], counted(m, tp_k[k], fp_k[k], gt_in[k]),
-                     in_bin[k] & ~perceivable, found, precision_level, weights, level) for k in range(b.n_bins)]
-            outside[b.attribute] = int(((gt_bin < 0) & perceivable).sum())
-        out[name] = ClassBins(all_row, rows, outside)
+                _row(labels[k], b.edges[k], b.edges[k + 1], c, in_bin & cc.nonperceivable, cc.found, precision_level,
+                     weights, level) for k, (c, in_bin) in enumerate(cc.bins[b.attribute])]
+        out[name] = ClassBins(all_row, rows, cc.outside)
     return BinnedMetrics(out, precision_level, tuple(binnings), resamples, seed, level, n_images)
+
+
+def binned_paired_differences(truth: TruthTable, detections_a: DetectionTable, detections_b: DetectionTable, *,
+                              n_images: int, binning: Binning = DISTANCE_BINS,
+                              class_names: Mapping[int, str] | None = None, resamples: int = 1000, seed: int = 0,
+                              level: float = DEFAULT_LEVEL, iou_threshold: float = IOU_THRESHOLD
+                              ) -> dict[str, dict[str, Any]]:
+    """AP of system a minus AP of system b, per class, for "all" and each bin of ``binning``, on the same truth.
+
+    Both systems are counted by the rules of :func:`binned_metrics` and resampled with the same
+    image-level bootstrap draws (:func:`rvd.evaluation.bootstrap.paired_difference`), so the
+    interval is that of the difference itself. Returns ``{class: {"all": PairedDifference JSON,
+    "bins": [{"bin": label, ...PairedDifference JSON}, ...]}}``; an empty bin's difference is null.
+    """
+    weights = image_resamples(n_images, resamples, seed)
+    names = _class_names(truth, detections_a, class_names)
+    out: dict[str, dict[str, Any]] = {}
+    for cid, name in names.items():
+        a = _class_counts(truth, detections_a, cid, (binning,), n_images, iou_threshold)
+        b = _class_counts(truth, detections_b, cid, (binning,), n_images, iou_threshold)
+        rows = [{"bin": label, **paired_difference(ca, cb, weights, level=level, seed=seed).to_json()}
+                for label, (ca, _), (cb, _) in zip(binning.labels(), a.bins[binning.attribute],
+                                                   b.bins[binning.attribute], strict=True)]
+        out[name] = {"all": paired_difference(a.all, b.all, weights, level=level, seed=seed).to_json(), "bins": rows}
+    return out
 
 
 def tables_from_coco(truth: Mapping[str, Any], results: Sequence[Mapping[str, Any]], *,
@@ -346,4 +395,5 @@ def tables_from_coco(truth: Mapping[str, Any], results: Sequence[Mapping[str, An
 
 __all__ = ["DEFAULT_PRECISION", "DISTANCE_BINS", "DISTANCE_EDGES_M", "HEIGHT", "HEIGHT_BINS", "HEIGHT_EDGES_PX",
            "BinRow", "BinnedMetrics", "Binning", "ClassBins", "DetectionTable", "TruthTable", "binned_metrics",
+           "binned_paired_differences",
            "distance_from_height_m", "tables_from_coco"]

@@ -1,19 +1,26 @@
 """Score a trained run on a dataset split: predict once, then score against labels or truth.
 
 ``rvd evaluate RUN DATASET`` and the end-to-end study (``rvd run``) both use this, so a
-run's numbers are the same whichever way it is evaluated. Files written under the run::
+run's numbers are the same whichever way it is evaluated. Files written under the run, filed by the
+dataset's identity ``<DS>`` = ``<dataset folder name>-<first 12 hex digits of the sha256 of its
+manifest.json>`` (:func:`eval_dir`), so that evaluating one run on two datasets keeps both, and a
+dataset labelled again (another manifest) does not mix with the results of the one before::
 
-    RUN/eval/<split>/detections.json          COCO results of the model on the split
-    RUN/eval/<split>-<against>/ap.json        {"<class>": {"all", "small", "medium", "large"}}
-    RUN/eval/<split>-<against>/curves.json    the PR curves behind it
-    RUN/eval/<split>-<against>/pr.png         PR curves per size category
-    RUN/eval/<split>-<against>/ci.json        with ``rvd evaluate --ci``: the AP table with its
-                                              bootstrap intervals (rvd.evaluation.bootstrap)
+    RUN/eval/<DS>/dataset.json                     which dataset: its path, name and manifest sha256
+    RUN/eval/<DS>/<split>/detections.json          COCO results of the model on the split
+    RUN/eval/<DS>/<split>-<against>/ap.json        {"<class>": {"all", "small", "medium", "large"}}
+    RUN/eval/<DS>/<split>-<against>/curves.json    the PR curves behind it
+    RUN/eval/<DS>/<split>-<against>/pr.png         PR curves per size category
+    RUN/eval/<DS>/<split>-<against>/ci.json        with ``rvd evaluate --ci``: the AP table with its
+                                                   bootstrap intervals (rvd.evaluation.bootstrap)
+    RUN/eval/<DS>/.lock                            held by the evaluation writing here (:func:`evaluation_lock`)
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import hashlib
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -26,6 +33,8 @@ from rvd.evaluation.bootstrap import DEFAULT_RESAMPLES, Estimate, bootstrap_coco
 from rvd.evaluation.coco import CocoDetections, load_truth, results_to_json
 from rvd.evaluation.plots import plot_pr_curves
 from rvd.evaluation.predict import predict_source
+from rvd.locks import folder_lock, running_command
+from rvd.manifest import MANIFEST
 from rvd.training import FrameSource, load_trained_model, resolve_device
 
 Against = Literal["auto", "truth"]
@@ -50,6 +59,37 @@ class RunIntervals:
     path: Path
 
 
+def _identity(dataset_path: str | Path) -> tuple[Path, str]:
+    """The dataset's folder (resolved) and the sha256 of its manifest; it is opened (checked) first."""
+    ds = open_dataset(dataset_path)
+    return Path(ds.path).resolve(), hashlib.sha256((ds.path / MANIFEST).read_bytes()).hexdigest()
+
+
+def dataset_key(dataset_path: str | Path) -> str:
+    """The dataset's identity in a run's ``eval/`` folder: ``<folder name>-<12 hex of its manifest's sha256>``.
+
+    The dataset is opened (checked against its manifest) first, so a missing or incomplete one is refused."""
+    path, digest = _identity(dataset_path)
+    return f"{path.name}-{digest[:12]}"
+
+
+def eval_dir(run_dir: str | Path, dataset_path: str | Path) -> Path:
+    """``RUN/eval/<DS>``: where the results of ``run_dir`` on the dataset at ``dataset_path`` are written."""
+    return Path(run_dir) / "eval" / dataset_key(dataset_path)
+
+
+@contextlib.contextmanager
+def evaluation_lock(run_dir: str | Path, dataset_path: str | Path) -> Iterator[Path]:
+    """Hold ``RUN/eval/<DS>/.lock`` (:func:`rvd.locks.folder_lock`) and write ``dataset.json`` there; yields
+    the folder. A second evaluation of the same run on the same dataset is refused, naming this one's pid."""
+    path, digest = _identity(dataset_path)
+    out = Path(run_dir) / "eval" / f"{path.name}-{digest[:12]}"
+    with folder_lock(out, running_command("evaluate")):
+        write_json_atomic(out / "dataset.json", {"path": str(path), "name": path.name, "manifest_sha256": digest},
+                          indent=2)
+        yield out
+
+
 def _reference(dataset_path: str | Path, split: str, against: Against) -> Path:
     ds = open_dataset(dataset_path)
     return ds.labels_path(split) if against == "auto" else ds.truth_path(split)
@@ -63,7 +103,7 @@ def predict_split(run_dir: str | Path, dataset_path: str | Path, split: str, *, 
     source = FrameSource.from_split(open_dataset(dataset_path).split(split), info.category_ids)
     dets = predict_source(model, source, info.normalisation, info.category_ids, batch_size=batch_size,
                           num_workers=num_workers, device=device, progress=progress)
-    write_json_atomic(Path(run_dir) / "eval" / split / "detections.json",
+    write_json_atomic(eval_dir(run_dir, dataset_path) / split / "detections.json",
                       results_to_json(dets.image_ids, dets.category_ids, dets.boxes_xyxy_px, dets.scores))
     return dets, info.category_ids
 
@@ -79,7 +119,7 @@ def score_detections(run_dir: str | Path, dataset_path: str | Path, split: str, 
         raise DataError(f"{truth_path}: {exc}") from None
     curves = {truth.categories.get(c, str(c)): v for c, v in by_id.items()}
     table = ap_table(curves)
-    out_dir = Path(run_dir) / "eval" / f"{split}-{against}"
+    out_dir = eval_dir(run_dir, dataset_path) / f"{split}-{against}"
     write_json_atomic(out_dir / "ap.json", table, indent=2)
     write_json_atomic(out_dir / "curves.json",
                       {name: {size: c.to_json() for size, c in by_size.items()} for name, by_size in curves.items()})
@@ -93,7 +133,7 @@ def score_detections(run_dir: str | Path, dataset_path: str | Path, split: str, 
 def interval_detections(run_dir: str | Path, dataset_path: str | Path, split: str, against: Against,
                         detections: CocoDetections, category_ids: Sequence[int], *,
                         resamples: int = DEFAULT_RESAMPLES, seed: int = 0) -> RunIntervals:
-    """AP by size with its 95 % image-bootstrap interval; writes ``RUN/eval/<split>-<against>/ci.json``."""
+    """AP by size with its 95 % image-bootstrap interval; writes ``RUN/eval/<DS>/<split>-<against>/ci.json``."""
     truth_path = _reference(dataset_path, split, against)
     truth = load_truth(truth_path)
     try:
@@ -104,5 +144,5 @@ def interval_detections(run_dir: str | Path, dataset_path: str | Path, split: st
     table = ap_table({truth.categories.get(c, str(c)): v for c, v in by_id.items()})
     n_images = len(truth.image_ids)
     out = with_intervals(table, estimates, n_images=n_images, resamples=resamples, seed=seed)
-    path = write_json_atomic(Path(run_dir) / "eval" / f"{split}-{against}" / "ci.json", out, indent=2)
+    path = write_json_atomic(eval_dir(run_dir, dataset_path) / f"{split}-{against}" / "ci.json", out, indent=2)
     return RunIntervals(estimates, out, n_images, Path(path))

@@ -1,7 +1,15 @@
-"""Checkpoints: model, optimiser, RNG states and iteration, written atomically."""
+"""Checkpoints: model, optimiser, RNG states and iteration, written atomically and byte-reproducibly.
+
+``torch.save`` to a path stores that path's name inside the archive (every record is filed under
+``<stem>/``), and an atomic write's temporary name holds the writer's PID: a resumed run's files then
+differ byte-wise from an uninterrupted run's, tensors equal. So everything here is serialised to
+bytes first (:func:`state_bytes`: the records under torch's fixed ``archive/``) and those bytes are
+written atomically (:func:`rvd.atomic.write_bytes_atomic`): the same state gives the same file.
+"""
 
 from __future__ import annotations
 
+import io
 import random
 from pathlib import Path
 from typing import Any
@@ -9,16 +17,22 @@ from typing import Any
 import numpy as np
 import torch
 
-from rvd.atomic import atomic_path
+from rvd.atomic import write_bytes_atomic
 from rvd.errors import DataError
 
 
-def save_checkpoint(path: str | Path, *, iteration: int, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
-                    extra: dict[str, Any] | None = None) -> Path:
-    """Write a checkpoint at ``path`` (temporary name in the same folder, then ``os.replace``)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    state = {
+def state_bytes(obj: Any) -> bytes:
+    """``torch.save(obj)`` as bytes: no file name enters the archive, so equal states give equal bytes."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+def checkpoint_state(*, iteration: int, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                     extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What a checkpoint holds: iteration, model and optimiser state, the torch / numpy / python / CUDA RNG
+    states, and ``extra`` (the config, a gradient scaler's state)."""
+    return {
         "iteration": int(iteration),
         "model": model.state_dict(),
         "optimizer": optimizer.state_dict(),
@@ -28,17 +42,26 @@ def save_checkpoint(path: str | Path, *, iteration: int, model: torch.nn.Module,
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None},
         "extra": extra or {},
     }
-    with atomic_path(p) as tmp:
-        torch.save(state, tmp)
-    return p
+
+
+def save_checkpoint(path: str | Path, *, iteration: int, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                    extra: dict[str, Any] | None = None) -> Path:
+    """Write a checkpoint at ``path``: its bytes (:func:`state_bytes`) through a temporary name, then ``os.replace``."""
+    p = Path(path)
+    data = state_bytes(checkpoint_state(iteration=iteration, model=model, optimizer=optimizer, extra=extra))
+    return write_bytes_atomic(p, data)
 
 
 def load_checkpoint(path: str | Path, *, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None,
-                    restore_rng: bool = True) -> dict[str, Any]:
-    """Load a checkpoint into ``model`` (and ``optimizer``); returns its dict (``iteration``, ``extra``)."""
+                    restore_rng: bool = True, data: bytes | None = None) -> dict[str, Any]:
+    """Load a checkpoint into ``model`` (and ``optimizer``); returns its dict (``iteration``, ``extra``).
+
+    ``data``: the checkpoint's bytes, read elsewhere (rank 0 broadcasts them to the other ranks of a
+    data-parallel run); ``path`` then only names it in messages.
+    """
     p = Path(path)
     try:
-        state = torch.load(p, map_location="cpu", weights_only=False)
+        state = torch.load(io.BytesIO(data) if data is not None else p, map_location="cpu", weights_only=False)
     except FileNotFoundError:
         raise DataError(f"{p}: missing") from None
     except Exception as exc:  # a truncated or foreign file
@@ -55,5 +78,6 @@ def load_checkpoint(path: str | Path, *, model: torch.nn.Module, optimizer: torc
         np.random.set_state(rng["numpy"])  # noqa: NPY002 - restoring the global state
         random.setstate(rng["python"])
         if rng.get("cuda") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(rng["cuda"])
+            cuda_states = rng["cuda"][:torch.cuda.device_count()]
+            torch.cuda.set_rng_state_all(cuda_states)
     return state

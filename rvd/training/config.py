@@ -70,6 +70,10 @@ class TrainConfig:
     ``torch_threads`` intra-op threads of the training process (0: torch's default);
     ``retain_host_memory`` keeps freed host memory in the training process for reuse instead
     of faulting it in again every step (:mod:`rvd.host_memory`; glibc only, process-wide).
+    ``precision``: "auto" is mixed precision on CUDA (bf16 autocast where the GPU has it, else fp16
+    with a gradient scaler) and fp32 on the CPU; "fp32", "bf16", "fp16" ask for one (bf16 and fp16 on
+    CUDA only). ``batch_size`` is the global batch: with N data-parallel processes each takes
+    ``batch_size / N`` of it (:mod:`rvd.training.distributed`).
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -84,6 +88,7 @@ class TrainConfig:
     device: Literal["auto", "cpu", "cuda"] = "auto"
     torch_threads: int = bounded(0, ge=0)
     retain_host_memory: bool = True
+    precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -8,6 +8,9 @@ of workers, and a resumed run sees exactly the batches an uninterrupted run woul
 
 from __future__ import annotations
 
+import functools
+import multiprocessing.forkserver
+import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -19,9 +22,11 @@ from torch import Tensor
 
 from rvd.training.augment import augment_frame, resize_frame
 from rvd.training.config import AugmentConfig
+from rvd.training.lifeline import die_with_parent, exit_with_process
 
 _STREAM_PERMUTATION = 1
 _STREAM_SAMPLE = 2
+_PRELOAD = "rvd.training.forkserver_preload"
 
 
 @dataclass(frozen=True)
@@ -192,14 +197,27 @@ class EvalSamples(torch.utils.data.Dataset):
 
 
 class IterationBatches(torch.utils.data.Sampler):
-    """Batches of (iteration, slot) keys for iterations ``start`` .. ``stop - 1``."""
+    """Batches of (iteration, slot) keys for iterations ``start`` .. ``stop - 1``: this rank's share.
 
-    def __init__(self, start: int, stop: int, batch_size: int) -> None:
+    The distributed sampler of data-parallel training: ``batch_size`` is the global batch, and of
+    process ``rank`` of ``world_size`` each batch holds the slots ``rank * b`` .. ``(rank + 1) * b - 1``,
+    ``b = batch_size / world_size``. The ranks' shares together are the batch one process would draw,
+    slot for slot (the keys fix the frame and its augmentation), so the number of processes changes
+    which process makes a sample, never the sample.
+    """
+
+    def __init__(self, start: int, stop: int, batch_size: int, *, rank: int = 0, world_size: int = 1) -> None:
+        if batch_size % world_size:
+            raise ValueError(f"batch_size: {batch_size} does not divide among {world_size} processes")
+        if not 0 <= rank < world_size:
+            raise ValueError(f"rank: {rank} is not in 0..{world_size - 1}")
         self.start, self.stop, self.batch_size = start, stop, batch_size
+        per_rank = batch_size // world_size
+        self.slots = range(rank * per_rank, (rank + 1) * per_rank)
 
     def __iter__(self) -> Iterator[list[tuple[int, int]]]:
         for it in range(self.start, self.stop):
-            yield [(it, s) for s in range(self.batch_size)]
+            yield [(it, s) for s in self.slots]
 
     def __len__(self) -> int:
         return max(0, self.stop - self.start)
@@ -249,8 +267,9 @@ def collate(samples: list[dict[str, np.ndarray]]) -> Batch:
                  torch.tensor([int(s["index"]) for s in samples], dtype=torch.int64))
 
 
-def worker_init(worker_id: int) -> None:
-    """Each worker: one thread for torch and OpenCV (the workers are the parallelism), seeded RNGs.
+def worker_init(worker_id: int, trainer_pid: int | None = None) -> None:
+    """Each worker: one thread for torch and OpenCV (the workers are the parallelism), seeded RNGs,
+    and tied to the training process ``trainer_pid`` so that it never outlives it (:mod:`rvd.training.lifeline`).
 
     The samples' randomness is keyed (module docstring); seeding the global generators as
     well keeps any library that uses them deterministic per worker.
@@ -258,6 +277,9 @@ def worker_init(worker_id: int) -> None:
     # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
     import cv2
 
+    die_with_parent()  # the forkserver, which itself dies with the trainer
+    if trainer_pid is not None:
+        exit_with_process(trainer_pid)
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     info = torch.utils.data.get_worker_info()
@@ -274,7 +296,10 @@ def make_loader(dataset: torch.utils.data.Dataset, batch_sampler: Any, *, num_wo
     if num_workers > 0:
         # forkserver, not fork: a caller that already holds threads or GL contexts (the harness's
         # renderer in `rvd run`) can leave a forked child deadlocked on a lock copied mid-use.
-        kwargs = {"prefetch_factor": 4, "worker_init_fn": worker_init, "persistent_workers": False,
-                  "multiprocessing_context": "forkserver"}
+        # The forkserver (started on first use, once per process) is tied to this process and imports
+        # the training code once for all workers (rvd.training.forkserver_preload).
+        multiprocessing.forkserver.set_forkserver_preload(["__main__", _PRELOAD])  # no effect once it runs
+        kwargs = {"prefetch_factor": 4, "worker_init_fn": functools.partial(worker_init, trainer_pid=os.getpid()),
+                  "persistent_workers": False, "multiprocessing_context": "forkserver"}
     return torch.utils.data.DataLoader(dataset, batch_sampler=batch_sampler, num_workers=num_workers,
                                        collate_fn=collate, pin_memory=pin_memory, generator=g, **kwargs)

@@ -15,10 +15,11 @@ from pathlib import Path
 
 import pytest
 
-from harness.generation import folder_lock, generate
+from harness.generation import generate
 from harness.generation_spec import load_spec
 from rvd.cli import main
 from rvd.errors import UserError
+from rvd.locks import folder_lock
 
 SECONDS = 1.5
 SEEDS = (1, 2, 3)
@@ -160,7 +161,8 @@ def test_a_broken_entry_is_recorded_and_the_others_are_made(tmp_path, ray_sessio
 
 def test_two_runs_into_one_folder_cannot_both_write(tmp_path, ray_session):
     out = tmp_path / "gen"
-    with folder_lock(out), pytest.raises(UserError, match=r"another rvd generate is writing here \(pid"):
+    refused = rf"{out}: locked by rvd generate \(pid {os.getpid()}\); wait for it or stop it"
+    with folder_lock(out, "generate"), pytest.raises(UserError, match=refused):
         generate(load_spec(_tiny_spec(tmp_path, seeds="[1]")), out, workers=1)
     assert not (out / "drives").exists()
 
@@ -282,6 +284,6 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
 def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    assert main(["generate", str(_tiny_spec(tmp_path, seeds="[1]")), "--out", str(blocker / "gen"), "--quiet"]) == 2
+    assert main(["generate", str(_tiny_spec(tmp_path, seeds="[1]")), "--out", str(blocker / "gen"), "--quiet"]) == 1
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and f"{blocker / 'gen'}: cannot write here" in err
+    assert "\n" not in err and f"{blocker / 'gen'}: cannot be created: Not a directory" in err

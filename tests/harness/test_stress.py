@@ -11,7 +11,8 @@ import pytest
 from harness.stress import load_stress_spec, run_stress
 from rvd.cli import main
 
-STRESS_SPECS = sorted((Path(__file__).resolve().parents[2] / "specs" / "stress").glob("*.toml"))
+SPECS = Path(__file__).resolve().parents[2] / "specs" / "stress"
+STRESS_SPECS = sorted(SPECS.glob("*.toml"))
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +74,48 @@ def test_a_bad_stress_spec_is_one_line_naming_file_and_key(tmp_path, capsys, tex
     assert not (tmp_path / "out").exists()
 
 
+@pytest.fixture(scope="module")
+def radar(tmp_path_factory, ray_session):
+    """The shipped radar-dropout SPEC, then two tiny runs trained on its first level (RGB only and
+    concatenation, 3 iterations: a smoke of the model path, not a trained detector) scored on every
+    level by a second run of the SPEC, which reuses the drives and datasets."""
+    from dataclasses import replace
+
+    from rvd.training.config import load_train_config
+    from rvd.training.loop import train
+
+    out = tmp_path_factory.mktemp("stress") / "radar"
+    plan = load_stress_spec(SPECS / "radar-dropout.toml")
+    run_stress(plan, out, workers=2, say=lambda _: None)
+    runs = []
+    for fusion in ("none", "concat"):
+        config = replace(load_train_config("cpu", fusion=fusion, iterations=3), batch_size=2, num_workers=0,
+                         checkpoint_every=3, log_every=1, device="cpu")
+        run = tmp_path_factory.mktemp("runs") / fusion
+        train(out / "levels" / "m0" / "dataset", run, config, progress=False)
+        runs.append(str(run))
+    messages: list[str] = []
+    return run_stress(plan, out, models=runs, workers=2, say=messages.append), out, messages
+
+
+def test_radar_spec_scores_models_and_their_paired_advantage_by_distance(radar):
+    result, out, _ = radar
+    assert result["scenario"] == "stress-distance"
+    assert [lv["values"]["radar.dropout_probability"] for lv in result["levels"]] == [0.1, 0.5, 0.9]
+    assert result["systems"] == ["labels", "model:none", "model:concat"]
+    for level in result["levels"]:
+        # the stress scenario puts vehicles in every 25 m bin from 25 m to 250 m
+        depth = level["systems"]["labels"]["classes"]["vehicle"]["bins"]["depth_m"]
+        assert sum(r["n_truth"] + r["n_nonperceivable"] > 0 for r in depth) >= 7
+        d = level["differences"]["model:concat - model:none"]["vehicle"]
+        concat = level["systems"]["model:concat"]["classes"]["vehicle"]["all"]["ap"]
+        none = level["systems"]["model:none"]["classes"]["vehicle"]["all"]["ap"]
+        assert d["all"]["difference"] == pytest.approx(concat - none)
+        assert len(d["bins"]) == len(depth) and {"ci", "established", "verdict"} <= set(d["all"])
+    report = (out / "report.md").read_text()
+    assert "## Advantage model:concat - model:none: AP difference by distance" in report
+
+
 def test_every_shipped_stress_spec_is_run_here():
     """A new SPEC under specs/stress/ must get a run in this file (what ships, runs)."""
-    assert [p.name for p in STRESS_SPECS] == ["haze.toml"]
+    assert [p.name for p in STRESS_SPECS] == ["haze.toml", "radar-dropout.toml"]

@@ -224,3 +224,29 @@ def test_tables_from_coco_read_perceivable_and_distance():
     assert c.n_outside["depth_m"] == 1  # no depth: in no distance bin
     assert rows(r, "depth_m")["125-150 m"].n_nonperceivable_found == 1
     assert c.all.n_truth == 2 and c.all.ap == pytest.approx(0.5)  # the 4 px box at image 9 is missed
+
+
+def test_paired_differences_by_distance_use_the_same_resamples_for_both_systems():
+    """System a finds every box; b finds only the near ones (one per image, 20 images): the far bin's
+    difference is 1 and established, the near bin's is 0 with the zero interval, an empty bin is null."""
+    from rvd.evaluation.binned import binned_paired_differences
+
+    n = 20
+    near = [[10, 10, 30, 30]] * n
+    far = [[100, 10, 104, 14]] * n
+    image = np.r_[np.arange(n), np.arange(n)]
+    truth = truth_table(near + far, [30.0] * n + [180.0] * n, image=image)
+    a = det_table(near + far, [0.9] * (2 * n), image=image)
+    b = det_table(near, [0.9] * n, image=np.arange(n))
+    binning = Binning("depth_m", (0.0, 50.0, 100.0, 200.0), "m")
+    d = binned_paired_differences(truth, a, b, n_images=n, binning=binning, class_names={1: "vehicle"},
+                                  resamples=200, seed=3)["vehicle"]
+    by_bin = {r["bin"]: r for r in d["bins"]}
+    assert by_bin["100-200 m"]["difference"] == pytest.approx(1.0) and by_bin["100-200 m"]["established"]
+    assert by_bin["100-200 m"]["ci"] == [pytest.approx(1.0), pytest.approx(1.0)]
+    assert by_bin["0-50 m"]["difference"] == 0.0 and not by_bin["0-50 m"]["established"]
+    assert by_bin["50-100 m"]["difference"] is None  # no truth there
+    assert d["all"]["a"] == pytest.approx(1.0) and 0.0 < d["all"]["difference"] < 1.0 and d["all"]["established"]
+    again = binned_paired_differences(truth, a, b, n_images=n, binning=binning, class_names={1: "vehicle"},
+                                      resamples=200, seed=3)["vehicle"]
+    assert again == d  # deterministic given the seed

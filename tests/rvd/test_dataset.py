@@ -160,6 +160,7 @@ def test_an_interrupted_dataset_is_only_a_partial_folder(tmp_path):
         open_dataset(out)
     with pytest.raises(DataError, match="an incomplete dataset"):
         open_dataset(tmp_path / "ds.partial")
+    del writer  # interrupted: its process, and so its lock (ds.lock, rvd.locks), are gone
     _write(out)  # the next writer clears it
     assert not (tmp_path / "ds.partial").exists() and open_dataset(out).manifest["splits"]["train"] == 3
     shutil.rmtree(out)

@@ -55,7 +55,7 @@ def _tables(seed: int) -> dict[str, object]:
     rendered = np.array([0, 5, 10])
     rows = np.sort(rng.choice(rendered, 7))
     x1y1 = rng.uniform(0, 100, (7, 2))
-    boxes = np.hstack([x1y1, x1y1 + rng.uniform(1, 50, (7, 2))])
+    boxes = np.minimum(np.hstack([x1y1, x1y1 + rng.uniform(1, 50, (7, 2))]), [160, 120, 160, 120])  # in the image
     det = d.Detections(frames=rendered, frame_index=rows, boxes_xyxy_px=boxes, p_object=rng.uniform(0, 1, 7),
                        class_id=rng.integers(1, 3, 7), p_class_given_object=rng.uniform(0.5, 1, 7))
     truth = d.CameraTruth(frames=rendered, frame_index=rows, actor_id=rng.integers(0, 9, 7),

@@ -146,7 +146,9 @@ def test_evaluate_run_with_ci_writes_the_intervals_beside_the_run_s_table(tmp_pa
     printed = capsys.readouterr().out
     assert "95 % intervals (bootstrap over 3 images, 50 resamples, seed 0, percentile)" in printed
     table = json.loads(out.read_text())
-    plain = json.loads((run / "eval" / "test-truth" / "ap.json").read_text())
+    from rvd.evaluation.run_scoring import eval_dir
+
+    plain = json.loads((eval_dir(run, dataset) / "test-truth" / "ap.json").read_text())
     assert {s: table["vehicle"][s] for s in plain["vehicle"]} == plain["vehicle"]
-    assert json.loads((run / "eval" / "test-truth" / "ci.json").read_text()) == table
+    assert json.loads((eval_dir(run, dataset) / "test-truth" / "ci.json").read_text()) == table
     assert set(table["vehicle"]["ci95"]) == {"all", "small", "medium", "large"}

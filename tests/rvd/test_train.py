@@ -246,10 +246,13 @@ def test_train_and_evaluate_commands(tmp_path, dataset, capsys):
                  "--json", str(out)]) == 0
     table = json.loads(out.read_text())
     assert set(table) == {"vehicle"} and set(table["vehicle"]) == {"all", "small", "medium", "large"}
-    results = json.loads((run / "eval" / "test" / "detections.json").read_text())
+    from rvd.evaluation.run_scoring import dataset_key
+
+    scored = run / "eval" / dataset_key(dataset)  # filed by the dataset's identity (docs/evaluation.md)
+    results = json.loads((scored / "test" / "detections.json").read_text())
     assert all(r["category_id"] == 1 for r in results)
-    assert (run / "eval" / "test-truth" / "pr.png").stat().st_size > 1000
-    assert json.loads((run / "eval" / "test-truth" / "ap.json").read_text()) == table
+    assert (scored / "test-truth" / "pr.png").stat().st_size > 1000
+    assert json.loads((scored / "test-truth" / "ap.json").read_text()) == table
     assert main(["evaluate", "--compare", str(run), str(run), "--split", "test", "--against", "truth",
                  "--plot", str(tmp_path / "cmp.png")]) == 0
     assert (tmp_path / "cmp.png").stat().st_size > 1000

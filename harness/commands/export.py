@@ -1,0 +1,98 @@
+"""``rvd export SOURCE --format mcap|kitti --out PATH``: a drive as a Foxglove-ready MCAP, a dataset as KITTI.
+
+``--format mcap``: SOURCE is a drive; one MCAP file of Foxglove's well-known schemas
+(:mod:`harness.export.mcap_export`), with ``--topics``, ``--from``/``--to`` and, given ``--dataset`` (and
+``--run``), the automatic labels (and a model's detections) as image annotations. ``--format kitti``: SOURCE is
+a dataset; its splits in the KITTI object layout (:mod:`harness.export.kitti`). docs/export.md has both.
+A missing or corrupt input, or an output that cannot be written, is one line and exit status 1; a bad
+argument, exit status 2. Nothing that looks complete is left behind by a failed export.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from harness.export.kitti import LABEL_SOURCES, export_kitti
+from harness.export.mcap_export import COMPRESSIONS, export_mcap
+from harness.export.options import (
+    add_overlay_arguments,
+    add_range_arguments,
+    check_output_file,
+    overlays_for,
+    time_range_ns,
+)
+from rvd.dataset import open_dataset
+from rvd.drive import open_drive
+from rvd.errors import UserError
+
+FORMATS: tuple[str, ...] = ("mcap", "kitti")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "export", help="a drive as an MCAP file for Foxglove, or a dataset in the KITTI object layout",
+        description="--format mcap: write DRIVE as one MCAP file of Foxglove's well-known schemas (camera images "
+                    "and calibrations, boxes as image annotations, radar point clouds, the truth's 3-D boxes, "
+                    "poses and transforms, the ego-motion estimate beside the truth). --format kitti: write "
+                    "DATASET's splits in the KITTI object layout (image_2, label_2, calib, radar_2). "
+                    "docs/export.md.")
+    p.add_argument("source", type=Path, metavar="DRIVE|DATASET", help="a drive (mcap) or a dataset (kitti)")
+    p.add_argument("--format", required=True, choices=FORMATS, help="what to write")
+    p.add_argument("--out", required=True, type=Path, metavar="PATH", help="the MCAP file, or the KITTI folder")
+    p.add_argument("--force", action="store_true", help="replace an existing output")
+    g = p.add_argument_group("mcap")
+    g.add_argument("--topics", metavar="PATTERNS",
+                   help="comma-separated topic patterns to keep, e.g. '/camera_a/*,/tf' (default: every topic)")
+    add_range_arguments(g)
+    add_overlay_arguments(g)
+    g.add_argument("--compression", choices=tuple(COMPRESSIONS), default="zstd",
+                   help="the MCAP's chunk compression (default zstd)")
+    k = p.add_argument_group("kitti")
+    k.add_argument("--labels", choices=LABEL_SOURCES, default="truth",
+                   help="label_2 from the dataset's truth (default; with truncation, occlusion, 3-D boxes) or its "
+                        "automatic labels")
+    k.add_argument("--drives", type=Path, metavar="DIR",
+                   help="the folder holding the dataset's drives by name (default: the paths its manifest records)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.format == "mcap":
+        return _mcap(args)
+    return _kitti(args)
+
+
+def _mcap(args: argparse.Namespace) -> int:
+    if args.labels != "truth" or args.drives is not None:
+        raise UserError("--labels, --drives: only with --format kitti")
+    t_from, t_to = time_range_ns(args.t_from, args.t_to)
+    if args.out.suffix.lower() != ".mcap":
+        raise UserError(f"--out: {args.out}: an MCAP file's name ends in .mcap")
+    check_output_file(args.out, force=args.force)
+    drive = open_drive(args.source)
+    topics = [t.strip() for t in args.topics.split(",") if t.strip()] if args.topics else None
+    summary = export_mcap(drive, args.out, overlays=overlays_for(drive, args), topics=topics, t_from_ns=t_from,
+                          t_to_ns=t_to, compression=args.compression)
+    if not args.quiet:
+        size_mb = summary.path.stat().st_size / 1e6
+        print(f"wrote {summary.path}: {summary.n_messages} messages on {len(summary.counts)} topics, "
+              f"{summary.first_ns / 1e9:.3f}-{summary.last_ns / 1e9:.3f} s of the drive's clock, {size_mb:.1f} MB. "
+              "Open it in Foxglove: Open local file (docs/export.md).", file=sys.stderr)
+    return 0
+
+
+def _kitti(args: argparse.Namespace) -> int:
+    mcap_only = [f for f, v in (("--topics", args.topics), ("--from", args.t_from), ("--to", args.t_to),
+                                ("--dataset", args.dataset), ("--run", args.run)) if v is not None]
+    if mcap_only or args.compression != "zstd":
+        raise UserError(f"{', '.join(mcap_only) or '--compression'}: only with --format mcap")
+    dataset = open_dataset(args.source)
+    summary = export_kitti(dataset, args.out, labels=args.labels, drives_dir=args.drives, force=args.force)
+    if not args.quiet:
+        print(f"wrote {summary.path}: " + ", ".join(f"{s} {n} frames / {summary.boxes[s]} boxes"
+                                                   for s, n in summary.frames.items())
+              + f" ({summary.labels} labels) in the KITTI object layout", file=sys.stderr)
+    return 0
