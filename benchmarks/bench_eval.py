@@ -2,20 +2,27 @@
 
     python benchmarks/bench_eval.py [--images 5000] [--detections 200] [--truth 8] [--json]
 
-Times ``evaluate_arrays`` (matching, four size categories, AP) on parsed arrays, and, with
-``--json``, the COCO results parsing too. The bare baseline is the least any AP needs: one
-argsort of the scores and one cumulative sum.
+Times ``evaluate_arrays`` (matching, four size categories, AP) on parsed arrays. The bare baseline
+is the least any AP needs: one argsort of the scores and one cumulative sum.
+
+With ``--json``, also the decoding of the same results as a COCO results file (its JSON bytes):
+the standard ``json.loads`` (untyped) against the strict typed msgspec decoder that
+:mod:`rvd.evaluation.coco` uses (the ratio), and ``parse_results`` end to end (decode, type and
+value checks, arrays) from the bytes against ``json.loads`` then ``parse_results`` of the objects.
+Off by default: writing and decoding a million results takes tens of seconds.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from rvd.evaluation.ap import evaluate_arrays
-from rvd.evaluation.coco import CocoDetections, CocoTruth, parse_results, results_to_json
+from rvd.evaluation.coco import RESULTS_DECODER, CocoDetections, CocoTruth, parse_results, results_to_json
 
 W, H = 640, 256
 
@@ -41,13 +48,37 @@ def scene(n_images: int, n_det: int, n_truth: int, seed: int) -> tuple[CocoTruth
     return truth, dets
 
 
+def best_of(repeat: int, fn: Callable[[], object]) -> float:
+    """The least wall time of ``repeat`` calls of ``fn``, seconds."""
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def time_decoding(dets: CocoDetections, repeat: int) -> None:
+    """Print the decode times of ``dets`` written as a COCO results file (module docstring)."""
+    data = json.dumps(results_to_json(dets.image_ids, dets.category_ids, dets.boxes_xyxy_px, dets.scores)).encode()
+    stdlib = best_of(repeat, lambda: json.loads(data))
+    typed = best_of(repeat, lambda: RESULTS_DECODER.decode(data))
+    print(f"decode {len(data) / 1e6:.0f} MB of results: json.loads {stdlib:.3f} s, msgspec typed strict {typed:.3f} s"
+          f"  ratio {stdlib / typed:.1f}x")
+    new = best_of(repeat, lambda: parse_results(data))
+    old = best_of(repeat, lambda: parse_results(json.loads(data)))
+    print(f"parse_results: from the bytes {new:.3f} s, json.loads then parse_results of the objects {old:.3f} s"
+          f"  ratio {old / new:.1f}x")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--images", type=int, default=5000)
     ap.add_argument("--detections", type=int, default=200)
     ap.add_argument("--truth", type=int, default=8, help="truth boxes per image")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--json", action="store_true", help="also time parsing the COCO results list")
+    ap.add_argument("--json", action="store_true",
+                    help="also time decoding the results as a COCO results file: json.loads against msgspec")
     args = ap.parse_args()
     truth, dets = scene(args.images, args.detections, args.truth, 0)
     best = float("inf")
@@ -67,10 +98,7 @@ def main() -> None:
           f"AP all {curves[1]['all'].ap:.3f}")
     print(f"bare baseline (argsort + cumsum): {base:.3f} s  ratio {best / base:.1f}x")
     if args.json:
-        results = results_to_json(dets.image_ids, dets.category_ids, dets.boxes_xyxy_px, dets.scores)
-        t = time.perf_counter()
-        parse_results(results)
-        print(f"parse COCO results list: {time.perf_counter() - t:.3f} s")
+        time_decoding(dets, args.repeat)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -259,10 +260,16 @@ def system_name(system: str) -> str:
 # --------------------------------------------------------------------------------------------------
 
 def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (), workers: int | None = None,
-               address: str | None = None, force: bool = False, say: Callable[[str], None] = print
-               ) -> dict[str, Any]:
-    """Generate, label and score every level of ``plan`` into ``out`` (module docstring); the results."""
+               address: str | None = None, force: bool = False, say: Callable[[str], None] = print,
+               times: dict[str, float] | None = None) -> dict[str, Any]:
+    """Generate, label and score every level of ``plan`` into ``out`` (module docstring); the results.
+
+    ``times``, when given, receives the wall-clock seconds of each step ("generate", "label",
+    "score"; benchmarks/bench_stress.py); they are not written into ``stress.json``, which stays the
+    same for the same SPEC."""
     out = Path(out)
+    times = times if times is not None else {}
+    clock = time.perf_counter()
     for run in models:
         if not (Path(run) / "manifest.json").is_file():
             raise UserError(f"--model {run}: not a complete training run (no manifest.json)")
@@ -270,6 +277,8 @@ def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (),
     summary = generate(plan.generation, out, workers=workers, address=address, force=force)
     if summary.failed:
         raise UserError(f"{out / 'failures.json'}: {summary.failed} drive(s) failed; the stress test needs all")
+    times["generate"] = time.perf_counter() - clock
+    clock = time.perf_counter()
     say(f"[2/3] labelling {len(plan.levels)} levels")
     datasets = []
     with Engine(workers=workers, address=address) as engine:
@@ -278,6 +287,8 @@ def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (),
             dataset_dir = out / "levels" / f"m{k}" / "dataset"
             label_once(drives, dataset_dir, engine)
             datasets.append(dataset_dir)
+    times["label"] = time.perf_counter() - clock
+    clock = time.perf_counter()
     say(f"[3/3] scoring {', '.join([*plan.systems, *models])} against the truth")
     systems = [*plan.systems, *models]
     # Each further model against the first (e.g. --model RGB-only --model concatenation): its advantage.
@@ -286,6 +297,7 @@ def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (),
     for k, values in enumerate(plan.levels):
         levels.append({"k": k, "values": values, "drives": plan.drives_of(k), "dataset": str(datasets[k]),
                        **score_level(datasets[k], systems, plan.metrics, compare)})
+    times["score"] = time.perf_counter() - clock
     result = {"spec": plan.source, "knobs": plan.knobs, "seeds": sorted({u.seed for u in plan.generation.units}),
               "duration_s": plan.generation.units[0].scenario.duration_s,
               "scenario": plan.generation.units[0].scenario.name,

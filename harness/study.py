@@ -75,6 +75,8 @@ class StudySettings:
             raise FieldError("iterations", f"must be >= 1, got {self.iterations}")
         if self.ci_resamples < 1:
             raise FieldError("ci_resamples", f"must be >= 1, got {self.ci_resamples}")
+        if self.ci_seed < 0:
+            raise FieldError("ci_seed", f"must be >= 0, got {self.ci_seed}")
 
 
 @dataclass(frozen=True)

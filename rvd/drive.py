@@ -30,7 +30,12 @@ bytes: the same scenario and seed give an identical drive, file for file.
 Reading: :func:`open_drive` refuses a folder without a manifest (incomplete) and any file whose size
 does not match the manifest; every non-image file is hashed on open, each PNG when it is read (one
 read of the file: the bytes are hashed and decoded from the same buffer). A mismatch is a
-:class:`~rvd.errors.DataError` naming the file. :meth:`Drive.frames` and :meth:`Drive.prefetch` read
+:class:`~rvd.errors.DataError` naming the file. Matching hashes are not enough: the invariants the format
+promises across files (timestamps strictly increasing, meta's counts equal to what is there, boxes inside
+their image, at most ``max_targets`` targets per beam and each inside its beam; docs/drive-format.md,
+"Invariants") are checked once per open, the cameras' on open and each table's when it is first read
+(:func:`check_camera_files`, :func:`check_boxes_in_image`, :func:`check_radar_scans`), each failure a
+DataError naming the file and the field. :meth:`Drive.frames` and :meth:`Drive.prefetch` read
 frames ahead on worker threads, giving the same arrays and the same errors as :meth:`Drive.frame`.
 
 Ragged per-frame and per-scan data are flat tables: one row per box or target and an index column

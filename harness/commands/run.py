@@ -39,6 +39,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    "and give the tables as mean +- sd over seeds (OUT/summary.md)")
     p.add_argument("--workers", help="with --seeds: worker processes (default: the machine's or the cluster's CPUs)")
     p.add_argument("--address", metavar="ADDR", help="with --seeds: join a running Ray cluster")
+    p.add_argument("--ci-resamples", type=int, help="bootstrap resamples of the paired differences' intervals "
+                   "(default 1000; docs/evaluation.md)")
+    p.add_argument("--ci-seed", type=int, help="seed of the bootstrap's draws (default 0)")
     p.add_argument("--force", action="store_true", help="start again: delete OUT first")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -50,10 +53,11 @@ def run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario).with_overrides(seconds=args.seconds, seed=args.seed)
     try:
+        bootstrap = {k: v for k, v in (("ci_resamples", args.ci_resamples), ("ci_seed", args.ci_seed)) if v is not None}
         settings = StudySettings(train_config=args.config, variants=variants_from_text(args.variants),
-                                 iterations=args.iterations)
+                                 iterations=args.iterations, **bootstrap)
     except FieldError as exc:
-        raise UserError(f"--{exc.field}: {exc.reason}") from None
+        raise UserError(f"--{exc.field.replace('_', '-')}: {exc.reason}") from None
     if args.seeds is None and (args.workers is not None or args.address is not None):
         raise UserError("--workers and --address: only with --seeds (one study runs in this process)")
     make_folder(args.out)  # "OUT: cannot be created: REASON" before anything runs

@@ -10,6 +10,7 @@
   layout with the radar channels beside the images.
 
 Shared parts: :mod:`harness.export.poses` (the truth's poses at any instant, quaternions),
-:mod:`harness.export.overlays` (every box drawn on a camera frame, in that camera's pixels) and
-:mod:`harness.export.drawing` (colours and drawing, one set for the MCAP's annotations and the video).
+:mod:`harness.export.overlays` (every box drawn on a camera frame, in that camera's pixels),
+:mod:`harness.export.drawing` (colours and drawing, one set for the MCAP's annotations and the video) and
+:mod:`harness.export.options` (the commands' shared arguments: time range, output file, overlay inputs).
 """

@@ -59,7 +59,6 @@ from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
-from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
@@ -417,20 +416,25 @@ def _annotations(t: int, kind: str, boxes: Boxes | None, frame: int) -> ImageAnn
     """One image's boxes of ``kind`` as closed outlines in the kind's colour (empty, ``covered`` false, when the
     kind did not look at the frame); each outline's metadata holds its class, score and note."""
     colour = _rgba(np.array(COLOURS[kind]) / 255.0)
-    points = []
-    for k in range(len(boxes) if boxes is not None else 0):
-        x1, y1, x2, y2 = (float(v) for v in boxes.boxes_xyxy_px[k])
-        meta = {"class": class_name(int(boxes.class_id[k]))}
-        if boxes.scores is not None:
-            meta["score"] = f"{boxes.scores[k]:.3f}"
+    stamp = _ts(t)
+    out = ImageAnnotations(timestamp=stamp, metadata=_kv(kind=TITLES[kind], frame=frame,
+                                                         covered=str(boxes is not None).lower()))
+    if boxes is None:
+        return out
+    scores = boxes.scores.tolist() if boxes.scores is not None else None
+    for k, ((x1, y1, x2, y2), cls) in enumerate(zip(boxes.boxes_xyxy_px.tolist(), boxes.class_id.tolist(),
+                                                   strict=True)):
+        p = out.points.add(type=PointsAnnotation.LINE_LOOP, thickness=2.0)
+        p.timestamp.CopyFrom(stamp)
+        p.outline_color.CopyFrom(colour)
+        for x, y in ((x1, y1), (x2, y1), (x2, y2), (x1, y2)):
+            p.points.add(x=x, y=y)
+        p.metadata.add(key="class", value=class_name(cls))
+        if scores is not None:
+            p.metadata.add(key="score", value=f"{scores[k]:.3f}")
         if boxes.notes[k]:
-            meta["note"] = boxes.notes[k]
-        points.append(PointsAnnotation(
-            timestamp=_ts(t), type=PointsAnnotation.LINE_LOOP, outline_color=colour, thickness=2.0,
-            points=[Point2(x=x1, y=y1), Point2(x=x2, y=y1), Point2(x=x2, y=y2), Point2(x=x1, y=y2)],
-            metadata=_kv(**meta)))
-    return ImageAnnotations(timestamp=_ts(t), points=points, metadata=_kv(
-        kind=TITLES[kind], frame=frame, covered=str(boxes is not None).lower()))
+            p.metadata.add(key="note", value=boxes.notes[k])
+    return out
 
 
 # ------------------------------------------------------------------------------------------- export

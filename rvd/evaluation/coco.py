@@ -82,8 +82,9 @@ class _Result(msgspec.Struct, gc=False):
     score: float
 
 
-_TRUTH = msgspec.json.Decoder(_Truth)
-_RESULTS = msgspec.json.Decoder(list[_Result])
+#: The strict decoders of a truth file and a results file (msgspec structs above; benchmarks/bench_eval.py).
+TRUTH_DECODER = msgspec.json.Decoder(_Truth)
+RESULTS_DECODER = msgspec.json.Decoder(list[_Result])
 
 
 @dataclass(frozen=True)
@@ -257,7 +258,7 @@ def _in(values: NDArray[np.int64], allowed: NDArray[np.int64]) -> NDArray[np.boo
 def parse_truth(data: Any, *, source: str = "<truth>") -> CocoTruth:
     """Parse COCO truth: JSON bytes, or the dict ``json.loads`` gives; DataError naming ``source``, the entry
     and the field (the rules of the module docstring)."""
-    t = _decode(data, _TRUTH, _Truth, source, "")
+    t = _decode(data, TRUTH_DECODER, _Truth, source, "")
     images, anns = t.images, t.annotations
     image_ids = _column(images, "id", np.int64)
     widths = _column(images, "width", np.float64)
@@ -286,7 +287,7 @@ def parse_truth(data: Any, *, source: str = "<truth>") -> CocoTruth:
 def parse_results(data: Any, *, source: str = "<results>") -> CocoDetections:
     """Parse COCO results: JSON bytes, or the list ``json.loads`` gives; DataError naming ``source``, the
     entry (``results[k]``) and the field."""
-    rows = _decode(data, _RESULTS, list[_Result], source, "results")
+    rows = _decode(data, RESULTS_DECODER, list[_Result], source, "results")
     scores = _column(rows, "score", np.float64)
     _finite(scores, source, "results[{}].score")
     return CocoDetections(_column(rows, "image_id", np.int64), _column(rows, "category_id", np.int64),

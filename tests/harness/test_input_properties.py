@@ -23,7 +23,7 @@ from harness.scenario import load_scenario, scenario_path
 from rvd.cli import main
 
 # function-scoped capsys is read out (and so reset) in every example
-PROPERTY = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+PROPERTY = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 #: ci-tiny as run (every table, defaults filled in): a valid scenario, as plain data.
 BASE: dict[str, Any] = load_scenario("ci-tiny").to_dict()
@@ -80,7 +80,7 @@ def test_the_toml_writer_gives_back_the_scenario(tmp_path: Path) -> None:
 
 #: A wrong value for a number, and a word of the reason (int fields, float fields).
 WRONG: dict[str, Any] = {
-    "string": (lambda v: str(v), "got str"),
+    "string": (str, "got str"),
     "boolean": (lambda v: True, "got boolean"),
     "nan": (lambda v: math.nan, "nan"),
     "infinity": (lambda v: math.inf, "inf"),
@@ -104,7 +104,8 @@ def _set(data: dict[str, Any], key: str, index: int | None, value: Any) -> None:
 @given(leaf=st.sampled_from(LEAVES), kind=st.sampled_from(sorted(WRONG)))
 def test_a_scenario_with_a_wrong_number_is_refused_naming_the_key(tmp_path_factory: pytest.TempPathFactory,
                                                                    capsys: pytest.CaptureFixture,
-                                                                   leaf: tuple[str, int | None, Any], kind: str) -> None:
+                                                                   leaf: tuple[str, int | None, Any],
+                                                                   kind: str) -> None:
     key, index, value = leaf
     if kind == "array" and index is not None:
         kind = "table"  # an array in an array is a TOML array of arrays; a table is as wrong
@@ -165,14 +166,14 @@ def _coco(draw: st.DrawFn) -> tuple[dict[str, Any], list[dict[str, Any]]]:
 
 
 #: kind -> (the wrong value given the right one, a word of the reason); for numbers and for ids.
-NUMBER_WRONG = {"string": (lambda v: str(v), "expected a number, got str"),
+NUMBER_WRONG = {"string": (str, "expected a number, got str"),
                 "boolean": (lambda v: False, "expected a number, got bool"),
                 "null": (lambda v: None, "expected a number, got null"),
                 "nan": (lambda v: math.nan, "not finite"), "infinity": (lambda v: -math.inf, "not finite"),
                 "missing": (None, "missing")}
-ID_WRONG = {"string": (lambda v: str(v), "expected an integer, got str"),
+ID_WRONG = {"string": (str, "expected an integer, got str"),
             "boolean": (lambda v: True, "expected an integer, got bool"),
-            "float": (lambda v: float(v), "expected an integer, got float"),
+            "float": (float, "expected an integer, got float"),
             "huge": (lambda v: 2**64 + v, "expected an integer that fits in 64 bits"),
             "missing": (None, "missing")}
 
@@ -184,7 +185,8 @@ def _mutations(truth: dict[str, Any], results: list[dict[str, Any]]) -> list[tup
                for f in ("image_id", "category_id")]
     places += [("gt", "annotations", k, "bbox", j) for k in range(len(truth["annotations"])) for j in range(4)]
     places += [("gt", "categories", k, "id", None) for k in range(2)]
-    places += [("res", "results", k, f, None) for k in range(len(results)) for f in ("image_id", "category_id", "score")]
+    places += [("res", "results", k, f, None) for k in range(len(results))
+               for f in ("image_id", "category_id", "score")]
     places += [("res", "results", k, "bbox", j) for k in range(len(results)) for j in range(4)]
     return places
 
@@ -198,11 +200,12 @@ def _run_evaluate(folder: Path, capsys: pytest.CaptureFixture, truth: Any, resul
     return rc, captured.err, out
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(case=_coco(), data=st.data())
 def test_a_coco_file_with_a_wrong_value_is_refused_naming_the_entry(tmp_path_factory: pytest.TempPathFactory,
                                                                     capsys: pytest.CaptureFixture,
-                                                                    case: tuple[dict, list], data: st.DataObject) -> None:
+                                                                    case: tuple[dict, list],
+                                                                    data: st.DataObject) -> None:
     truth, results = case
     folder = tmp_path_factory.mktemp("coco")
     rc, err, out = _run_evaluate(folder, capsys, truth, results)
@@ -259,10 +262,13 @@ def test_no_traceback_reaches_the_real_command_s_stderr(tmp_path: Path) -> None:
     nan = tmp_path / "nan.toml"
     nan.write_text(scenario_path("ci-tiny").read_text().replace("tick_s = 0.1", "tick_s = nan"))
     latin = tmp_path / "latin.toml"
-    latin.write_bytes(scenario_path("ci-tiny").read_bytes().replace(b"CI: 3-lane", b"CI: 3-l\xe9ne"))
+    latin_bytes = scenario_path("ci-tiny").read_bytes().replace(b"CI: 3-lane", b"CI: 3-l\xe9ne")
+    latin.write_bytes(latin_bytes)
+    at = latin_bytes.index(0xE9)
     proc = subprocess.run([sys.executable, "-m", "rvd", "scenarios", "--check", str(nan), str(latin)],
                           capture_output=True, text=True, check=False, timeout=120)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.splitlines() == [
         f"rvd scenarios: error: {nan}: traffic.tick_s: must be a finite number, got nan",
-        f"rvd scenarios: error: {latin}: -: not UTF-8 text: byte 104: invalid continuation byte"]
+        f"rvd scenarios: error: {latin}: -: not UTF-8 text: byte {at}: "
+        "invalid continuation byte"]

@@ -121,7 +121,7 @@ def test_cli_lists_and_checks(capsys: pytest.CaptureFixture[str], tmp_path: Path
     captured = capsys.readouterr()
     assert f"ok  {SHIPPED[0]}" in captured.out
     assert captured.err.strip() == f"rvd scenarios: error: {bad}: traffic.colour: unknown key (allowed: " \
-        "backend, class_mix, highway_env, sumo, tick_s)"
+        "backend, class_mix, highway_env, placed, sumo, tick_s)"
 
 
 def test_console_command_exits_2_without_traceback(tmp_path: Path) -> None:

@@ -32,6 +32,14 @@ def test_bad_seed_lists_are_one_line(text, reason):
         parse_seed_list(text)
 
 
+@pytest.mark.parametrize(("flag", "value", "reason"), [("--ci-resamples", "0", "must be >= 1"),
+                                                      ("--ci-seed", "-1", "must be >= 0")])
+def test_bad_bootstrap_settings_of_rvd_run_are_one_line(tmp_path, capsys, flag, value, reason):
+    assert main(["run", "ci-tiny", flag, value, "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err.strip() == f"rvd run: error: {flag}: {reason}, got {value}"
+    assert not (tmp_path / "out").exists()
+
+
 def test_mean_sd_skips_undefined_values():
     assert mean_sd([None, None]) == (None, None, 0)
     assert mean_sd([0.5]) == (0.5, 0.0, 1)
@@ -42,7 +50,8 @@ def test_mean_sd_skips_undefined_values():
 def test_run_seeds_gives_one_study_per_seed_and_the_spread(tmp_path, ray_session, capsys):
     out = tmp_path / "study"
     assert main(["run", "ci-tiny", "--seeds", "1-2", "--seconds", "3", "--iterations", "1",
-                 "--variants", "none,concat", "--out", str(out), "--quiet"]) == 0
+                 "--variants", "none,concat", "--ci-resamples", "300", "--ci-seed", "4", "--out", str(out),
+                 "--quiet"]) == 0
     printed = capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text())
     assert summary["seeds"] == [1, 2]
@@ -69,7 +78,8 @@ def test_run_seeds_gives_one_study_per_seed_and_the_spread(tmp_path, ray_session
         assert per_seed[seed]["paired"][CONCAT]["auto"]["vehicle"]["small"] == cell["per_seed"][seed]
         assert "## Paired differences" in (out / f"seed-{seed}" / "report" / "report.md").read_text()
     assert "## Paired differences: each radar variant minus RGB only" in md
-    assert summary["settings"]["ci_resamples"] == 1000
+    assert summary["settings"]["ci_resamples"] == 300 and summary["settings"]["ci_seed"] == 4
+    assert cell["per_seed"]["1"]["resamples"] == 300 and cell["per_seed"]["1"]["seed"] == 4
 
 
 class _Split:

@@ -48,7 +48,7 @@ def config_text(**overrides: object) -> str:
             "log_every": 1, "device": '"cpu"', "seed": 3, **overrides}
     return ("\n".join(f"{k} = {v}" for k, v in keys.items())
             + f"\n[model]\nfusion = \"concat\"\ninput_width_px = {W}\ninput_height_px = {H}\n"
-            + "[optim]\nlr = 1e-3\neps = 1e-2\n")
+            + "[model.loss]\nneg_pos_ratio = 1e6\n[optim]\nlr = 1e-3\neps = 1e-2\n")
 
 
 def _free_port() -> int:
