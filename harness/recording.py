@@ -28,11 +28,11 @@ part of a longer one, and ``"selected"`` agrees with ``"all"`` on the frames bot
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 
@@ -63,6 +63,8 @@ from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS, TrafficRun, WorldState
 from sim.streams import Stream, stream_rng
 
 _CAMERA_NUMBER = {"camera_a": 0, "camera_b": 1, "camera_right": 2}
+#: Radar scans stacked at a time (:func:`record_radar`); any number gives the same tables.
+_RADAR_CHUNK_SCANS = 200
 STAGES = ("traffic", "radar", "egomotion", "render_setup", "render", "detector", "write")
 
 
@@ -114,19 +116,51 @@ def record_radar(scenario: Scenario, rig: Rig, traffic: TrafficRun, radar_t_ns: 
                  ) -> tuple[rd.RadarScans, rd.RadarTruth, np.ndarray]:
     """Stage 3: one scan per radar timestamp; the drive's radar tables and each static object's RCS (K,)."""
     model = rm.RadarModel(scenario.radar, rig.radar, traffic.static_world, seed=scenario.seed)
-    scans = [model.scan(traffic.state_at(int(t)), model.scan_rng(i)) for i, t in enumerate(radar_t_ns)]
-    radar_scans, radar_truth = radar_tables(rm.stack_scans(scans))
+    parts = []  # stacked a chunk at a time: a long drive never holds every scan's small arrays at once
+    for start in range(0, len(radar_t_ns), _RADAR_CHUNK_SCANS):
+        chunk = range(start, min(start + _RADAR_CHUNK_SCANS, len(radar_t_ns)))
+        parts.append(rm.stack_scans([model.scan(traffic.state_at(int(radar_t_ns[i])), model.scan_rng(i))
+                                     for i in chunk]))
+    stacked = rm.concat_stacked(parts)
+    del parts
+    radar_scans, radar_truth = radar_tables(stacked)
     return radar_scans, radar_truth, model.object_rcs_dbsm()
 
 
-def estimate_egomotion(scenario: Scenario, states: list[WorldState]) -> rd.EgoMotion:
-    """Stage 4: the ego-motion estimate at every camera frame's world state."""
+class StatesAt(Sequence[WorldState]):
+    """The world at each of ``t_ns`` (F,) int64, made on demand (``TrafficRun.state_at``), never kept.
+
+    A drive's camera frames are tens of thousands on a long drive and a state is a few kB, so the
+    list of them all grew the recorder by about 0.1 MB per simulated second; the ego-motion stage
+    reads each state once and the render stage only the frames it renders."""
+
+    def __init__(self, traffic: TrafficRun, t_ns: np.ndarray) -> None:
+        self._traffic = traffic
+        self._t_ns = np.asarray(t_ns, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return int(self._t_ns.shape[0])
+
+    @overload
+    def __getitem__(self, index: int) -> WorldState: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[WorldState]: ...
+
+    def __getitem__(self, index: int | slice) -> WorldState | list[WorldState]:
+        if isinstance(index, slice):
+            return [self._traffic.state_at(int(t)) for t in self._t_ns[index]]
+        return self._traffic.state_at(int(self._t_ns[index]))
+
+
+def estimate_egomotion(scenario: Scenario, states: Sequence[WorldState]) -> rd.EgoMotion:
+    """Stage 4: the ego-motion estimate at every camera frame's world state (read once, in order)."""
     estimator = build_estimator(scenario.egomotion)
     est = estimator.estimate(true_motion_sequence(states), egomotion_rng(scenario.seed))
     return rd.EgoMotion(t_ns=est.t_ns, velocity_mps=est.velocity_mps, yaw_rate_rad_s=est.yaw_rate_rad_s)
 
 
-def render_frames(cameras: CameraStage, names: tuple[str, ...], states: list[WorldState], frames: np.ndarray,
+def render_frames(cameras: CameraStage, names: tuple[str, ...], states: Sequence[WorldState], frames: np.ndarray,
                   writer: rd.DriveWriter, settings: RecordingSettings, times: StageTimes, *, show_progress: bool,
                   desc: str, on_frame: Callable[[int, int], None] | None) -> Rendered:
     """Stage 5: render ``frames`` on every camera and write their PNGs; gather their truth.
@@ -216,7 +250,7 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
             radar_scans, radar_truth, rcs = record_radar(scenario, rig, traffic, clock.radar_t_ns)
             times.radar_scans = radar_scans.n_scans
         with times.stage("egomotion"):
-            states = [traffic.state_at(int(t)) for t in clock.camera_t_ns]
+            states = StatesAt(traffic, clock.camera_t_ns)
             egomotion = estimate_egomotion(scenario, states)
         frames = frames_to_render(clock.camera_t_ns, clock.radar_t_ns, scenario.recording)
         with times.stage("render_setup"):  # scene and meshes per drive; GL contexts pooled per process

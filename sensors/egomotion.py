@@ -24,7 +24,7 @@ would implement the same Protocol from ``frame_pair`` and ignore the truth and t
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -99,12 +99,22 @@ def ego_frame_velocity(world: WorldState) -> np.ndarray:
     return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
 
 
-def true_motion_sequence(states: Sequence[WorldState]) -> StereoSequence:
-    """A :class:`StereoSequence` (no images) carrying the true ego motion of ``states``."""
+def true_motion_sequence(states: Iterable[WorldState]) -> StereoSequence:
+    """A :class:`StereoSequence` (no images) carrying the true ego motion of ``states``.
+
+    ``states`` is read once, in order, so it may be a lazy sequence (the recorder's states at every
+    camera frame are made one at a time and not kept: a long drive has tens of thousands)."""
+    t_ns: list[int] = []
+    velocity: list[np.ndarray] = []
+    yaw_rate: list[float] = []
+    for w in states:
+        t_ns.append(w.t_ns)
+        velocity.append(ego_frame_velocity(w))
+        yaw_rate.append(w.ego_yaw_rate_rad_s)
     return StereoSequence(
-        t_ns=np.array([w.t_ns for w in states], dtype=np.int64),
-        true_velocity_mps=np.array([ego_frame_velocity(w) for w in states], dtype=np.float64).reshape(-1, 3),
-        true_yaw_rate_rad_s=np.array([w.ego_yaw_rate_rad_s for w in states], dtype=np.float64),
+        t_ns=np.array(t_ns, dtype=np.int64),
+        true_velocity_mps=np.array(velocity, dtype=np.float64).reshape(-1, 3),
+        true_yaw_rate_rad_s=np.array(yaw_rate, dtype=np.float64),
     )
 
 

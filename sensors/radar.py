@@ -186,6 +186,24 @@ def stack_scans(scans: Sequence[RadarScan]) -> dict[str, np.ndarray]:
     return out
 
 
+def concat_stacked(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The :func:`stack_scans` of consecutive runs of scans, joined: ``concat_stacked([stack_scans(a),
+    stack_scans(b)])`` equals ``stack_scans(a + b)``, array for array and bit for bit (``scan_index``
+    and ``merged_row`` shifted by the scans and targets before; each part's merged returns are sorted
+    and the parts' rows are disjoint and ascending, so the whole stays sorted).
+
+    A recorder stacks its scans a chunk at a time so that a long drive never holds a list of every
+    scan's small arrays (a few kB of overhead each) beside their stacked copy."""
+    if not parts:
+        return stack_scans([])
+    n_scans = np.cumsum([0] + [len(p["t_ns"]) for p in parts[:-1]])
+    n_rows = np.cumsum([0] + [len(p["scan_index"]) for p in parts[:-1]])
+    out = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+    out["scan_index"] = np.concatenate([p["scan_index"] + k for p, k in zip(parts, n_scans, strict=True)])
+    out["merged_row"] = np.concatenate([p["merged_row"] + k for p, k in zip(parts, n_rows, strict=True)])
+    return out
+
+
 def _nearest_box_points(sensor_xy: np.ndarray, pose: np.ndarray, size_m: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest point of each oriented footprint rectangle to the sensor.

@@ -5,12 +5,19 @@
 differ byte-wise from an uninterrupted run's, tensors equal. So everything here is serialised to
 bytes first (:func:`state_bytes`: the records under torch's fixed ``archive/``) and those bytes are
 written atomically (:func:`rvd.atomic.write_bytes_atomic`): the same state gives the same file.
+
+The same state, not merely equal values: pickle writes a string or container it has seen before as
+a back-reference to it, by object identity, and a resumed run's optimiser holds the strings it read
+from the checkpoint where an uninterrupted one holds the interpreter's own (``"lr"``, ``"betas"``).
+:func:`canonical` rebuilds the containers and interns every string, so equal values pickle alike.
 """
 
 from __future__ import annotations
 
 import io
 import random
+import sys
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -21,10 +28,34 @@ from rvd.atomic import write_bytes_atomic
 from rvd.errors import DataError
 
 
+def canonical(obj: Any) -> Any:
+    """``obj`` with its dicts, lists and tuples rebuilt and every string interned (module docstring).
+
+    Tensors, arrays and numbers are kept as they are; an ``OrderedDict`` stays one, with its
+    ``_metadata`` (a state dict's module versions).
+    """
+    if isinstance(obj, str):
+        return sys.intern(str(obj))
+    if isinstance(obj, OrderedDict):
+        out = OrderedDict((canonical(k), canonical(v)) for k, v in obj.items())
+        meta = getattr(obj, "_metadata", None)
+        if meta is not None:
+            out._metadata = canonical(meta)  # type: ignore[attr-defined]
+        return out
+    if isinstance(obj, dict):
+        return {canonical(k): canonical(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [canonical(v) for v in obj]
+    if isinstance(obj, tuple) and type(obj) is tuple:
+        return tuple(canonical(v) for v in obj)
+    return obj
+
+
 def state_bytes(obj: Any) -> bytes:
-    """``torch.save(obj)`` as bytes: no file name enters the archive, so equal states give equal bytes."""
+    """``torch.save(canonical(obj))`` as bytes: no file name enters the archive and equal values pickle
+    alike, so equal states give equal bytes."""
     buf = io.BytesIO()
-    torch.save(obj, buf)
+    torch.save(canonical(obj), buf)
     return buf.getvalue()
 
 

@@ -9,6 +9,7 @@ A run folder::
       model.pt             final weights (state_dict), written when training completes
       log.jsonl            iteration, loss, cls, box, positives, images/s (of the global batch)
       manifest.json        written LAST: format, version and every other file's size and sha256
+    RUN.lock               beside it: held by the rvd train writing the run (rvd.locks; a second writer is refused)
 
 A run is a manifest-last folder (:mod:`rvd.manifest`, the drive's and the dataset's mechanism):
 while it trains it is ``RUN.partial/``; when training completes, model.pt and the manifest are
@@ -40,7 +41,7 @@ import inspect
 import json
 import shutil
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -53,6 +54,7 @@ from rvd.atomic import read_json, write_bytes_atomic
 from rvd.dataset import open_dataset
 from rvd.errors import DataError, UserError
 from rvd.host_memory import retain_freed_memory
+from rvd.locks import folder_lock, running_command
 from rvd.manifest import (
     MANIFEST,
     FolderKind,
@@ -359,17 +361,25 @@ def _check_ranks_agree(world: World, config: TrainConfig, source: FrameSource,
 
 
 def _start_on_main(world: World, run: Path, source: FrameSource, config: TrainConfig, category_ids: Sequence[int],
-                   dataset_info: dict[str, Any] | None) -> tuple[FolderWriter | None, Normalisation, bool]:
-    """Rank 0 starts or resumes the run folder (:func:`_start_run`); every rank gets its normalisation and
-    whether the run is complete already. A refusal on rank 0 is raised there and, as an
+                   dataset_info: dict[str, Any] | None,
+                   held: contextlib.ExitStack) -> tuple[FolderWriter | None, Normalisation, bool]:
+    """Rank 0 takes the run's lock (into ``held``) and starts or resumes the run folder (:func:`_start_run`);
+    every rank gets its normalisation and whether the run is complete already. A refusal on rank 0 (the
+    lock held by another process, another config or dataset) is raised there and, as an
     :class:`AllRanksError` with the same message, on the others."""
+
+    def locked_start() -> tuple[FolderWriter | None, Normalisation]:
+        # PARENT/RUN.lock, beside the run: RUN.partial is renamed to RUN when training completes
+        held.enter_context(folder_lock(run, running_command("train"), sibling=True))
+        return _start_run(run, source, config, category_ids, dataset_info)
+
     if not world.distributed:
-        writer, norm = _start_run(run, source, config, category_ids, dataset_info)
+        writer, norm = locked_start()
         return writer, norm, writer is None
     writer, shared = None, None
     if world.main:
         try:
-            writer, norm = _start_run(run, source, config, category_ids, dataset_info)
+            writer, norm = locked_start()
         except UserError as exc:
             broadcast(world, {"error": (str(exc), exc.exit_code)})
             raise
@@ -408,20 +418,14 @@ def train_source(source: FrameSource, run_dir: str | Path, config: TrainConfig, 
         _check_ranks_agree(world, config, source, dataset_info)
     device = resolve_device(config.device, world)
     amp_dtype = resolve_precision(config.precision, device)
-    with _run_lock(world, run):
-        writer, norm, complete = _start_on_main(world, run, source, config, category_ids, dataset_info)
+    with contextlib.ExitStack() as held:  # rank 0: the run's lock, while it trains
+        writer, norm, complete = _start_on_main(world, run, source, config, category_ids, dataset_info, held)
         if complete:  # complete, with the iterations asked for
             return run / "model.pt"
         _train_steps(world, run, writer, source, config, norm, device, amp_dtype, progress, callback)
     if world.distributed:
         torch.distributed.barrier()  # every rank returns once model.pt is in place
     return run / "model.pt"
-
-
-@contextlib.contextmanager
-def _run_lock(world: World, run: Path) -> Iterator[None]:
-    """Rank 0 holds the run folder's lock while it trains (a second ``rvd train --out RUN`` is refused)."""
-    yield
 
 
 def _train_steps(world: World, run: Path, writer: FolderWriter | None, source: FrameSource, config: TrainConfig,

@@ -6,12 +6,16 @@ The two ranks are started as torchrun starts them (``RANK``, ``WORLD_SIZE``, ``L
 leaves), then two runs the ranks disagree on. The module's fixture starts them once; the tests read
 what they left.
 
-The test config gives Adam an ``eps`` of 1e-2: at the default 1e-8 Adam's first steps are
-``lr * sign(gradient)``, so a parameter whose gradient is float noise (a bias in front of a batch
-norm: its true gradient is 0) moves by +-lr in either run at random and no tolerance can tell a right
-DDP from a wrong one. With ``eps`` above the noise those parameters stay put and the two runs' weights
-agree to float precision; a DDP without synchronised batch norm or with per-rank loss normalisation is
-off by orders of magnitude more (checked when this test was written: see docs/detector.md).
+Float tolerance, stated: every iteration's loss within 2e-5 (relative) of one process's, and the
+change of the weights over the 20 iterations within 2 % (the norm of the difference over the norm of
+the change). Training from scratch is chaotic: one process run with 1 or 2 threads (float summation
+order only) differs by 1e-6 in the loss of iteration 2 and by 30 % in the weights' change after 20
+iterations at lr 1e-3, the difference growing some 10x per iteration through hard-negative ranking,
+batch norm of the 1x1 maps and Adam's sign-like first steps. So the test config trains with lr 1e-6
+and Adam eps 1e-2 (a parameter whose gradient is float noise then stays put instead of moving by +-lr
+at random): 1 against 2 threads then differ by at most 4e-6 in any loss and 0.5 % in the parameters'
+change, which is the floor these tolerances sit above; a DDP that normalised the loss per rank, or
+did not synchronise batch norm, is off by far more (the first loss alone, for batch norm).
 """
 
 from __future__ import annotations
@@ -37,9 +41,9 @@ from rvd.cli import main  # noqa: E402
 from rvd.training import load_train_config, train  # noqa: E402
 from rvd.training.data import IterationBatches  # noqa: E402
 
-W, H = 128, 64
+W, H = 64, 64  # the smallest input of the architecture: these tests time the mechanism, not the model
 ITERATIONS = 20
-SNAPSHOT_AT = 10
+SNAPSHOT_AT = 15
 BATCH = 4  # the global batch: 2 per rank
 
 
@@ -48,7 +52,7 @@ def config_text(**overrides: object) -> str:
             "log_every": 1, "device": '"cpu"', "seed": 3, **overrides}
     return ("\n".join(f"{k} = {v}" for k, v in keys.items())
             + f"\n[model]\nfusion = \"concat\"\ninput_width_px = {W}\ninput_height_px = {H}\n"
-            + "[model.loss]\nneg_pos_ratio = 1e6\n[optim]\nlr = 1e-3\neps = 1e-2\n")
+            + "[optim]\nlr = 1e-6\neps = 1e-2\n")
 
 
 def _free_port() -> int:
@@ -101,7 +105,7 @@ def world_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out = base / "runs"
     out.mkdir()
     (out / "ddp.toml").write_text(config_text())
-    (out / "lr.toml").write_text(config_text().replace("lr = 1e-3", "lr = 2e-3"))
+    (out / "lr.toml").write_text(config_text().replace("lr = 1e-6", "lr = 2e-6"))
     port = _free_port()
     ranks = [subprocess.Popen([sys.executable, __file__, str(dataset), str(other), str(out)], env=rank_env(r, 2, port),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for r in range(2)]
@@ -122,18 +126,34 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
-def _assert_same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> float:
-    """Equal up to float summation order: every tensor within 1e-4 absolute / 1e-3 relative; returns the
-    largest difference of the trained parameters."""
-    assert a.keys() == b.keys()
-    worst = 0.0
+def _initial_weights(out: Path) -> tuple[dict[str, torch.Tensor], set[str]]:
+    """The weights training starts from (the config's seed, as the loop builds them) and the parameters' names."""
+    from rvd.model import build_model
+
+    config = load_train_config(out / "ddp.toml")
+    torch.manual_seed(config.seed)
+    model = build_model(config.model)
+    return model.state_dict(), {name for name, _ in model.named_parameters()}
+
+
+def _assert_same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor],
+                         init: tuple[dict[str, torch.Tensor], set[str]]) -> None:
+    """Equal within the float tolerance of the module docstring: the parameters' change from the initial
+    weights agrees within 2 %, the batch norms' running statistics within 1e-4, the integer buffers exactly."""
+    start, params = init
+    assert a.keys() == b.keys() == start.keys()
+    sums = {True: [0.0, 0.0], False: [0.0, 0.0]}  # parameter?: [|a - b|^2, |a - start|^2]
     for k, va in a.items():
         if va.is_floating_point():
-            torch.testing.assert_close(va, b[k], rtol=1e-3, atol=1e-4, msg=k)
-            worst = max(worst, float((va - b[k]).abs().max()))
+            s = sums[k in params]
+            s[0] += float(((va - b[k]).double() ** 2).sum())
+            s[1] += float(((va - start[k]).double() ** 2).sum())
         else:
             assert torch.equal(va, b[k]), k  # num_batches_tracked
-    return worst
+    (dp, mp), (db, mb) = sums[True], sums[False]
+    assert mp > 0 and mb > 0
+    assert (dp / mp) ** 0.5 < 0.02, (dp / mp) ** 0.5
+    assert (db / mb) ** 0.5 < 1e-4, (db / mb) ** 0.5
 
 
 def _log(run: Path) -> list[dict[str, float]]:
@@ -143,11 +163,11 @@ def _log(run: Path) -> list[dict[str, float]]:
 def test_two_gloo_processes_train_the_weights_of_one_process(world_runs: dict[str, Path]) -> None:
     out = world_runs["out"]
     one, ddp = _weights(out / "one" / "model.pt"), _weights(out / "ddp" / "model.pt")
-    _assert_same_weights(one, ddp)
+    _assert_same_weights(one, ddp, _initial_weights(out))
     # the loss of every iteration is the global batch's, as one process computes it
     log_one, log_ddp = _log(out / "one"), _log(out / "ddp")
     assert [r["iteration"] for r in log_ddp] == list(range(1, ITERATIONS + 1))
-    np.testing.assert_allclose([r["loss"] for r in log_ddp], [r["loss"] for r in log_one], rtol=1e-4)
+    np.testing.assert_allclose([r["loss"] for r in log_ddp], [r["loss"] for r in log_one], rtol=2e-5)
     assert [r["positives"] for r in log_ddp] == [r["positives"] for r in log_one]
     # rank 0 alone wrote the run: one run.json, the dataset identity recorded, the checkpoint of iteration 20
     info = json.loads((out / "ddp" / "run.json").read_text())
@@ -168,7 +188,7 @@ def test_a_ddp_run_resumed_on_one_process_reaches_the_uninterrupted_weights(worl
     finally:
         torch.set_num_threads(threads)
     assert steps == list(range(SNAPSHOT_AT + 1, ITERATIONS + 1))  # from the checkpoint, not from the start
-    _assert_same_weights(_weights(out / "ddp" / "model.pt"), _weights(out / "snap" / "model.pt"))
+    _assert_same_weights(_weights(out / "ddp" / "model.pt"), _weights(out / "snap" / "model.pt"), _initial_weights(out))
     # the resumed log is the uninterrupted one's, each iteration once
     assert [r["iteration"] for r in _log(out / "snap")] == list(range(1, ITERATIONS + 1))
 
@@ -177,7 +197,7 @@ def test_ranks_that_disagree_are_refused_on_every_rank_in_one_line(world_runs: d
     out = world_runs["out"]
     r0, r1 = (json.loads((out / f"rank{r}.json").read_text()) for r in range(2))
     assert r0 == r1  # the same message on every rank (rank 0 prints it; the command keeps the others quiet)
-    assert r0["config"] == "rank 1: config.optim.lr: 0.002 is not rank 0's (0.001): every process must train " \
+    assert r0["config"] == "rank 1: config.optim.lr: 2e-06 is not rank 0's (1e-06): every process must train " \
                            "the same config"
     assert r0["dataset"].startswith("rank 1: dataset: manifest sha256 ") and "is not rank 0's (manifest sha256 " \
         in r0["dataset"]
@@ -208,6 +228,22 @@ def test_the_global_batch_is_split_into_the_ranks_slots() -> None:
         assert [key for part in parts for key in part[k]] == batch
     with pytest.raises(ValueError, match="batch_size: 6 does not divide among 4 processes"):
         IterationBatches(0, 1, 6, rank=0, world_size=4)
+
+
+@pytest.mark.skipif(torch.cuda.device_count() < 2, reason="needs two CUDA devices (NCCL data parallel)")
+def test_two_nccl_processes_on_two_gpus_follow_one_gpu(tmp_path: Path) -> None:
+    """`rvd train --nproc 2` on CUDA: NCCL, one GPU per process, torch's SyncBatchNorm; the losses follow one
+    GPU's within 1e-3 (cuDNN's kernels are not bitwise deterministic, TF32 convolutions)."""
+    from test_train import write_dataset
+
+    dataset = write_dataset(tmp_path / "ds", n=(8, 1, 1), seed=4, w=W, h=H)
+    cfg = tmp_path / "cuda.toml"
+    cfg.write_text(config_text(device='"cuda"', precision='"fp32"'))
+    for n in (1, 2):
+        assert main(["train", str(dataset), "--out", str(tmp_path / f"gpu{n}"), "--config", str(cfg), "--nproc", str(n),
+                     "--no-progress"]) == 0
+    two, one = _log(tmp_path / "gpu2"), _log(tmp_path / "gpu1")
+    np.testing.assert_allclose([r["loss"] for r in two], [r["loss"] for r in one], rtol=1e-3)
 
 
 if __name__ == "__main__":

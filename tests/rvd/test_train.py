@@ -286,7 +286,7 @@ def test_device_auto_takes_cuda_only_where_present_and_cuda_without_it_is_a_clea
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (the GPU path of the same code)")
 def test_training_on_cuda_follows_the_cpu_run_and_its_model_loads_anywhere(tmp_path, source):
-    cfg = tiny_config(iterations=6, augment=AugmentConfig.off())
+    cfg = tiny_config(iterations=6, augment=AugmentConfig.off(), precision="fp32")
     losses = {"cpu": [], "cuda": []}
     for dev in losses:
         train_source(source, tmp_path / dev, replace(cfg, device=dev), category_ids=[1], progress=False,
@@ -300,6 +300,53 @@ def test_training_on_cuda_follows_the_cpu_run_and_its_model_loads_anywhere(tmp_p
     gpu_dets = predict_source(on_gpu, source, info.normalisation, [1], batch_size=2)
     assert len(gpu_dets.scores) > 0
     np.testing.assert_allclose(np.sort(gpu_dets.scores)[-5:], np.sort(cpu_dets.scores)[-5:], rtol=1e-2)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (mixed precision is CUDA's)")
+def test_mixed_precision_on_cuda_gives_the_cpu_loss_on_the_same_batch(source):
+    """The same weights and batch: CUDA in fp32 within 1 % of the CPU's loss (TF32 convolutions), in bf16 / fp16
+    autocast within 5 %; a mixed-precision step (fp16 with its gradient scaler) trains: finite, loss down."""
+    from rvd.model import build_loss, build_model
+    from rvd.training.data import TrainSamples, collate
+    from rvd.training.loop import make_optimizer, resolve_precision, training_step
+
+    cfg = tiny_config(augment=AugmentConfig.off())
+    batch = collate([TrainSamples(source, cfg.augment, (W, H), seed=0, batch_size=4)[(0, s)] for s in range(4)])
+    norm = compute_normalisation(source.rgb, source.radar)
+
+    def loss_on(device, amp_dtype):
+        torch.manual_seed(0)
+        model = build_model(cfg.model).to(device).train()
+        loss_fn = build_loss(cfg.model, model).to(device)
+        b = batch.to(torch.device(device))
+        rgb, radar = norm.apply(b.rgb, b.radar)
+        with torch.autocast(device, dtype=amp_dtype, enabled=amp_dtype is not None):
+            cls, box = model(rgb, radar)
+        return float(loss_fn(cls, box, b.boxes, b.labels, b.mask)["loss"])
+
+    cpu = loss_on("cpu", None)
+    assert loss_on("cuda", None) == pytest.approx(cpu, rel=0.01)
+    assert resolve_precision("auto", torch.device("cpu")) is None
+    auto = resolve_precision("auto", torch.device("cuda"))
+    assert auto in (torch.bfloat16, torch.float16)
+    for dtype in {auto, torch.float16}:
+        assert loss_on("cuda", dtype) == pytest.approx(cpu, rel=0.05), dtype
+    torch.manual_seed(0)
+    model = build_model(cfg.model).cuda().train()
+    loss_fn, opt = build_loss(cfg.model, model).cuda(), make_optimizer(model, cfg)
+    scaler = torch.amp.GradScaler("cuda")
+    losses = [float(training_step(model, loss_fn, opt, norm, batch.to(torch.device("cuda")), amp_dtype=torch.float16,
+                                  scaler=scaler)["loss"]) for _ in range(8)]
+    assert all(np.isfinite(losses)) and losses[-1] < losses[0]
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_mixed_precision_is_refused_on_the_cpu_in_one_line():
+    from rvd.training.loop import resolve_precision
+
+    assert resolve_precision("fp32", torch.device("cpu")) is None
+    with pytest.raises(UserError, match=r"^precision: bf16 is for CUDA; the CPU trains in fp32"):
+        resolve_precision("bf16", torch.device("cpu"))
 
 
 def test_a_run_of_another_layout_version_is_refused_in_one_line(tmp_path, dataset, source, capsys):
