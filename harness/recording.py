@@ -260,6 +260,7 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
                                      show_progress=progress, desc=f"simulate {scenario.name}", on_frame=on_frame)
         finally:
             cameras.close()
+            del cameras  # its scene's meshes (the static world's, a long drive's largest arrays) go before writing
         with times.stage("write"):
             camera_truth = {n: camera_truth_table(frames, rendered.truth_rows[n]) for n in names}
         with times.stage("detector"):

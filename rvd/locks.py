@@ -8,10 +8,11 @@ sharing the file system, is refused at once with a :class:`LockedError` (exit co
 
 Where the lock file lives (``sibling``):
 
-- ``FOLDER/.lock`` (the default) for a folder written in place that outlives its writer: a training
-  run, a generation output folder ``DIR``. The lock file is left there (it is not part of any manifest).
+- ``FOLDER/.lock`` (the default) for a folder written in place that outlives its writer: a generation
+  output folder ``DIR``. The lock file is left there (it is not part of any manifest).
 - ``PARENT/FOLDER.lock`` (``sibling=True``) for a folder written through ``FOLDER.partial/`` and renamed
-  into place (:class:`rvd.manifest.FolderWriter`: drives, datasets, evaluation outputs): a lock inside
+  into place (:class:`rvd.manifest.FolderWriter`: drives, datasets, evaluation outputs; and training
+  runs, whose folder is renamed when training finishes): a lock inside
   ``FOLDER.partial`` would be deleted by the very rmtree it must prevent and moved into the finished
   folder by the rename, and ``FOLDER`` itself is replaced (``--force``) while the lock must hold. The
   sibling file is removed when the lock is released, so the parent does not fill with lock files.

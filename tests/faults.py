@@ -80,13 +80,16 @@ class FaultOutcome:
     ``delay_s`` the delay drawn; ``interrupted`` whether the signal reached a running command (False: it
     had finished first); ``killed_returncode`` its exit status (negative: the signal's number, as
     subprocess reports a death by signal; 130: rvd's own exit after Ctrl-C); ``left`` what was at OUT and
-    OUT.partial after it; ``rerun_returncode`` the first rerun's exit status and ``rerun_stderr`` its
-    stderr; ``forced`` whether a ``--force`` rerun was needed."""
+    OUT.partial after it (their names); ``complete`` whether the reader accepted OUT after the kill (then it
+    was identical to the reference: the signal came after the output was finished); ``rerun_returncode``
+    the first rerun's exit status and ``rerun_stderr`` its stderr; ``forced`` whether a ``--force`` rerun
+    was needed."""
 
     delay_s: float
     interrupted: bool
     killed_returncode: int
     left: tuple[str, ...]
+    complete: bool
     rerun_returncode: int
     rerun_stderr: str
     forced: bool
@@ -164,7 +167,8 @@ def interrupt_and_rerun(args: Sequence[str], out: Path, reference: Path, *, sig:
     reader(out)
     assert not _partial(out).exists(), f"{_partial(out)}: left behind by the rerun"
     return FaultOutcome(delay_s=delay_s, interrupted=interrupted, killed_returncode=code, left=left,
-                        rerun_returncode=rerun.returncode, rerun_stderr=rerun.stderr.strip(), forced=forced)
+                        complete=accepted, rerun_returncode=rerun.returncode, rerun_stderr=rerun.stderr.strip(),
+                        forced=forced)
 
 
 __all__ = [

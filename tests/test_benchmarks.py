@@ -14,7 +14,7 @@ BENCHMARKS = sorted((Path(__file__).resolve().parents[1] / "benchmarks").glob("b
 def test_every_stage_has_a_benchmark() -> None:
     names = {p.stem for p in BENCHMARKS}
     assert {"bench_traffic", "bench_render", "bench_radar", "bench_simulate", "bench_label", "bench_train",
-            "bench_eval", "bench_reproduction", "bench_export", "bench_stress"} <= names
+            "bench_eval", "bench_reproduction", "bench_export", "bench_stress", "bench_memory"} <= names
 
 
 @pytest.mark.parametrize("path", BENCHMARKS, ids=[p.stem for p in BENCHMARKS])

@@ -102,7 +102,7 @@ def _faults(ref: Reference, name: str, reader: Callable[[Path], Any], env: dict[
 
 def test_simulate_killed_and_rerun_gives_the_same_drive(simulated: Reference, env: dict[str, str]) -> None:
     for o in _faults(simulated, "drive", open_drive, env):
-        if "drive" not in o.left:  # killed before the drive was complete: the rerun removes DIR.partial
+        if not o.complete:  # killed before the drive was complete: the rerun removes DIR.partial
             assert o.rerun_returncode == 0 and not o.forced, o
         else:  # complete before the signal: the rerun refuses to replace it without --force
             assert o.forced and "--force" in o.rerun_stderr, o
@@ -110,7 +110,7 @@ def test_simulate_killed_and_rerun_gives_the_same_drive(simulated: Reference, en
 
 def test_label_killed_and_rerun_gives_the_same_dataset(labelled: Reference, env: dict[str, str]) -> None:
     for o in _faults(labelled, "dataset", open_dataset, env):
-        if "dataset" not in o.left:
+        if not o.complete:
             assert o.rerun_returncode == 0 and not o.forced, o
         else:
             assert o.forced and "--force" in o.rerun_stderr, o
@@ -140,17 +140,24 @@ def _log_rows(run: Path) -> list[dict[str, Any]]:
     return [{k: v for k, v in r.items() if k != "images_per_s"} for r in rows]  # the measured speed differs
 
 
+#: Checkpoint entries that differ between any two runs, interrupted or not: the process-global numpy and
+#: Python RNG states, unseeded in each process (batches are keyed, so the weights never depend on them).
+_PROCESS_RNGS = ("numpy", "python")
+
+
 def assert_same_training(out: Path, reference: Path) -> None:
-    """The same trained run: every file byte-identical but the log (its measured speed) and the manifest
-    that hashes it; the weights and the checkpoint equal tensor for tensor; the log's rows equal but for speed."""
+    """The same trained run: every file byte-identical (model.pt, run.json, ...) but three. The log carries its
+    measured speed (its rows are compared without it) and the manifest hashes the log; the checkpoint holds
+    the process-global RNG states (:data:`_PROCESS_RNGS`), so its model, optimiser, iteration and torch RNG
+    are compared tensor for tensor, bit for bit."""
     got, want = tree_digests(out), tree_digests(reference)
     assert sorted(got) == sorted(want)
-    differ = {k for k in want if got[k] != want[k]} - {"log.jsonl", "manifest.json"}
-    for name in ("model.pt", "checkpoints/last.pt"):
-        _tensors_equal(torch.load(out / name, map_location="cpu", weights_only=False),
-                       torch.load(reference / name, map_location="cpu", weights_only=False), name)
-        differ.discard(name)  # equal tensors; the archive's bytes are compared by the training tests
+    differ = {k for k in want if got[k] != want[k]} - {"log.jsonl", "manifest.json", "checkpoints/last.pt"}
     assert not differ, f"files that differ from the uninterrupted run: {sorted(differ)}"
+    a, b = (torch.load(p / "checkpoints" / "last.pt", map_location="cpu", weights_only=False) for p in (out, reference))
+    for key in _PROCESS_RNGS:
+        a["rng"].pop(key), b["rng"].pop(key)
+    _tensors_equal(a, b, "checkpoints/last.pt")
     assert _log_rows(out) == _log_rows(reference)
 
 

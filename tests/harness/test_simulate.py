@@ -107,3 +107,17 @@ def test_scenario_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.Cap
     assert main(["simulate", "ci-tiny", "--out", str(tmp_path / "d"), "--seconds", "-1"]) == 2
     assert "--seconds" in capsys.readouterr().err
     assert not (tmp_path / "d").exists() and not (tmp_path / "d.partial").exists()
+
+
+def test_full_scenarios_render_the_selected_frames_and_all_says_its_cost_first() -> None:
+    from harness.commands.simulate import render_cost_line
+    from harness.scenario import load_scenario
+
+    for name in ("highway-env", "sumo-highway", "sumo-suburban", "sumo-urban"):
+        assert load_scenario(name).recording.render_frames == "selected", name
+    # The case: a 4 s highway-env drive at full resolution, every frame: 120 frame sets, 82 s, 518 MB.
+    line = render_cost_line(load_scenario("highway-env").with_overrides(seconds=4))
+    assert "\n" not in line and line.startswith("render_frames all: 120 frame sets of 2 cameras (1280x960")
+    seconds, mb = (float(line.split("about ")[1].split(" s and ")[0]), float(line.split(" s and ")[1].split(" MB")[0]))
+    assert 60 < seconds < 110 and 400 < mb < 650
+    assert line.endswith('"selected" would render 8')

@@ -574,6 +574,20 @@ def test_stack_scans_gives_merged_returns_their_global_rows() -> None:
     assert empty["merged_row"].shape == (0,) and empty["true_range_m"].dtype == np.float64
 
 
+def test_scans_stacked_in_chunks_and_joined_are_the_scans_stacked_at_once() -> None:
+    # The recorder stacks its scans a chunk at a time (harness.recording.record_radar): the same tables, bit for bit.
+    _, _, out = busy_scans(6, merge_range_rate_resolution_mps=0.0)
+    whole = radar.stack_scans(out)
+    for cut in ([2, 4], [1], [3, 3, 5]):
+        bounds = [0, *cut, len(out)]
+        joined = radar.concat_stacked([radar.stack_scans(out[bounds[i]:bounds[i + 1]]) for i in range(len(cut) + 1)])
+        assert joined.keys() == whole.keys()
+        for key in whole:
+            assert joined[key].dtype == whole[key].dtype and joined[key].tobytes() == whole[key].tobytes(), key
+    assert sum(s.n_merged for s in out) > 10
+    assert radar.concat_stacked([]).keys() == radar.stack_scans([]).keys()
+
+
 # --------------------------------------------------------------------------- determinism, config
 
 
