@@ -449,8 +449,8 @@ def _train_steps(world: World, run: Path, writer: FolderWriter | None, source: F
                        enabled=progress and world.main)
     log: TextIO | None = None
     if writer is not None:
-        if start:
-            _truncate_log(work / "log.jsonl", start)
+        # From the last checkpoint, or from the start when the run was killed before its first one.
+        _truncate_log(work / "log.jsonl", start)
         log = (work / "log.jsonl").open("a", encoding="utf-8")
     try:
         _run_steps(t, loader, config, norm, log, bar, callback, world)

@@ -268,7 +268,7 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
         if (out / "running").exists() and any((out / "running").iterdir()):
             break
         time.sleep(0.1)
-    time.sleep(1.0)  # mid-drive
+    time.sleep(0.2)  # mid-drive (the tiny drive takes seconds; a later signal may come after its end)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-2000:]
