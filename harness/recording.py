@@ -50,6 +50,7 @@ from harness.scenario import RecordingSettings, Scenario
 from rvd import drive as rd
 from rvd.calibration import Rig
 from rvd.frame_selection import select_frames
+from rvd.host_memory import release_freed_memory
 from rvd.locks import folder_lock, running_command
 from rvd.progress import progress as progress_bar
 from rvd.timing import StageTimer
@@ -244,11 +245,15 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
         with times.stage("traffic"):
             traffic = sim.run_traffic(scenario.traffic, scenario.ego, scenario.world, scenario.duration_s,
                                       scenario.seed, horizon_s=scenario.horizon_s)
+        # Each stage below builds its tables from many small pieces; glibc would keep the freed heap, so
+        # a long drive's resident set would stay at every stage's peak (benchmarks/bench_memory.py).
+        release_freed_memory()
         t = sensor_timestamps_ns(scenario.clocks, traffic.duration_ns, scenario.seed)
         clock = SensorTimes(camera_t_ns=t["camera"], radar_t_ns=t["radar"])
         with times.stage("radar"):
             radar_scans, radar_truth, rcs = record_radar(scenario, rig, traffic, clock.radar_t_ns)
             times.radar_scans = radar_scans.n_scans
+        release_freed_memory()
         with times.stage("egomotion"):
             states = StatesAt(traffic, clock.camera_t_ns)
             egomotion = estimate_egomotion(scenario, states)
@@ -261,6 +266,7 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
         finally:
             cameras.close()
             del cameras  # its scene's meshes (the static world's, a long drive's largest arrays) go before writing
+            release_freed_memory()
         with times.stage("write"):
             camera_truth = {n: camera_truth_table(frames, rendered.truth_rows[n]) for n in names}
         with times.stage("detector"):

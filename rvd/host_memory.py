@@ -40,4 +40,22 @@ def retain_freed_memory() -> bool:
     return bool(libc.mallopt(_M_MMAP_MAX, 0)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_NEVER))
 
 
-__all__ = ["retain_freed_memory"]
+def release_freed_memory() -> bool:
+    """Return the heap's free pages to the kernel now (glibc's ``malloc_trim(0)``).
+
+    A stage that builds large tables from many small pieces (a long drive's radar scans) leaves
+    freed blocks below the mmap threshold in the heap, which glibc keeps; the resident set then
+    stays at the stage's peak for the rest of the run. Returns True where it took effect (glibc
+    released something or had nothing to release), False where nothing was done. Harmless, and
+    a no-op in a process that called :func:`retain_freed_memory` (the trim threshold is never).
+    """
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    ctypes.CDLL(name).malloc_trim(0)
+    return True
+
+
+__all__ = ["release_freed_memory", "retain_freed_memory"]

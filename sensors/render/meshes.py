@@ -9,14 +9,17 @@ Shapes (cabin length and position, clearance, wheel size, lights) and paint vary
 sky (white, black, greys, silver), as real traffic does.
 
 Meshes carry per-face colours (``mesh.visual.face_colors``, RGBA uint8); the renderer
-draws them flat-shaded. The static world is two merged meshes: the ground (terrain,
-road, sidewalks, lane markings), which never occludes an actor, and the roadside objects
-(guard rails, poles, signs, trees, buildings), which may.
+draws them flat-shaded. The static world is the ground (terrain, road, sidewalks, lane
+markings; one merged mesh), which never occludes an actor, and the roadside objects (guard
+rails, poles, signs, trees, buildings), which may: those are grouped into square tiles
+(:class:`RoadsideTiles`), each built on demand, so a renderer holds only the tiles within its
+far clip plane and a long drive's road costs no more memory than a short one's.
 """
 
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
@@ -506,11 +509,75 @@ def _guard_rail_shape(ln: float, w: float, h: float) -> tuple[np.ndarray, np.nda
     return vertices, faces, post
 
 
+#: Side of a roadside tile (metres): a few hundred metres of road, a few thousand triangles.
+ROADSIDE_TILE_M = 250.0
+
+
+@dataclass(frozen=True)
+class RoadsideTiles:
+    """The roadside objects of a static world other than parked vehicles, in square tiles of
+    ``tile_m`` metres on the ground plane (world frame), each tile's mesh built on demand.
+
+    ``keys`` (T, 2) int64 the tiles' grid cells; ``lo``, ``hi`` (T, 3) the world-frame bounds of
+    each tile's objects (metres; a conservative box: every object's footprint circle and height);
+    ``members`` the rows of the world's objects in each tile (T arrays of int64). Each object
+    is painted from its own Generator (``seed`` and its row), so a tile's mesh is the same
+    whichever tiles were built before it, and the same bytes every time it is built.
+    """
+
+    world: StaticWorld
+    seed: int
+    tile_m: float
+    keys: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    members: tuple[np.ndarray, ...]
+
+    @classmethod
+    def of(cls, world: StaticWorld, seed: int, tile_m: float = ROADSIDE_TILE_M) -> RoadsideTiles:
+        kinds = np.asarray(world.object_kinds, dtype=np.int64).reshape(-1)
+        pose = np.asarray(world.object_pose, dtype=np.float64).reshape(-1, 4)
+        size = np.asarray(world.object_size_m, dtype=np.float64).reshape(-1, 3)
+        rows = np.flatnonzero(kinds != ROADSIDE_KINDS.index("parked_vehicle"))
+        cells = np.floor(pose[rows, :2] / tile_m).astype(np.int64)
+        keys, inverse = np.unique(cells, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        radius = np.hypot(size[rows, 0], size[rows, 1]) / 2
+        lo_obj = np.column_stack([pose[rows, :2] - radius[:, None], pose[rows, 2]])
+        hi_obj = np.column_stack([pose[rows, :2] + radius[:, None], pose[rows, 2] + size[rows, 2]])
+        n = len(keys)
+        lo, hi = np.full((n, 3), np.inf), np.full((n, 3), -np.inf)
+        np.minimum.at(lo, inverse, lo_obj)
+        np.maximum.at(hi, inverse, hi_obj)
+        order = np.argsort(inverse, kind="stable")
+        members = tuple(np.split(rows[order], np.cumsum(np.bincount(inverse, minlength=n))[:-1])) if n else ()
+        return cls(world=world, seed=int(seed), tile_m=float(tile_m), keys=keys, lo=lo, hi=hi, members=members)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def near(self, point_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """The tiles (indices, ascending) whose bounds come within ``radius_m`` of ``point_m`` (3,) world."""
+        p = np.asarray(point_m, dtype=np.float64).reshape(3)
+        gap = np.maximum(np.maximum(self.lo - p, p - self.hi), 0.0)
+        return np.flatnonzero(np.einsum("ij,ij->i", gap, gap) <= radius_m * radius_m)
+
+    def mesh(self, tile: int) -> trimesh.Trimesh:
+        """The merged mesh of tile ``tile``'s objects in the world frame."""
+        w = self.world
+        parts = []
+        for row in self.members[tile]:
+            rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(int(row),)))
+            parts.append(_place(roadside_mesh(int(w.object_kinds[row]), np.asarray(w.object_size_m[row]), rng),
+                                np.asarray(w.object_pose[row], dtype=np.float64)))
+        return _merge(parts)
+
+
 def static_world_meshes(world: StaticWorld, rng: np.random.Generator,
-                        far_m: float = 2000.0) -> tuple[trimesh.Trimesh, trimesh.Trimesh | None]:
-    """The ground (terrain, roads, sidewalks, lane markings) and the roadside objects other
-    than parked vehicles, each merged into one mesh in the world frame (the objects' mesh is
-    None when there are none)."""
+                        far_m: float = 2000.0) -> tuple[trimesh.Trimesh, RoadsideTiles]:
+    """The ground (terrain, roads, sidewalks, lane markings) merged into one mesh in the world
+    frame, and the roadside objects other than parked vehicles as :class:`RoadsideTiles`
+    (painted from a seed ``rng`` draws after the ground's colours)."""
     polys = [np.asarray(p, dtype=np.float64) for p in world.road_polygons]
     sidewalks = [np.asarray(p, dtype=np.float64) for p in getattr(world, "sidewalk_polygons", [])]
     zs = [p[:, 2].min() for p in polys + sidewalks if len(p)]
@@ -534,10 +601,4 @@ def static_world_meshes(world: StaticWorld, rng: np.random.Generator,
         m = _marking_quads(lm.points_m, lm.width_m, lm.dashed, paint_rgb)
         if m is not None:
             ground.append(m)
-    objects: list[trimesh.Trimesh] = []
-    parked = ROADSIDE_KINDS.index("parked_vehicle")
-    for kind, pose, size in zip(world.object_kinds, world.object_pose, world.object_size_m, strict=True):
-        if int(kind) == parked:
-            continue
-        objects.append(_place(roadside_mesh(int(kind), size, rng), np.asarray(pose, dtype=np.float64)))
-    return _merge(ground), (_merge(objects) if objects else None)
+    return _merge(ground), RoadsideTiles.of(world, int(rng.integers(0, 2**63)))

@@ -235,8 +235,15 @@ class _RenderContexts:
         self.rays = {cam.name: _camera_rays(cam) for cam in rig.cameras}
 
     def bake(self, meshes: list[pyrender.Mesh]) -> None:
-        """Draw ``meshes`` (this drive's static world) with the unlit shader in colour renders."""
-        self.main._renderer.baked_primitive_ids = frozenset(id(p) for m in meshes for p in m.primitives)
+        """Draw ``meshes`` (parts of this drive's static world) with the unlit shader in colour renders."""
+        inner = self.main._renderer
+        inner.baked_primitive_ids = frozenset(getattr(inner, "baked_primitive_ids", frozenset())
+                                              | {id(p) for m in meshes for p in m.primitives})
+
+    def unbake(self, meshes: list[pyrender.Mesh]) -> None:
+        """Forget ``meshes`` (leaving the scene): their ``id()`` may be reused by a later mesh."""
+        inner = self.main._renderer
+        inner.baked_primitive_ids = frozenset(inner.baked_primitive_ids - {id(p) for m in meshes for p in m.primitives})
 
     def clear(self) -> None:
         """Forget the drive: free every mesh and texture uploaded to either context (pyrender
@@ -318,14 +325,12 @@ class CameraRenderer:
         s, c = self.settings, self.conditions
 
         self._scene = pyrender.Scene(bg_color=[*c.sky_horizon_rgb, 1.0], ambient_light=[c.ambient] * 3)
-        ground, objects = static_world_meshes(static_world, stream_rng(self.seed, Stream.RENDER_STATIC_MESHES),
-                                              far_m=s.zfar_m)
+        ground, self._tiles = static_world_meshes(static_world, stream_rng(self.seed, Stream.RENDER_STATIC_MESHES),
+                                                  far_m=s.zfar_m)
         baked = [_pyrender_mesh(ground, 0.0, 1.0, baked=c)]
+        del ground
         self._ground_node = self._scene.add(baked[0])
-        self._objects_node = None
-        if objects is not None:
-            baked.append(_pyrender_mesh(objects, 0.0, 1.0, baked=c))
-            self._objects_node = self._scene.add(baked[1])
+        self._tile_nodes: dict[int, pyrender.Node] = {}  # the roadside tiles in the scene (_show_tiles)
 
         sun = np.asarray(c.sun_direction_world)
         # A directional light shines along its node's -z axis: point +z at the sun.
@@ -521,6 +526,31 @@ class CameraRenderer:
         self._shown = now
         return drawn
 
+    def _show_tiles(self, camera_m: np.ndarray) -> None:
+        """Put every roadside tile within the far clip plane of a camera at ``camera_m`` (3,) world into
+        the scene, and take out those more than one tile beyond it (pyrender frees their GL buffers on
+        the next render).
+
+        What a frame shows does not depend on which tiles earlier frames left in the scene: every
+        tile that can be drawn (some part nearer than ``zfar_m``) is there, and the rest lie wholly
+        beyond the far plane. The memory held is the tiles within about ``zfar_m`` of the camera,
+        however long the road."""
+        zfar = self.settings.zfar_m
+        wanted = self._tiles.near(camera_m, zfar)
+        keep = set(self._tiles.near(camera_m, zfar + self._tiles.tile_m).tolist())
+        gone = [t for t in self._tile_nodes if t not in keep]
+        if gone:
+            nodes = [self._tile_nodes.pop(t) for t in gone]
+            self._contexts.unbake([node.mesh for node in nodes])
+            for node in nodes:
+                self._scene.remove_node(node)
+        new = [int(t) for t in wanted if int(t) not in self._tile_nodes]
+        if new:
+            meshes = [_pyrender_mesh(self._tiles.mesh(t), 0.0, 1.0, baked=self.conditions) for t in new]
+            for t, mesh in zip(new, meshes, strict=True):
+                self._tile_nodes[t] = self._scene.add(mesh)
+            self._contexts.bake(meshes)
+
     def _render_passes(self, view: _CameraView, T_world_from_cam: np.ndarray, drawn: list[pyrender.Node]
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The raw colour pass, then the segmentation pass with depth: (colour, seg, depth).
@@ -529,6 +559,7 @@ class CameraRenderer:
         """
         cam = view.calib
         W, H = cam.image_size.width_px, cam.image_size.height_px
+        self._show_tiles(T_world_from_cam[:3, 3])
         self._scene.main_camera_node = view.node
         self._scene.set_pose(view.node, geometry.opengl_pose_from_opencv(T_world_from_cam))
         if (self._renderer.viewport_width, self._renderer.viewport_height) != (W, H):
@@ -544,8 +575,8 @@ class CameraRenderer:
         slot_rgb = _slot_colours(np.arange(1, n + 3))
         seg_map = {node: slot_rgb[j] for j, node in enumerate(drawn)}
         seg_map[self._ground_node] = slot_rgb[slot_ground - 1]
-        if self._objects_node is not None:
-            seg_map[self._objects_node] = slot_rgb[slot_objects - 1]
+        for node in self._tile_nodes.values():
+            seg_map[node] = slot_rgb[slot_objects - 1]
         seg, depth = self._renderer.render(self._scene, flags=pyrender.RenderFlags.SEG, seg_node_map=seg_map)
         return colour, seg, depth
 
@@ -591,7 +622,7 @@ class CameraRenderer:
                    & (roi[:, None, 1] < roi[None, :, 3]) & (roi[None, :, 1] < roi[:, None, 3]))
         np.fill_diagonal(overlap, False)
         suspect = overlap.any(axis=1)
-        if self._objects_node is not None:
+        if self._tile_nodes:
             occ = cv2.integral((slots == n + 2).astype(np.uint8))
             occ_px = occ[roi[:, 3], roi[:, 2]] - occ[roi[:, 1], roi[:, 2]] - occ[roi[:, 3], roi[:, 0]] + occ[
                 roi[:, 1], roi[:, 0]]

@@ -273,8 +273,11 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-2000:]
     assert "interrupted" in err
-    time.sleep(2)
-    assert _ray_daemons() <= before, "a Ray process outlived the interrupted command"
+    # Ray's daemons take a moment to exit after the driver (longer on a loaded machine): wait up to 30 s.
+    deadline = time.monotonic() + 30
+    while not _ray_daemons() <= before and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert _ray_daemons() <= before, "a Ray process outlived the interrupted command by 30 s"
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
     assert _manifest(out / "drives" / "ci-tiny-s2") == reference[2]
