@@ -6,12 +6,24 @@ Each drive is recorded by ``rvd simulate SCENARIO --seconds S --quiet`` in a chi
 maximum is its own). The figures: both peaks, their ratio (long / short), and the growth in MB per
 simulated second between them; the baseline is the short drive.
 
-Measured on the project's 2-core machine (ci-tiny, default settings): 60 s 408 MB and 240 s 498 MB, ratio
-1.22, 0.50 MB per simulated second (before the recorder stopped keeping every camera frame's world state
-and every radar scan's arrays: 418 MB and 510 MB). What still grows is the static world's render meshes:
-the world is built for the whole drive, so a longer drive has a longer road with more guard rails, poles
-and trees, and building its merged meshes and uploading them (trimesh, pyrender and GL copies) peaks at
-about 500 bytes per triangle (a 600 s ci-tiny world: 213k triangles, +105 MB over a 20 s one).
+Measured on the project's 2-core machine (ci-tiny, default settings), 2026-12-16:
+``--short 60 --long 600`` (the issue's 1 min against 10 min): 389.2 MB and 494.7 MB, **ratio 1.27**
+(aim <= 1.3), 0.195 MB per simulated second; the 600 s drive took 867 s. Before the roadside tiles
+and the heap trims: 60 s 408 MB and 240 s 498 MB (0.50 MB per simulated second; 10 min would have
+been about 1.66x). What was growing, stage by stage (VmRSS at each stage's end, 60 s against 240 s):
+
+* the static world's render meshes (+37 MB): the world is built for the whole drive, and its merged
+  roadside mesh was built and uploaded at once at about 500 bytes per triangle (a 600 s world has
+  213k roadside triangles). Now the roadside objects are 250 m tiles built when a camera comes
+  within the far clip plane of them and dropped behind it (sensors.render.meshes.RoadsideTiles),
+  so a renderer holds about 4 km of roadside whatever the road's length;
+* the radar stage (+25 MB beyond its 15 MB of tables): the scans are stacked a chunk at a time,
+  and glibc kept the freed pieces in its heap, so the resident set stayed at the stage's peak for
+  the rest of the run. The recorder now returns the freed heap after the traffic, radar and
+  render stages (rvd.host_memory.release_freed_memory);
+* what is left grows with the drive's own data: its radar tables (about 50 kB per simulated
+  second), the actors' truth (27 kB/s), the traffic run (25 actors x every tick) and the camera
+  truth, which the drive writes at the end.
 
     python benchmarks/bench_memory.py                          # ci-tiny, 60 s against 240 s
     python benchmarks/bench_memory.py --short 60 --long 600    # the issue's 1 min against 10 min
