@@ -45,6 +45,8 @@ class Stream(IntEnum):
     RENDER_CONDITIONS = _code("RCND")
     #: sensors.render: the static world's mesh colours and shapes.
     RENDER_STATIC_MESHES = _code("RSTM")
+    #: sensors.render: a roadside object's mesh (shape and paint), keyed by its row in the static world.
+    RENDER_ROADSIDE_MESH = _code("RRSM")
     #: sensors.render: an actor's mesh (shape and colour), keyed by actor id.
     RENDER_ACTOR_MESH = _code("RACT")
     #: sensors.render: a camera's sensor-noise bank, keyed by camera number.

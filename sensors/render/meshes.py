@@ -25,6 +25,7 @@ import numpy as np
 import trimesh
 
 from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS, StaticWorld
+from sim.streams import Stream, stream_rng
 
 #: Car paints (RGB 0..1) and their weights: white, black, greys and silver dominate.
 PAINTS: tuple[tuple[tuple[float, float, float], float], ...] = (
@@ -521,8 +522,8 @@ class RoadsideTiles:
     ``keys`` (T, 2) int64 the tiles' grid cells; ``lo``, ``hi`` (T, 3) the world-frame bounds of
     each tile's objects (metres; a conservative box: every object's footprint circle and height);
     ``members`` the rows of the world's objects in each tile (T arrays of int64). Each object
-    is painted from its own Generator (``seed`` and its row), so a tile's mesh is the same
-    whichever tiles were built before it, and the same bytes every time it is built.
+    is painted from its own Generator (``stream_rng(seed, Stream.RENDER_ROADSIDE_MESH, row)``), so a
+    tile's mesh is the same whichever tiles were built before it, and the same bytes every time.
     """
 
     world: StaticWorld
@@ -567,17 +568,17 @@ class RoadsideTiles:
         w = self.world
         parts = []
         for row in self.members[tile]:
-            rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(int(row),)))
+            rng = stream_rng(self.seed, Stream.RENDER_ROADSIDE_MESH, int(row))
             parts.append(_place(roadside_mesh(int(w.object_kinds[row]), np.asarray(w.object_size_m[row]), rng),
                                 np.asarray(w.object_pose[row], dtype=np.float64)))
         return _merge(parts)
 
 
-def static_world_meshes(world: StaticWorld, rng: np.random.Generator,
+def static_world_meshes(world: StaticWorld, rng: np.random.Generator, seed: int,
                         far_m: float = 2000.0) -> tuple[trimesh.Trimesh, RoadsideTiles]:
     """The ground (terrain, roads, sidewalks, lane markings) merged into one mesh in the world
-    frame, and the roadside objects other than parked vehicles as :class:`RoadsideTiles`
-    (painted from a seed ``rng`` draws after the ground's colours)."""
+    frame (its colours from ``rng``), and the roadside objects other than parked vehicles as
+    :class:`RoadsideTiles` of the drive's ``seed``."""
     polys = [np.asarray(p, dtype=np.float64) for p in world.road_polygons]
     sidewalks = [np.asarray(p, dtype=np.float64) for p in getattr(world, "sidewalk_polygons", [])]
     zs = [p[:, 2].min() for p in polys + sidewalks if len(p)]
@@ -601,4 +602,4 @@ def static_world_meshes(world: StaticWorld, rng: np.random.Generator,
         m = _marking_quads(lm.points_m, lm.width_m, lm.dashed, paint_rgb)
         if m is not None:
             ground.append(m)
-    return _merge(ground), RoadsideTiles.of(world, int(rng.integers(0, 2**63)))
+    return _merge(ground), RoadsideTiles.of(world, seed)

@@ -326,7 +326,7 @@ class CameraRenderer:
 
         self._scene = pyrender.Scene(bg_color=[*c.sky_horizon_rgb, 1.0], ambient_light=[c.ambient] * 3)
         ground, self._tiles = static_world_meshes(static_world, stream_rng(self.seed, Stream.RENDER_STATIC_MESHES),
-                                                  far_m=s.zfar_m)
+                                                  self.seed, far_m=s.zfar_m)
         baked = [_pyrender_mesh(ground, 0.0, 1.0, baked=c)]
         del ground
         self._ground_node = self._scene.add(baked[0])

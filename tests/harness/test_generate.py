@@ -255,11 +255,14 @@ def _ray_daemons() -> set[int]:
 @pytest.mark.slow
 def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     """SIGINT to `rvd generate` (its own local Ray instance): exit 130, no Ray process left, and the
-    same command again finishes the drives, identical to `rvd simulate`'s."""
+    same command again finishes the drives, identical to `rvd simulate`'s.
+
+    Three drives on one worker, signalled once the first has started: two are still to come, so the
+    signal always interrupts (with one drive, a quick machine sometimes finished it first: exit 0)."""
     before = _ray_daemons()
     out = tmp_path / "gen"
-    spec = _tiny_spec(tmp_path, seeds="[2]")
-    cmd = [sys.executable, "-m", "rvd.cli", "generate", str(spec), "--out", str(out), "--workers", "2", "--quiet"]
+    spec = _tiny_spec(tmp_path)
+    cmd = [sys.executable, "-m", "rvd.cli", "generate", str(spec), "--out", str(out), "--workers", "1", "--quiet"]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
@@ -268,7 +271,6 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
         if (out / "running").exists() and any((out / "running").iterdir()):
             break
         time.sleep(0.1)
-    time.sleep(0.2)  # mid-drive (the tiny drive takes seconds; a later signal may come after its end)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-2000:]
@@ -280,8 +282,8 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     assert _ray_daemons() <= before, "a Ray process outlived the interrupted command by 30 s"
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert _manifest(out / "drives" / "ci-tiny-s2") == reference[2]
-    assert [p.name for p in (out / "drives").iterdir()] == ["ci-tiny-s2"]
+    _check_same(out, reference)
+    assert sorted(p.name for p in (out / "drives").iterdir()) == [f"ci-tiny-s{s}" for s in SEEDS]
 
 
 def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
