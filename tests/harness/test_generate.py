@@ -264,8 +264,15 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     spec = _tiny_spec(tmp_path)
     cmd = [sys.executable, "-m", "rvd.cli", "generate", str(spec), "--out", str(out), "--workers", "1", "--quiet"]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            start_new_session=True)
+    # SIGINT as a terminal gives it: a suite started in the background by a non-interactive shell (`cmd &`)
+    # runs with SIGINT ignored, and an ignored signal stays ignored across exec, so the child would never
+    # see it (exit 0 after making every drive). A handled signal is reset to the default at exec.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                                start_new_session=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline and proc.poll() is None:
         if (out / "running").exists() and any((out / "running").iterdir()):
