@@ -26,17 +26,22 @@ _M_MMAP_MAX = -4
 _TRIM_NEVER = 2**31 - 1  # the largest value mallopt takes (an int)
 
 
+def _glibc() -> ctypes.CDLL | None:
+    """The C library where it is glibc on Linux, else None."""
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return None
+    name = ctypes.util.find_library("c")
+    return ctypes.CDLL(name) if name is not None else None
+
+
 def retain_freed_memory() -> bool:
     """Make glibc keep freed blocks for reuse instead of returning them to the kernel.
 
     Returns True where it took effect (glibc), False where nothing was changed.
     """
-    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+    libc = _glibc()
+    if libc is None:
         return False
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
-    libc = ctypes.CDLL(name)
     return bool(libc.mallopt(_M_MMAP_MAX, 0)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_NEVER))
 
 
@@ -49,12 +54,10 @@ def release_freed_memory() -> bool:
     released something or had nothing to release), False where nothing was done. Harmless, and
     a no-op in a process that called :func:`retain_freed_memory` (the trim threshold is never).
     """
-    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+    libc = _glibc()
+    if libc is None:
         return False
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
-    ctypes.CDLL(name).malloc_trim(0)
+    libc.malloc_trim(0)
     return True
 
 

@@ -237,8 +237,7 @@ class _RenderContexts:
     def bake(self, meshes: list[pyrender.Mesh]) -> None:
         """Draw ``meshes`` (parts of this drive's static world) with the unlit shader in colour renders."""
         inner = self.main._renderer
-        inner.baked_primitive_ids = frozenset(getattr(inner, "baked_primitive_ids", frozenset())
-                                              | {id(p) for m in meshes for p in m.primitives})
+        inner.baked_primitive_ids = inner.baked_primitive_ids | {id(p) for m in meshes for p in m.primitives}
 
     def unbake(self, meshes: list[pyrender.Mesh]) -> None:
         """Forget ``meshes`` (leaving the scene): their ``id()`` may be reused by a later mesh."""
