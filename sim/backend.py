@@ -17,7 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
-from sim.state import StaticWorld, TrafficRun, central_tangents, wrap_angle
+from sim.state import CLASS_INDEX, StaticWorld, TrafficRun, central_tangents, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,11 @@ class TrafficBackend(Protocol):
     A backend may also define ``step_many(n) -> list[Tick]``: the next ``n`` ticks, the same
     as ``n`` calls of :meth:`step` (SUMO's converts a batch in one numpy pass);
     :func:`record_run` then asks for ticks in chunks of ``_CHUNK_TICKS``.
+
+    A backend whose vehicles' velocity at a tick is their displacement over the tick before it,
+    and whose own motion may step a velocity within one tick (SUMO), sets
+    ``smooth_vehicle_ticks = True``: :func:`record_run` then passes its road vehicles and the
+    ego through :func:`smooth_vehicle_ticks`.
     """
 
     #: Backend name as in ``TrafficConfig.backend``.
@@ -112,23 +117,69 @@ def yaw_rates(yaw_rad: np.ndarray, present: np.ndarray, tick_s: float) -> np.nda
     return out
 
 
+def smooth_vehicle_ticks(pose: np.ndarray, velocity: np.ndarray, present: np.ndarray, which: np.ndarray,
+                         tick_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """A 3-tap binomial filter (1/4, 1/2, 1/4) over the ticks of the actors ``which`` selects.
+
+    ``pose`` (T, N, 4) x, y, z, yaw; ``velocity`` (T, N, 3), each tick's the displacement over the
+    tick before it; ``present`` (T, N) bool; ``which`` (N,) bool. Returns new (pose, velocity).
+
+    Where an actor is present at ticks k - 1, k and k + 1, its position and yaw at k become the
+    filter's (the yaw's through wrapped differences), ``p'(k) = p(k) + (p(k+1) - 2 p(k) + p(k-1)) / 4``;
+    elsewhere (an actor's first and last tick) they stay. Each velocity then moves with the
+    displacement it is: ``v'(k) = v(k) + (d(k) - d(k-1)) / dt`` with ``d = p' - p``, where the
+    actor is present at k - 1 and k (a first tick's velocity, SUMO's speed, stays).
+
+    Why: SUMO's sublane model ends some lateral moves by stopping sideways within one tick, and a
+    heading kink at a junction swings a vehicle's centre sideways within one tick: a step of the
+    velocity that any curve through the tick positions turns into an acceleration at least that
+    step over a tick (up to 3.9 m/s^2 per tick, 5.5 at 30 Hz). The filter spreads such a step over
+    two ticks, halving it, and moves a vehicle by a quarter of its second difference: under 2 cm
+    for those steps, a few millimetres on a curve. Constant velocity passes unchanged. Tick k's
+    result needs tick k + 1, so the recorder steps one tick further (docs/traffic.md, "Motion").
+    """
+    T = pose.shape[0]
+    pose = np.array(pose, dtype=np.float64, copy=True)
+    velocity = np.array(velocity, dtype=np.float64, copy=True)
+    if T < 3 or not which.any():
+        return pose, velocity
+    inner = present[:-2] & present[1:-1] & present[2:] & which[None]  # (T-2, N): ticks 1 .. T-2
+    shift = np.zeros((*pose.shape[:2], 3))  # (T, N, 3): x, y and yaw moves
+    xy = pose[..., :2]
+    shift[1:-1, :, :2] = 0.25 * (xy[2:] - 2.0 * xy[1:-1] + xy[:-2])
+    yaw = pose[..., 3]
+    shift[1:-1, :, 2] = 0.25 * (wrap_angle(yaw[2:] - yaw[1:-1]) - wrap_angle(yaw[1:-1] - yaw[:-2]))
+    shift[1:-1][~inner] = 0.0
+    shift[0] = shift[-1] = 0.0
+    pose[..., :2] += shift[..., :2]
+    pose[..., 3] = wrap_angle(yaw + shift[..., 2])
+    moved = present[1:] & present[:-1] & which[None]  # (T-1, N): ticks 1 .. T-1 and their previous
+    dv = (shift[1:, :, :2] - shift[:-1, :, :2]) / tick_s
+    velocity[1:, :, :2] += np.where(moved[..., None], dv, 0.0)
+    return pose, velocity
+
+
+def _smooth_vehicles_and_ego(pose: np.ndarray, vel: np.ndarray, present: np.ndarray, classes: list[int],
+                             ego_pose: np.ndarray, ego_vel: np.ndarray, tick_s: float) -> tuple[np.ndarray, ...]:
+    """:func:`smooth_vehicle_ticks` of the road vehicles and the ego (as actor 0); people walk
+    (their velocity is the backend's walking speed, not a displacement) and stay as they are."""
+    T = pose.shape[0]
+    vehicles = np.asarray(classes, dtype=np.int64).reshape(pose.shape[1]) != CLASS_INDEX["pedestrian"]
+    both_pose, both_vel = smooth_vehicle_ticks(
+        np.concatenate([ego_pose[:, None], pose], axis=1), np.concatenate([ego_vel[:, None], vel], axis=1),
+        np.concatenate([np.ones((T, 1), dtype=bool), present], axis=1), np.concatenate([[True], vehicles]), tick_s)
+    return both_pose[:, 1:], both_vel[:, 1:], both_pose[:, 0], both_vel[:, 0]
+
+
 #: Ticks :func:`record_run` asks a backend with ``step_many`` for at once (the backend converts a
 #: batch in one go; chunks keep its buffers small on long runs, and do not change the result).
 _CHUNK_TICKS = 100
 
 
-def record_run(backend: TrafficBackend, duration_s: float, seed: int) -> TrafficRun:
-    """Step ``backend`` for ``duration_s`` (round(duration_s / tick) + 1 ticks, t = 0
-    first) and gather a :class:`TrafficRun`. Actor ids are 1..N in order of first
-    appearance (ties broken by the backend's name), so equal runs give equal arrays.
-
-    The backend is stepped one tick further than recorded, so that the yaw rate and the
-    interpolation velocity (``tangent_mps``) of the last recorded tick are central differences
-    like every other: a shorter run is then exactly the first ticks of a longer one, these
-    included."""
-    tick_ns = round(backend.tick_s * 1e9)
-    n_keep = round(duration_s / backend.tick_s) + 1
-    n_ticks = n_keep + 1
+def _gather_ticks(backend: TrafficBackend, n_ticks: int
+                  ) -> tuple[list[Tick], list[np.ndarray], list[int], list[np.ndarray]]:
+    """Step ``backend`` ``n_ticks`` times; return the ticks, each tick's actor columns (n,) (ids - 1:
+    in order of first appearance, ties by the backend's name) and each actor's class and size."""
     index: dict[str, int] = {}
     classes: list[int] = []
     sizes: list[np.ndarray] = []
@@ -150,7 +201,25 @@ def record_run(backend: TrafficBackend, duration_s: float, seed: int) -> Traffic
                 cols[j] = col
             all_cols.append(cols)
         all_ticks += got
-    n = len(index)
+    return all_ticks, all_cols, classes, sizes
+
+
+def record_run(backend: TrafficBackend, duration_s: float, seed: int) -> TrafficRun:
+    """Step ``backend`` for ``duration_s`` (round(duration_s / tick) + 1 ticks, t = 0
+    first) and gather a :class:`TrafficRun`. Actor ids are 1..N in order of first
+    appearance (ties broken by the backend's name), so equal runs give equal arrays.
+
+    The backend is stepped one tick further than recorded, so that the yaw rate and the
+    interpolation velocity (``tangent_mps``) of the last recorded tick are central differences
+    like every other: a shorter run is then exactly the first ticks of a longer one, these
+    included. A backend with ``smooth_vehicle_ticks`` is stepped two ticks further: the filter
+    (:func:`smooth_vehicle_ticks`) at a tick needs the tick after it."""
+    tick_ns = round(backend.tick_s * 1e9)
+    n_keep = round(duration_s / backend.tick_s) + 1
+    smooth = bool(getattr(backend, "smooth_vehicle_ticks", False))
+    n_ticks = n_keep + 1 + int(smooth)
+    all_ticks, all_cols, classes, sizes = _gather_ticks(backend, n_ticks)
+    n = len(classes)
     counts = np.array([len(c) for c in all_cols], dtype=np.int64)
     at_tick = np.repeat(np.arange(n_ticks), counts)
     cols = np.concatenate(all_cols) if n_ticks else np.zeros(0, dtype=np.int64)
@@ -165,6 +234,9 @@ def record_run(backend: TrafficBackend, duration_s: float, seed: int) -> Traffic
     ego_vel = np.array([t.ego_velocity_mps for t in all_ticks], dtype=np.float64).reshape(n_ticks, 3)
     pose[..., 3] = wrap_angle(pose[..., 3])
     ego_pose[:, 3] = wrap_angle(ego_pose[:, 3])
+    if smooth:
+        pose, vel, ego_pose, ego_vel = _smooth_vehicles_and_ego(pose, vel, present, classes, ego_pose, ego_vel,
+                                                                backend.tick_s)
     yaw_rate = yaw_rates(pose[..., 3], present, backend.tick_s)
     ego_yaw_rate = yaw_rates(ego_pose[:, 3:4], np.ones((n_ticks, 1), dtype=bool), backend.tick_s)[:, 0]
     # state_at's interpolation velocities: central differences, the look-ahead tick included

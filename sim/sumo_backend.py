@@ -692,9 +692,14 @@ class SumoBackend:
     the actual path, lane-change drift and lane length scaling included); a vehicle on its
     first tick (or just back from a teleport) gets SUMO's speed along its yaw, read on that
     tick, and people always their walking speed along it.
+
+    ``smooth_vehicle_ticks``: SUMO's own motion steps some lateral velocities within one tick (a
+    lane change given up, a heading kink at a junction), so the recorder filters the vehicles'
+    ticks (:func:`sim.backend.smooth_vehicle_ticks`).
     """
 
     name = "sumo"
+    smooth_vehicle_ticks = True
 
     def __init__(self, traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, seed: int,
                  horizon_s: float = 3600.0) -> None:

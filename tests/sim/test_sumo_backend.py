@@ -186,24 +186,22 @@ def test_a_bad_network_gives_one_line_with_what_sumo_said(tmp_path: Path) -> Non
 #: that did not lead on along their route (a late lane change at speed, then a turn at 1.4 x its
 #: limit); vehicles of t = 0 now start on a lane that does.
 A_LAT_MAX = 4.0
-#: At the camera rate (second differences over +-1/30 s of ``state_at``'s C1 interpolation) the
-#: bound holds for all but one or two actor-frames in 10^4: SUMO's sublane model ends some lateral
-#: moves by stopping sideways within one tick (a lane change given up at motorway speed, a
-#: shuffle in a queue) and some junction lanes start at a kink, a one-tick step of the velocity
-#: that any curve through the tick positions must turn into an acceleration at least as large
-#: as the tick's; the cubic shows up to about 1.8 times it there. Bounds: the share of
-#: actor-frames above A_LAT_MAX, and the maximum, A_LAT_MAX times this factor (linear
-#: interpolation gave up to 3.5 times, 12-14 m/s^2 on the grids).
-CAMERA_A_LAT_SHARE = 2e-4
-CAMERA_OVER_TICK = 1.5
+#: The same bound at the camera rate (second differences over +-1/30 s of ``state_at``'s C1
+#: interpolation), for every actor-frame. SUMO's sublane model ends some lateral moves by
+#: stopping sideways within one tick, and some junction lanes start at a heading kink: a one-tick
+#: step of the velocity that any curve through the raw tick positions turns into an acceleration
+#: at least as large as the tick's (the cubic showed up to 5.46 m/s^2). The recorder's 3-tap filter
+#: (``sim.backend.smooth_vehicle_ticks``) spreads such a step over two ticks: measured at most
+#: 3.3 m/s^2 (docs/traffic.md, "Motion").
 #: Yaw rate of a road vehicle, rad/s: |w| = |a_lat| / v and |w| = v k with a curvature k of at
 #: most 1 / 4 m, so |w| <= sqrt(4 m/s^2 / 4 m) = 1 rad/s at any speed.
 YAW_RATE_MAX = 1.0
 #: Longitudinal jerk, m/s^3: 99 % of vehicle-ticks within 10 on the motorway (brisk driving) and
-#: within 25 in the towns (stops for lights and crossings, start-up in queues), all within 150
-#: (SUMO's car-following may still go from accelerating to emergency braking within one tick).
+#: within 25 in the towns (stops for lights and crossings, start-up in queues), all within 75
+#: (SUMO's car-following may still go from accelerating to hard braking within one tick; the
+#: recorder's filter spreads that over two ticks: measured at most 45, 97 before it).
 JERK_P99 = {"sumo-highway": 10.0, "sumo-suburban": 25.0, "sumo-urban": 25.0}
-JERK_MAX = 150.0
+JERK_MAX = 75.0
 CAMERA_HZ = 30.0
 
 
@@ -324,9 +322,7 @@ def test_lateral_acceleration_per_tick_and_at_the_camera_rate(highway_runs: list
         cam = camera_samples(run)
         camera = camera_lateral_accel(run, baseline_s=1 / CAMERA_HZ, samples=cam)
         assert camera.size > 10_000
-        share = float(np.mean(camera > A_LAT_MAX))
-        assert share <= CAMERA_A_LAT_SHARE, (name, run.seed, share, camera.max())
-        assert camera.max() <= CAMERA_OVER_TICK * A_LAT_MAX, (name, run.seed, camera.max())
+        assert camera.max() <= A_LAT_MAX, (name, run.seed, camera.max())
         # over a tick's length the interpolation's own curvature averages out: the tick bound holds
         assert camera_lateral_accel(run, baseline_s=0.1, samples=cam).max() <= A_LAT_MAX, (name, run.seed)
         # and so do the yaw rate and speed state_at gives between the ticks (its curve's derivatives)

@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim.backend import Tick, footprint_centre_from_front, record_run, yaw_from_sumo_angle, yaw_rates
+from sim.backend import (
+    Tick,
+    footprint_centre_from_front,
+    record_run,
+    smooth_vehicle_ticks,
+    yaw_from_sumo_angle,
+    yaw_rates,
+)
 from sim.state import StaticWorld, TrafficRun, central_tangents, hermite, interpolate_yaw, wrap_angle
 
 
@@ -123,6 +132,82 @@ def test_record_run_gathers_actors_by_first_appearance() -> None:
     assert run.static_world.bounds_m == (-8.0, 0.0, 101.0, 0.0)
     s = run.state_at(750_000_000)  # between ticks 1 and 2: b leaves, c arrives: neither is in
     assert s.actor_ids.tolist() == [1]
+
+
+def _sideways_stop(n_ticks: int = 12, dt: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 1, 4) poses and (T, 1, 3) velocities (the displacement over the tick before) of a
+    vehicle at 30 m/s along x that drifts sideways at 0.66 m/s and stops drifting within one
+    tick at tick 6 (SUMO's sublane model giving up a lane change), yaw near pi."""
+    vy = np.where(np.arange(n_ticks) < 6, 0.66, 0.0)  # over the interval [k, k+1]
+    xy = np.zeros((n_ticks, 2))
+    xy[1:, 0] = np.cumsum(np.full(n_ticks - 1, 30.0 * dt))
+    xy[1:, 1] = np.cumsum(vy[:-1] * dt)
+    pose = np.zeros((n_ticks, 1, 4))
+    pose[:, 0, :2] = xy
+    pose[:, 0, 3] = wrap_angle(np.pi - 0.01 + 0.004 * np.arange(n_ticks))  # crosses +-pi
+    vel = np.zeros((n_ticks, 1, 3))
+    vel[1:, 0, :2] = np.diff(xy, axis=0) / dt
+    vel[0, 0] = 30.0, 0.66, 0.0
+    return pose, vel
+
+
+def test_smoothing_halves_a_one_tick_velocity_step_and_keeps_velocity_the_displacement() -> None:
+    dt = 0.1
+    pose, vel = _sideways_stop(dt=dt)
+    present = np.ones((len(pose), 1), dtype=bool)
+    new_pose, new_vel = smooth_vehicle_ticks(pose, vel, present, np.array([True]), dt)
+    second = lambda y: (y[2:] - 2 * y[1:-1] + y[:-2]) / dt**2  # noqa: E731
+    before, after = np.abs(second(pose[:, 0, 1])).max(), np.abs(second(new_pose[:, 0, 1])).max()
+    assert before == pytest.approx(6.6) and after == pytest.approx(3.3)  # the 0.66 m/s step, halved
+    # a quarter of the second difference: 0.66 m/s x 0.1 s / 4 = 1.65 cm, at the step only
+    moved = np.abs(new_pose[..., :2] - pose[..., :2]).max(axis=(1, 2))
+    assert moved.max() == pytest.approx(0.0165) and np.flatnonzero(moved > 1e-12).tolist() == [6]
+    np.testing.assert_allclose(new_pose[:, 0, 0], pose[:, 0, 0], atol=1e-12)  # constant along x: unchanged
+    # velocity is still the displacement over the tick before; the first tick's (SUMO's speed) stays
+    np.testing.assert_allclose(new_vel[1:, 0, :2], np.diff(new_pose[:, 0, :2], axis=0) / dt, atol=1e-9)
+    np.testing.assert_array_equal(new_vel[0], vel[0])
+    # a steady turn through +-pi: wrapped, and unchanged (its second difference is zero)
+    np.testing.assert_allclose(wrap_angle(new_pose[:, 0, 3] - pose[:, 0, 3]), 0.0, atol=1e-12)
+    assert np.all((-np.pi <= new_pose[..., 3]) & (new_pose[..., 3] < np.pi))
+
+
+def test_smoothing_leaves_first_last_absent_and_unselected_ticks_alone() -> None:
+    dt = 0.1
+    pose, vel = _sideways_stop(dt=dt)
+    two_pose, two_vel = np.concatenate([pose, pose], axis=1), np.concatenate([vel, vel], axis=1)
+    present = np.ones((len(pose), 2), dtype=bool)
+    present[5, 0] = False  # actor 0 absent at tick 5 (teleporting): ticks 4 and 6 have one neighbour
+    new_pose, new_vel = smooth_vehicle_ticks(two_pose, two_vel, present, np.array([True, False]), dt)
+    np.testing.assert_array_equal(new_pose[:, 1], two_pose[:, 1])  # not selected (a person)
+    np.testing.assert_array_equal(new_vel[:, 1], two_vel[:, 1])
+    np.testing.assert_array_equal(new_pose[[0, 4, 5, 6, -1], 0], two_pose[[0, 4, 5, 6, -1], 0])
+    np.testing.assert_array_equal(new_vel[[5, 6], 0], two_vel[[5, 6], 0])  # no tick before: not moved
+    np.testing.assert_array_equal(new_pose[:, 0], two_pose[:, 0])  # the step at tick 6 has no tick 5
+
+
+class _SmoothedBackend(_ScriptedBackend):
+    """The scripted backend with the SUMO recorder option, its ego accelerating sideways at one
+    tick (so the filter moves it)."""
+
+    smooth_vehicle_ticks = True
+
+    def step(self) -> Tick:
+        tick = super().step()
+        k = self.k - 1
+        return dataclasses.replace(tick, ego_pose=tick.ego_pose + np.array([0.0, 0.3 * max(k - 3, 0), 0, 0]))
+
+
+def test_a_smoothed_backend_is_stepped_two_ticks_ahead_and_its_prefix_holds() -> None:
+    backend = _SmoothedBackend()
+    short = record_run(backend, duration_s=1.0, seed=3)
+    assert backend.k == len(short.times_ns) + 2
+    long = record_run(_SmoothedBackend(), duration_s=3.0, seed=3)
+    n = len(short.times_ns)
+    np.testing.assert_array_equal(long.pose[:n, :short.pose.shape[1]], short.pose)
+    np.testing.assert_array_equal(long.tangent_mps[:n, :short.pose.shape[1]], short.tangent_mps)
+    np.testing.assert_array_equal(long.ego_tangent_mps[:n], short.ego_tangent_mps)
+    np.testing.assert_array_equal(long.ego_pose[:n], short.ego_pose)
+    assert long.ego_pose[3, 1] == pytest.approx(0.3 / 4)  # the kink at tick 3, a quarter of it
 
 
 @settings(max_examples=60, deadline=None)
