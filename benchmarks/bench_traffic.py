@@ -12,7 +12,8 @@ For each scenario, at the scenario's tick, these numbers:
 * read: the bare stepping plus reading, every tick, what the adapter needs from the simulator
   and nothing more, the cheapest way the adapter knows: for SUMO every vehicle's and person's
   id, position and angle (people also their speed) through libsumo's getters, one C-level pass
-  per variable; for highway-env every vehicle's position and heading. read / bare is what the
+  per variable; for highway-env every vehicle's position and heading; the placed backend
+  (stress scenarios) is closed form, so its bare and read runs are its own ``step()`` calls. read / bare is what the
   simulator charges for answering (on a town with ~120 pedestrians, ~25 %), adapter / read the
   adapter's own work on top (conversions, velocities, gathering into a TrafficRun);
 * adapter: ``sim.backend.record_run`` over the same backend, without and with the static world;
@@ -51,6 +52,8 @@ def _backend(name: str, seconds: float):
     traffic = s.traffic
     if traffic.backend == "sumo":
         from sim.sumo_backend import SumoBackend as Backend
+    elif traffic.backend == "placed":
+        from sim.placed_backend import PlacedBackend as Backend
     else:
         from sim.highway_env_backend import HighwayEnvBackend as Backend
     return s, Backend(traffic, s.ego, s.world, s.seed, seconds)
@@ -81,6 +84,10 @@ def _bare(name: str, seconds: float, steps: int, read: bool = False, clock: str 
                     angle = [*map(get.vehicle_angle, vids), *map(get.person_angle, pids)]
                     speed = [*map(get.person_speed, pids)]
                     del xy, angle, speed
+        elif backend.name == "placed":  # closed form: its own step is the simulator, read included
+            t0 = now()
+            for _ in range(steps):
+                backend.step()
         else:
             road = backend._road
             t0 = now()

@@ -23,3 +23,16 @@ def test_benchmark_help_runs(path: Path) -> None:
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("usage:")
+
+
+def test_traffic_benchmark_runs_the_closed_form_and_highway_env_backends() -> None:
+    """A short run of bench_traffic (its default takes every shipped scenario, the placed stress
+    scenario among them; SUMO's path is the same code with a child process)."""
+    bench = next(p for p in BENCHMARKS if p.stem == "bench_traffic")
+    proc = subprocess.run([sys.executable, str(bench), "--seconds", "1", "--repeat", "1",
+                           "--scenarios", "stress-distance", "ci-tiny"], capture_output=True, text=True, check=False,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = {line.split()[0]: line.split() for line in proc.stdout.splitlines()[2:4]}
+    assert rows["stress-distance"][1] == "placed" and rows["ci-tiny"][1] == "highway-env"
+    assert all(float(rows[n][5]) > 0 for n in rows)  # adapter / bare
