@@ -5,4 +5,8 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
 export PYOPENGL_PLATFORM=egl
-exec .venv/bin/python -m pytest "$@"
+# Two pytest workers (pytest-xdist), each test file whole to one worker, so module fixtures (the
+# end-to-end study, the SUMO runs) are built once: much of the suite waits on single-threaded
+# simulators and child processes, and one process kept the 2 cores about half idle.
+# RVD_TEST_WORKERS=0 runs everything in this one process.
+exec .venv/bin/python -m pytest -n "${RVD_TEST_WORKERS:-2}" --dist loadfile "$@"

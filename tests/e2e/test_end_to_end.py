@@ -1,13 +1,13 @@
 """The whole study on the tiny CI scenario, on the real code path, checked against the truth.
 
 simulate (sim + sensors) -> label (rvd) -> train the RGB + radar (concatenation) detector for a
-few hundred iterations -> evaluate against the automatic labels and the truth -> report.
-Nothing is mocked and nothing is skipped. It takes about three minutes on 2 cores.
+hundred iterations -> evaluate against the automatic labels and the truth -> report.
+Nothing is mocked and nothing is skipped. It takes about five minutes on 2 cores.
 
-The floors are documented in docs/end-to-end.md: measured on this machine with the CPU
-setting (ci-tiny, seed 8, 200 iterations) the concatenation model scores AP 0.395 against the
-truth and 0.588 against the automatic labels (seed 9: 0.467 and 0.613); the floors sit at about half
-of that, so the test fails when the pipeline breaks, not when a number moves a little.
+The floors are documented in docs/end-to-end.md: measured with the CPU setting (ci-tiny, seed 8)
+the concatenation model scores AP 0.391 against the truth and 0.501 against the automatic labels
+after 100 iterations (0.395 and 0.588 after 200); the floors sit at about half and at 70 % of
+that, so the test fails when the pipeline breaks, not when a number moves a little.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import pytest
 from harness.scenario import load_scenario
 from harness.study import StudySettings, run_study
 
-ITERATIONS = 200
+ITERATIONS = 100
 #: AP (vehicles, all sizes, IoU 0.5, test split) the trained RGB + radar model must reach.
 FLOOR_AP_AGAINST_TRUTH = 0.20
 FLOOR_AP_AGAINST_AUTO_LABELS = 0.35
