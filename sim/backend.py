@@ -136,7 +136,8 @@ def smooth_vehicle_ticks(pose: np.ndarray, velocity: np.ndarray, present: np.nda
     step over a tick (up to 3.9 m/s^2 per tick, 5.5 at 30 Hz). The filter spreads such a step over
     two ticks, halving it, and moves a vehicle by a quarter of its second difference: under 2 cm
     for those steps, a few millimetres on a curve. Constant velocity passes unchanged. Tick k's
-    result needs tick k + 1, so the recorder steps one tick further (docs/traffic.md, "Motion").
+    result needs tick k + 1, so the recorder steps such a backend two ticks past the run instead of
+    one (docs/traffic.md, "Motion").
     """
     T = pose.shape[0]
     pose = np.array(pose, dtype=np.float64, copy=True)
