@@ -9,4 +9,7 @@ export PYOPENGL_PLATFORM=egl
 # end-to-end study, the SUMO runs) are built once: much of the suite waits on single-threaded
 # simulators and child processes, and one process kept the 2 cores about half idle.
 # RVD_TEST_WORKERS=0 runs everything in this one process.
+# One OpenMP (torch) thread per process: two workers with two threads each oversubscribed the
+# 2 cores (the suite took 21 min; with one thread, 14.4 min, the end-to-end study 359 s, not 508).
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 exec .venv/bin/python -m pytest -n "${RVD_TEST_WORKERS:-2}" --dist loadfile "$@"
