@@ -45,18 +45,12 @@ from harness.scenario import load_scenario, shipped_scenarios
 from rvd.drive import npz_bytes
 from sim import TrafficRun, run_traffic
 from sim.backend import record_run
+from sim.run import backend_class
 
 
 def _backend(name: str, seconds: float):
     s = load_scenario(name)
-    traffic = s.traffic
-    if traffic.backend == "sumo":
-        from sim.sumo_backend import SumoBackend as Backend
-    elif traffic.backend == "placed":
-        from sim.placed_backend import PlacedBackend as Backend
-    else:
-        from sim.highway_env_backend import HighwayEnvBackend as Backend
-    return s, Backend(traffic, s.ego, s.world, s.seed, seconds)
+    return s, backend_class(s.traffic.backend)(s.traffic, s.ego, s.world, s.seed, seconds)
 
 
 #: The clocks runs are timed with (``--clock``): the wall clock or this process's CPU time.

@@ -20,19 +20,24 @@ from sim.placed_backend import PlacedBackend
 from sim.state import TrafficRun
 
 
+def backend_class(name: str) -> type:
+    """The backend class of ``TrafficConfig.backend`` ``name``; its simulator loads only now."""
+    if name == "highway-env":
+        from sim.highway_env_backend import HighwayEnvBackend
+        return HighwayEnvBackend
+    if name == "placed":
+        return PlacedBackend  # closed-form, nothing heavy to load
+    if name == "sumo":
+        from sim.sumo_backend import SumoBackend
+        return SumoBackend
+    # TrafficConfig's Literal and the loader stop this earlier
+    raise TrafficError(f"traffic.backend: unknown backend {name!r}")  # pragma: no cover
+
+
 def _run_here(traffic: TrafficConfig, ego: EgoConfig, world: WorldConfig, duration_s: float,
               seed: int, horizon_s: float) -> TrafficRun:
     """Run in this process (for SUMO: only in a process that runs nothing else)."""
-    if traffic.backend == "highway-env":
-        # a backend's simulator loads only when that backend runs.
-        from sim.highway_env_backend import HighwayEnvBackend as Backend
-    elif traffic.backend == "placed":
-        Backend = PlacedBackend  # closed-form, nothing heavy to load
-    elif traffic.backend == "sumo":
-        # a backend's simulator loads only when that backend runs.
-        from sim.sumo_backend import SumoBackend as Backend
-    else:  # pragma: no cover - TrafficConfig's Literal and the loader stop this earlier
-        raise TrafficError(f"traffic.backend: unknown backend {traffic.backend!r}")
+    Backend = backend_class(traffic.backend)
     backend = Backend(traffic, ego, world, seed, horizon_s)
     try:
         return record_run(backend, duration_s, seed)
