@@ -162,7 +162,7 @@ def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = Non
         for stale in running.glob("*.json") if running.exists() else ():  # from a run that was killed
             stale.unlink()
         running.mkdir(exist_ok=True)
-        write_json_atomic(out / "plan.json", {"spec": plan.source, "retries": plan.retries,
+        write_json_atomic(out / "plan.json", {"spec": Path(plan.source).name, "retries": plan.retries,
                                               "drives": [u.describe() for u in plan.units]}, indent=1)
         summary = GenerationSummary(drives=len(plan.units))
         todo = _triage(plan, drives_dir, force, summary)

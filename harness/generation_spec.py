@@ -58,8 +58,10 @@ class DriveUnit:
     overrides: dict[str, Any] = field(default_factory=dict)
 
     def describe(self) -> dict[str, Any]:
-        """The unit as plain data (``plan.json``)."""
-        return {"name": self.name, "scenario": self.scenario.name, "scenario_file": self.scenario.source,
+        """The unit as plain data (``plan.json``; the scenario's file by its name only: no absolute path is
+        written into an output)."""
+        return {"name": self.name, "scenario": self.scenario.name,
+                "scenario_file": Path(self.scenario.source).name if self.scenario.source else None,
                 "entry": self.entry, "seed": self.seed, "duration_s": self.scenario.duration_s,
                 "overrides": self.overrides}
 

@@ -1,15 +1,18 @@
 """Stress tests of small-object detection against the truth (``rvd stress SPEC --out DIR``).
 
-A stress SPEC names one scenario, one or two *knobs* (dotted scenario keys) with their levels,
-the seeds, and what to score; docs/stress.md has the format::
+A stress SPEC names one scenario, one or two *knobs* with their levels, the seeds, what to score and,
+optionally, detectors of its own; docs/stress.md has the format::
 
     scenario = "ci-tiny"
     seconds = 10.0
     seeds = "1-3"
-    score = ["detector", "labels"]       # the emulated detector (camera A), the automatic labels
+    score = ["detector", "labels"]       # built-in systems: detector, combined, labels
     [overrides]                          # optional: fixed dotted scenario keys, as in a generation SPEC
     "detector.contrast_50" = 0.1
-    [knobs]
+    [detectors.hog]                      # optional: a detector of the interface (docs/detectors.md)
+    factory = "rvd.detectors.opencv_hog:people_detector"     # or command = "CMD {images} {out}" (+ input)
+    args = {upsample = 1.0}                                  # or results = "FILE" ({level}: the level)
+    [knobs]                              # dotted scenario keys, or detectors.NAME.ARG: a detector's argument
     "cameras.haze_visibility_m" = [[400.0, 400.0], [1500.0, 1500.0], [5000.0, 5000.0]]
     [metrics]                            # optional
     precision = 0.5                      # recall is read at this precision
@@ -18,31 +21,30 @@ the seeds, and what to score; docs/stress.md has the format::
     distance_edges_m = [0, 25, 50, 75, 100, 125, 150, 175, 200]
     height_edges_px = [2, 4, 8, 16, 32, 64, inf]
 
-For each level (matrix point ``k`` of the knobs) its drives are made on the engine exactly as
-``rvd generate`` makes them (``DIR/drives/stress-m{k}-s{seed}``), labelled into one dataset per
-level (``DIR/levels/m{k}/dataset``, whole drives to each split), and every scored system's boxes
-on all of the level's frames are scored against the truth with :mod:`rvd.evaluation.binned`: AP
-and recall at a fixed precision per class, binned by distance and by box height, each with its
-95 % image-level bootstrap interval; truth that is not perceivable is counted apart, never scored.
-Systems: ``detector`` (the emulated labelling detector on camera A: the dataset's ``wide``
-detections), ``combined`` (A's and B's detections combined, before the score threshold),
-``labels`` (the automatic labels, scored by their scores) and each ``--model RUN`` (a trained
-run, run over the level's frames). Results: ``DIR/stress.json``, ``DIR/report.md`` and the plots in
-``DIR/plots/``. Rerunning resumes: complete drives and datasets are kept.
+Each level (matrix point ``k`` of all the knobs) has the drives of its scenario knobs' point ``j``, made on
+the engine exactly as ``rvd generate`` makes them (``DIR/drives/stress-m{j}-s{seed}``, or
+``stress-s{seed}`` when no knob is a scenario key), labelled into one dataset per point
+(``DIR/levels/m{j}/dataset``, whole drives to each split); levels that differ only in detector arguments
+share them. Every scored system's boxes on all of the level's frames are scored against the truth by
+:func:`rvd.detectors.scoring.score_dataset`. Systems (:mod:`rvd.detectors.systems`, one code path for
+all): the built-in ones, each ``--model RUN``, ``--detector module:factory``, ``--detector-cmd``,
+``--detections NAME=FILE`` and the SPEC's ``[detectors]``. Results: ``DIR/stress.json``,
+``DIR/report.md`` (:mod:`harness.stress_report`) and the plots in ``DIR/plots/``; the results of an
+earlier run are removed before anything else is done, so a failed rerun never leaves them beside new
+files. No absolute path is written. Rerunning resumes: complete drives and datasets are kept.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
-import math
-import re
+import os
+import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from harness.generation import generate, label_once
 from harness.generation_spec import (
@@ -53,41 +55,57 @@ from harness.generation_spec import (
     matrix_points,
     spec_retries,
 )
+from harness.stress_report import plots, report_markdown
 from rvd.atomic import write_json_atomic, write_text_atomic
-from rvd.dataset import SPLITS, Dataset, open_dataset
+from rvd.dataset import open_dataset
+from rvd.detectors import SystemChoice, build_systems, compare_pairs
+from rvd.detectors.command import CommandSystem
+from rvd.detectors.interface import INPUTS, load_factory
+from rvd.detectors.scoring import MetricSettings, dataset_truth, traffic_of
+from rvd.detectors.scoring import score_dataset as _score_dataset
+from rvd.detectors.systems import BUILTIN, FileSystem, PythonSystem, System, check_names
 from rvd.engine import Engine
-from rvd.errors import ConfigError, DataError, UserError
-from rvd.evaluation.binned import (
-    DISTANCE_EDGES_M,
-    HEIGHT_EDGES_PX,
-    Binning,
-    binned_metrics,
-    binned_paired_differences,
-    tables_from_coco,
-)
+from rvd.errors import ConfigError, UserError
+from rvd.evaluation.binned import Binning
 
-_TOP_KEYS = ("scenario", "seconds", "seeds", "score", "knobs", "overrides", "metrics", "retries")
+_TOP_KEYS = ("scenario", "seconds", "seeds", "score", "knobs", "overrides", "metrics", "retries", "detectors")
 _METRIC_KEYS = ("precision", "resamples", "seed", "distance_edges_m", "height_edges_px")
-SYSTEMS = ("detector", "combined", "labels")
-_DETECTION_KIND = {"detector": "wide", "combined": "combined"}
-_RUN_NAME = re.compile(r"[^a-z0-9_-]+")
+_DETECTOR_KEYS = ("factory", "args", "command", "input", "results")
+SYSTEMS = BUILTIN
+#: Knobs of this prefix vary a SPEC detector's argument: ``detectors.NAME.ARG``.
+DETECTOR_KNOB = "detectors."
+#: What an earlier run's results are: removed first, written last.
+RESULTS = ("stress.json", "report.md", "plots")
 
 
 @dataclass(frozen=True)
-class MetricSettings:
-    precision: float = 0.5
-    resamples: int = 500
-    seed: int = 0
-    distance_edges_m: tuple[float, ...] = tuple(DISTANCE_EDGES_M)
-    height_edges_px: tuple[float, ...] = tuple(HEIGHT_EDGES_PX)
+class SpecDetector:
+    """A ``[detectors.NAME]`` table: one route (factory + args, a command + input, or a results file)."""
 
-    def binnings(self) -> tuple[Binning, Binning]:
-        return Binning("depth_m", self.distance_edges_m, "m"), Binning("height_px", self.height_edges_px, "px")
+    name: str
+    factory: str | None = None
+    args: dict[str, Any] = field(default_factory=dict)
+    command: str | None = None
+    input: str = "crop"
+    results: str | None = None
+
+    def system(self, level_args: Mapping[str, Any]) -> System:
+        """The system at a level whose knobs set ``level_args`` (this detector's arguments)."""
+        if self.factory is not None:
+            args = {**self.args, **level_args}
+            det = load_factory(self.factory, args, where=f"detectors.{self.name}")
+            return PythonSystem(det, factory=self.factory, args=args, name=self.name)
+        if self.command is not None:
+            return CommandSystem(self.command, name=self.name, input_kind=self.input)
+        return FileSystem(self.name, str(self.results))
 
 
 @dataclass(frozen=True)
 class StressPlan:
-    """A stress SPEC, validated and expanded: the knobs and their levels, the drives, what to score."""
+    """A stress SPEC, validated and expanded: the knobs and their levels, the drives, what to score.
+
+    ``levels[k]`` are the knob values of level k; ``scenario_point[k]`` the index j of its scenario knobs'
+    point, whose drives are ``point_drives[j]``."""
 
     source: str
     knobs: dict[str, list[Any]]
@@ -95,9 +113,22 @@ class StressPlan:
     generation: GenerationPlan
     systems: tuple[str, ...]
     metrics: MetricSettings
+    scenario_point: tuple[int, ...] = ()
+    point_drives: tuple[tuple[str, ...], ...] = ()
+    detectors: tuple[SpecDetector, ...] = ()
 
     def drives_of(self, k: int) -> list[str]:
-        return [u.name for u in self.generation.units if u.name.startswith(f"stress-m{k}-")]
+        """The drives of level ``k``."""
+        return list(self.point_drives[self.scenario_point[k]])
+
+    def detector_args(self, k: int) -> dict[str, dict[str, Any]]:
+        """{detector name: {arg: value}} that level ``k``'s knobs set."""
+        out: dict[str, dict[str, Any]] = {}
+        for key, value in self.levels[k].items():
+            if key.startswith(DETECTOR_KNOB):
+                name, arg = key[len(DETECTOR_KNOB):].split(".", 1)
+                out.setdefault(name, {})[arg] = value
+        return out
 
 
 def _metrics(data: Any, file: str) -> MetricSettings:
@@ -129,6 +160,38 @@ def _metrics(data: Any, file: str) -> MetricSettings:
     return MetricSettings(float(precision), resamples, seed, **edges)
 
 
+def _detectors(data: Any, file: str, spec: Path) -> tuple[SpecDetector, ...]:
+    """The SPEC's ``[detectors.NAME]`` tables, validated (exactly one route each)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(file, "detectors", "expected a table of [detectors.NAME] tables")
+    out = []
+    for name, table in data.items():
+        where = f"detectors.{name}"
+        if name in BUILTIN or not isinstance(table, Mapping):
+            raise ConfigError(file, where, "expected a table (factory, args | command, input | results), named "
+                              "unlike the built-in systems")
+        unknown = sorted(set(table) - set(_DETECTOR_KEYS))
+        if unknown:
+            raise ConfigError(file, f"{where}.{unknown[0]}", f"unknown key (allowed: {', '.join(_DETECTOR_KEYS)})")
+        routes = [k for k in ("factory", "command", "results") if k in table]
+        if len(routes) != 1:
+            raise ConfigError(file, where, "give exactly one of factory, command, results")
+        for key in routes:
+            if not isinstance(table[key], str) or not table[key]:
+                raise ConfigError(file, f"{where}.{key}", "expected a string")
+        args = table.get("args", {})
+        if not isinstance(args, Mapping) or (args and routes[0] != "factory"):
+            raise ConfigError(file, f"{where}.args", "expected a table of keyword arguments (with factory only)")
+        kind = table.get("input", "crop")
+        if kind not in INPUTS or ("input" in table and routes[0] != "command"):
+            raise ConfigError(file, f"{where}.input", f"expected one of {', '.join(INPUTS)} (with command only)")
+        results = table.get("results")
+        if results is not None and not Path(results).is_absolute():
+            results = str(spec.parent / results)
+        out.append(SpecDetector(name, table.get("factory"), dict(args), table.get("command"), kind, results))
+    return tuple(out)
+
+
 def load_stress_spec(path: str | Path) -> StressPlan:
     """Read and validate a stress SPEC (module docstring); errors are one line naming file and key."""
     spec = Path(path)
@@ -140,11 +203,25 @@ def load_stress_spec(path: str | Path) -> StressPlan:
             raise ConfigError(file, key, "required key is missing")
     knobs = data["knobs"]
     if not isinstance(knobs, Mapping) or not 1 <= len(flatten_keys(knobs)) <= 2:
-        raise ConfigError(file, "knobs", "expected a table of one or two dotted scenario keys, each a list of levels")
+        raise ConfigError(file, "knobs", "expected a table of one or two dotted keys, each a list of levels")
     score = data.get("score", ["detector", "labels"])
     if not isinstance(score, list) or any(s not in SYSTEMS for s in score):
         raise ConfigError(file, "score", f"expected a list of {', '.join(SYSTEMS)}, got {score!r}")
-    entry = {"scenario": data["scenario"], "name": "stress", "seeds": data["seeds"], "matrix": knobs}
+    detectors = _detectors(data.get("detectors", {}), file, spec)
+    flat = flatten_keys(knobs)
+    names = {d.name for d in detectors}
+    for key in flat:
+        if key.startswith(DETECTOR_KNOB):
+            parts = key.split(".")
+            if len(parts) != 3 or parts[1] not in names:
+                raise ConfigError(file, f"knobs.{key}", "a detector knob is detectors.NAME.ARG, NAME one of the "
+                                  f"SPEC's [detectors] ({', '.join(sorted(names)) or 'none'})")
+            if next(d for d in detectors if d.name == parts[1]).factory is None:
+                raise ConfigError(file, f"knobs.{key}", "only a factory detector takes arguments")
+    scenario_knobs = {k: v for k, v in flat.items() if not k.startswith(DETECTOR_KNOB)}
+    entry = {"scenario": data["scenario"], "name": "stress", "seeds": data["seeds"]}
+    if scenario_knobs:
+        entry["matrix"] = scenario_knobs
     if "overrides" in data:
         entry["overrides"] = data["overrides"]
     if "seconds" in data:
@@ -154,286 +231,124 @@ def load_stress_spec(path: str | Path) -> StressPlan:
     except ConfigError as exc:  # name the stress SPEC's own keys, not the entry's
         raise ConfigError(file, exc.key.replace("drives[0].matrix", "knobs").replace("drives[0].", ""),
                           exc.reason) from None
-    levels = matrix_points(knobs, file, "knobs")  # the drives' matrix points, k = 0, 1, ...
+    levels = matrix_points(knobs, file, "knobs")  # every knob's levels, k = 0, 1, ...
+    points = matrix_points(scenario_knobs, file, "knobs")
+    per_point = len(units) // len(points)
+    point_drives = tuple(tuple(u.name for u in units[j * per_point:(j + 1) * per_point]) for j in range(len(points)))
+    keys = list(scenario_knobs)
+    index = {json.dumps([p[k] for k in keys]): j for j, p in enumerate(points)}
+    scenario_point = tuple(index[json.dumps([lv[k] for k in keys])] for lv in levels)
     metrics = _metrics(data.get("metrics", {}), file)
-    return StressPlan(file, flatten_keys(knobs), levels, GenerationPlan(file, retries, tuple(units)), tuple(score),
-                      metrics)
-
-
-# --------------------------------------------------------------------------------------------------
-# Scoring one level
-# --------------------------------------------------------------------------------------------------
-
-def level_truth(ds: Dataset) -> dict[str, Any]:
-    """The truth of every split of a dataset as one COCO dict (image ids are unique across splits)."""
-    images, annotations, categories = [], [], None
-    for split in SPLITS:
-        if not ds.manifest["splits"].get(split):
-            continue
-        coco = json.loads(ds.truth_path(split).read_text())
-        images += coco["images"]
-        annotations += coco["annotations"]
-        categories = coco["categories"]
-    if categories is None:
-        raise DataError(f"{ds.path}: no frames with truth")
-    return {"images": images, "annotations": annotations, "categories": categories}
-
-
-def system_results(system: str, ds: Dataset) -> list[dict[str, Any]]:
-    """A system's scored boxes on every split of the dataset, as COCO results."""
-    out: list[dict[str, Any]] = []
-    for split in SPLITS:
-        if not ds.manifest["splits"].get(split):
-            continue
-        if system in _DETECTION_KIND:
-            out += json.loads(ds.detections_path(split, _DETECTION_KIND[system]).read_text())
-        elif system == "labels":
-            labels = json.loads(ds.labels_path(split).read_text())
-            out += [{"image_id": a["image_id"], "category_id": a["category_id"], "bbox": a["bbox"],
-                     "score": a["score"]} for a in labels["annotations"]]
-        else:
-            out += model_results(Path(system), ds.path, split)
-    return out
-
-
-def model_results(run_dir: Path, dataset_dir: Path, split: str) -> list[dict[str, Any]]:
-    # Trained runs load torch and the model only when a --model is scored.
-    from rvd.evaluation.coco import results_to_json
-    from rvd.evaluation.run_scoring import predict_split
-
-    dets, _ = predict_split(run_dir, dataset_dir, split)
-    return results_to_json(dets.image_ids, dets.category_ids, dets.boxes_xyxy_px, dets.scores)
-
-
-#: Nominal heights (m) by dataset class id, for the distance of a detection that matches no truth box.
-NOMINAL_HEIGHT_M = {1: 1.5, 2: 1.7}
-
-
-def focal_px(ds: Dataset) -> float:
-    """Camera A's vertical focal length in the dataset's pixels (the drive's K, over the downscale)."""
-    from rvd.drive import open_drive
-
-    rig = open_drive(ds.manifest["drives"][0]["path"]).rig
-    return float(rig.camera_a.K[1, 1]) / float(ds.settings["downscale_factor"])
-
-
-def score_level(dataset_dir: Path, systems: Sequence[str], metrics: MetricSettings,
-                compare: Sequence[tuple[str, str]] = ()) -> dict[str, Any]:
-    """Binned metrics (JSON) of each system on the level's frames, and the paired differences asked for.
-
-    A detection that matches no truth box is put in the distance bin of a pinhole estimate from its
-    box height (:func:`rvd.evaluation.binned.distance_from_height_m`, camera A's focal length, the
-    class's nominal height: 1.5 m vehicles, 1.7 m pedestrians and cyclists). ``compare`` lists
-    (a, b) pairs of systems: AP(a) - AP(b) by distance with the interval of the difference
-    (:func:`rvd.evaluation.binned.binned_paired_differences`, the same resamples for both), returned
-    under ``"differences"`` as ``{"a - b": {class: {"all": ..., "bins": [...]}}}``."""
-    ds = open_dataset(dataset_dir)
-    truth = level_truth(ds)
-    f = focal_px(ds)
-    out: dict[str, Any] = {}
-    tables = {}
-    for system in systems:
-        results = system_results(system, ds)
-        height = np.array([r["bbox"][3] for r in results], dtype=np.float64)
-        nominal = np.array([NOMINAL_HEIGHT_M.get(int(r["category_id"]), 1.5) for r in results], dtype=np.float64)
-        depth = f * nominal / np.maximum(height, 1e-9)
-        gt, det, n_images, names = tables_from_coco(truth, results, det_attributes={"depth_m": depth})
-        tables[system] = det
-        out[system_name(system)] = binned_metrics(
-            gt, det, n_images=n_images, binnings=metrics.binnings(), precision_level=metrics.precision,
-            class_names=names, resamples=metrics.resamples, seed=metrics.seed).to_json()
-    differences = {}
-    for a, b in compare:
-        differences[f"{system_name(a)} - {system_name(b)}"] = binned_paired_differences(
-            gt, tables[a], tables[b], n_images=n_images, binning=metrics.binnings()[0], class_names=names,
-            resamples=max(metrics.resamples, 1), seed=metrics.seed)
-    return {"systems": out, "differences": differences}
-
-
-def system_name(system: str) -> str:
-    """``detector`` / ``labels`` as they are; a run folder as ``model:<folder name>``."""
-    return system if system in SYSTEMS else "model:" + _RUN_NAME.sub("-", Path(system).name.lower())
+    return StressPlan(file, flat, levels, GenerationPlan(file, retries, tuple(units)), tuple(score), metrics,
+                      scenario_point, point_drives, detectors)
 
 
 # --------------------------------------------------------------------------------------------------
 # The run
 # --------------------------------------------------------------------------------------------------
 
-def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (), workers: int | None = None,
-               address: str | None = None, force: bool = False, say: Callable[[str], None] = print,
-               times: dict[str, float] | None = None) -> dict[str, Any]:
+level_truth = dataset_truth
+
+
+def score_dataset(dataset_dir: Path, systems: Sequence[System], metrics: MetricSettings,
+                  compare: Sequence[tuple[str, str]] = (), *, level: int = 0, work_dir: Path | None = None
+                  ) -> dict[str, Any]:
+    """:func:`rvd.detectors.scoring.score_dataset` of the level's dataset, every split scored (a stress level
+    is a test set of its own)."""
+    return _score_dataset(open_dataset(dataset_dir), systems, metrics, compare=compare, level=level,
+                          work_dir=work_dir)
+
+
+def _remove_results(out: Path) -> None:
+    """Remove an earlier run's results (:data:`RESULTS`) before anything else is done."""
+    for name in RESULTS:
+        p = out / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+
+
+def _level_systems(plan: StressPlan, k: int, fixed: Sequence[System], cache: dict[str, System]) -> list[System]:
+    """The systems of level ``k``: the command line's (the same at every level), then the SPEC's detectors
+    with the level's arguments (built once per distinct set of arguments)."""
+    systems = list(fixed)
+    args = plan.detector_args(k)
+    for d in plan.detectors:
+        key = json.dumps([d.name, args.get(d.name, {})], sort_keys=True)
+        if key not in cache:
+            cache[key] = d.system(args.get(d.name, {}))
+        systems.append(cache[key])
+    check_names(systems)
+    return systems
+
+
+def _systems_json(level_systems: Sequence[System]) -> list[dict[str, Any]]:
+    return [s.describe() for s in level_systems]
+
+
+def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (), choice: SystemChoice | None = None,
+               workers: int | None = None, address: str | None = None, force: bool = False,
+               say: Callable[[str], None] = print, times: dict[str, float] | None = None) -> dict[str, Any]:
     """Generate, label and score every level of ``plan`` into ``out`` (module docstring); the results.
+
+    ``choice`` names the command line's systems (:class:`rvd.detectors.SystemChoice`; its ``builtin`` is the
+    SPEC's ``score``); ``models`` is a shorthand for ``choice.models``.
 
     ``times``, when given, receives the wall-clock seconds of each step ("generate", "label",
     "score"; benchmarks/bench_stress.py); they are not written into ``stress.json``, which stays the
-    same for the same SPEC."""
+    same for the same SPEC, wherever ``out`` is."""
     out = Path(out)
     times = times if times is not None else {}
     clock = time.perf_counter()
-    for run in models:
-        if not (Path(run) / "manifest.json").is_file():
-            raise UserError(f"--model {run}: not a complete training run (no manifest.json)")
+    # Every system the command line names is checked (and loaded) before anything is made.
+    choice = dataclasses.replace(choice or SystemChoice(), builtin=plan.systems)
+    if models:
+        choice = dataclasses.replace(choice, models=[*choice.models, *models])
+    fixed = build_systems(choice)
+    cache: dict[str, System] = {}
+    level_systems = [_level_systems(plan, k, fixed, cache) for k in range(len(plan.levels))]
+    names = [s.name for s in level_systems[0]]
+    pairs = compare_pairs(names, choice)
+    if out.is_dir():
+        _remove_results(out)
     say(f"[1/3] {len(plan.generation.units)} drives for {len(plan.levels)} levels")
     summary = generate(plan.generation, out, workers=workers, address=address, force=force)
     if summary.failed:
         raise UserError(f"{out / 'failures.json'}: {summary.failed} drive(s) failed; the stress test needs all")
     times["generate"] = time.perf_counter() - clock
     clock = time.perf_counter()
-    say(f"[2/3] labelling {len(plan.levels)} levels")
+    n_points = len(plan.point_drives)
+    say(f"[2/3] labelling {n_points} dataset(s) for {len(plan.levels)} levels")
     datasets = []
     with Engine(workers=workers, address=address) as engine:
-        for k in range(len(plan.levels)):
-            drives = [out / "drives" / n for n in plan.drives_of(k)]
-            dataset_dir = out / "levels" / f"m{k}" / "dataset"
+        for j in range(n_points):
+            drives = [out / "drives" / n for n in plan.point_drives[j]]
+            dataset_dir = out / "levels" / f"m{j}" / "dataset"
             label_once(drives, dataset_dir, engine)
             datasets.append(dataset_dir)
     times["label"] = time.perf_counter() - clock
     clock = time.perf_counter()
-    say(f"[3/3] scoring {', '.join([*plan.systems, *models])} against the truth")
-    systems = [*plan.systems, *models]
-    # Each further model against the first (e.g. --model RGB-only --model concatenation): its advantage.
-    compare = [(m, models[0]) for m in models[1:]]
+    say(f"[3/3] scoring {', '.join(names)} against the truth")
     levels = []
-    for k, values in enumerate(plan.levels):
-        levels.append({"k": k, "values": values, "drives": plan.drives_of(k), "dataset": str(datasets[k]),
-                       **score_level(datasets[k], systems, plan.metrics, compare)})
+    try:
+        for k, values in enumerate(plan.levels):
+            j = plan.scenario_point[k]
+            scored = score_dataset(datasets[j], level_systems[k], plan.metrics, pairs, level=k, work_dir=out)
+            ds = open_dataset(datasets[j])
+            levels.append({"k": k, "values": values, "drives": plan.drives_of(k),
+                           "dataset": os.path.relpath(datasets[j], out), "traffic": traffic_of(ds),
+                           "systems_used": _systems_json(level_systems[k]), **scored})
+    finally:
+        for s in {id(s): s for ss in level_systems for s in ss}.values():
+            s.close()
     times["score"] = time.perf_counter() - clock
-    result = {"spec": plan.source, "knobs": plan.knobs, "seeds": sorted({u.seed for u in plan.generation.units}),
+    result = {"format": "rvd-stress", "version": 2, "spec": Path(plan.source).name, "knobs": plan.knobs,
+              "seeds": sorted({u.seed for u in plan.generation.units}),
               "duration_s": plan.generation.units[0].scenario.duration_s,
-              "scenario": plan.generation.units[0].scenario.name,
-              "metrics": {"precision": plan.metrics.precision, "resamples": plan.metrics.resamples,
-                          "seed": plan.metrics.seed}, "systems": [system_name(s) for s in systems], "levels": levels}
+              "scenario": plan.generation.units[0].scenario.name, "metrics": plan.metrics.to_json(),
+              "systems": names, "levels": levels}
     write_json_atomic(out / "stress.json", result, indent=1)
-    write_text_atomic(out / "report.md", report_markdown(result, plots(result, out / "plots")))
+    figures = plots(result, out / "plots")
+    write_text_atomic(out / "report.md", report_markdown(result, figures))
     return result
-
-
-# --------------------------------------------------------------------------------------------------
-# Report
-# --------------------------------------------------------------------------------------------------
-
-def _fmt(value: float | None, ci: Sequence[float] | None) -> str:
-    if value is None:
-        return "n/a"
-    return f"{value:.2f}" + ("" if ci is None else f" [{ci[0]:.2f}, {ci[1]:.2f}]")
-
-
-def _level_name(values: Mapping[str, Any]) -> str:
-    return ", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in values.items())
-
-
-def report_markdown(result: Mapping[str, Any], figures: Mapping[str, Path], cls: str = "vehicle") -> str:
-    """The report: per system and binning, recall at the precision and AP (95 % CI) by bin and level."""
-    p = result["metrics"]["precision"]
-    lines = [f"# Stress test: {result['scenario']}, knobs {', '.join(result['knobs'])}",
-             f"Seeds {result['seeds']}, {result['duration_s']:g} s per drive; {len(result['levels'])} levels. "
-             f"Class {cls!r}. Recall at precision {p:g} and VOC2012 AP at IoU 0.5 against the truth, with "
-             f"95 % image-level bootstrap intervals ({result['metrics']['resamples']} resamples, seed "
-             f"{result['metrics']['seed']}). Truth that is not perceivable is not scored; its count is shown "
-             "as `np` (found by the system: `found`).", ""]
-    for system in result["systems"]:
-        for attribute, title in (("depth_m", "distance"), ("height_px", "box height")):
-            first = result["levels"][0]["systems"][system]["classes"].get(cls)
-            if first is None:
-                continue
-            bins = [r["bin"] for r in first["bins"][attribute]]
-            lines += [f"## {system}: by {title}", "",
-                      "| level | metric | " + " | ".join(bins) + " | all |",
-                      "|---|---|" + "---:|" * (len(bins) + 1)]
-            for level in result["levels"]:
-                c = level["systems"][system]["classes"][cls]
-                rows = c["bins"][attribute]
-                name = _level_name(level["values"])
-                lines.append(f"| {name} | recall@{p:g} | " + " | ".join(
-                    _fmt(r["recall_at_precision"], r["recall_ci"]) for r in rows)
-                    + f" | {_fmt(c['all']['recall_at_precision'], c['all']['recall_ci'])} |")
-                lines.append(f"| {name} | AP | " + " | ".join(_fmt(r["ap"], r["ap_ci"]) for r in rows)
-                             + f" | {_fmt(c['all']['ap'], c['all']['ap_ci'])} |")
-                lines.append(f"| {name} | truth (np/found) | " + " | ".join(
-                    f"{r['n_truth']} ({r['n_nonperceivable']}/{r['n_nonperceivable_found']})" for r in rows)
-                    + f" | {c['all']['n_truth']} ({c['all']['n_nonperceivable']}/"
-                      f"{c['all']['n_nonperceivable_found']}) |")
-            lines.append("")
-    lines += _differences_markdown(result, cls)
-    for title, path in figures.items():
-        lines += [f"![{title}]({path.parent.name}/{path.name})", ""]
-    return "\n".join(lines)
-
-
-def _differences_markdown(result: Mapping[str, Any], cls: str) -> list[str]:
-    """Per compared pair: AP(a) - AP(b) by distance and level, with the interval and a verdict."""
-    lines: list[str] = []
-    pairs = list(result["levels"][0].get("differences", {})) if result["levels"] else []
-    for pair in pairs:
-        first = result["levels"][0]["differences"][pair].get(cls)
-        if first is None:
-            continue
-        bins = [r["bin"] for r in first["bins"]]
-        lines += [f"## Advantage {pair}: AP difference by distance", "",
-                  "Paired over the same images and resamples; **bold** where the 95 % interval excludes zero.", "",
-                  "| level | " + " | ".join(bins) + " | all |", "|---|" + "---:|" * (len(bins) + 1)]
-        for level in result["levels"]:
-            d = level["differences"][pair][cls]
-            cells = [_fmt_difference(r) for r in [*d["bins"], d["all"]]]
-            lines.append(f"| {_level_name(level['values'])} | " + " | ".join(cells) + " |")
-        lines.append("")
-    return lines
-
-
-def _fmt_difference(row: Mapping[str, Any]) -> str:
-    d, ci = row["difference"], row["ci"]
-    if d is None:
-        return "n/a"
-    text = f"{d:+.2f}" if ci is None else f"{d:+.2f} [{ci[0]:+.2f}, {ci[1]:+.2f}]"
-    return f"**{text}**" if row.get("established") else text
-
-
-def plots(result: Mapping[str, Any], folder: Path, cls: str = "vehicle") -> dict[str, Path]:
-    """Per system: recall at the precision against distance, one line per level (95 % CI bars); and
-    every system's overall AP against the levels."""
-    from rvd.evaluation.plots import _figure, save_figure_png
-
-    plt = _figure()
-    out: dict[str, Path] = {}
-    p = result["metrics"]["precision"]
-    for system in result["systems"]:
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for level in result["levels"]:
-            c = level["systems"][system]["classes"].get(cls)
-            if c is None:
-                continue
-            rows = c["bins"]["depth_m"]
-            x = [r["lo"] + ((r["hi"] if r["hi"] is not None else r["lo"] + 25) - r["lo"]) / 2 for r in rows]
-            y = [math.nan if r["recall_at_precision"] is None else r["recall_at_precision"] for r in rows]
-            lo = [0 if r["recall_ci"] is None else max(0.0, y[i] - r["recall_ci"][0]) for i, r in enumerate(rows)]
-            hi = [0 if r["recall_ci"] is None else max(0.0, r["recall_ci"][1] - y[i]) for i, r in enumerate(rows)]
-            ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3, label=_level_name(level["values"]))
-        ax.set_xlabel("distance (m)")
-        ax.set_ylabel(f"recall at precision {p:g}")
-        ax.set_ylim(-0.02, 1.02)
-        ax.set_title(f"{system}: {cls} recall against distance")
-        ax.legend(fontsize=8)
-        path = save_figure_png(fig, folder / f"{system.replace(':', '_')}_recall_by_distance.png")
-        plt.close(fig)
-        out[f"{system}: recall against distance, per level"] = path
-    fig, ax = plt.subplots(figsize=(7, 4))
-    names = [_level_name(level["values"]) for level in result["levels"]]
-    for system in result["systems"]:
-        ys, lo, hi = [], [], []
-        for level in result["levels"]:
-            a = level["systems"][system]["classes"].get(cls, {}).get("all", {})
-            v = a.get("ap")
-            ys.append(math.nan if v is None else v)
-            ci = a.get("ap_ci")
-            lo.append(0 if ci is None or v is None else max(0.0, v - ci[0]))
-            hi.append(0 if ci is None or v is None else max(0.0, ci[1] - v))
-        ax.errorbar(range(len(names)), ys, yerr=[lo, hi], marker="o", capsize=3, label=system)
-    ax.set_xticks(range(len(names)), names, rotation=20, fontsize=7)
-    ax.set_ylabel("AP (all distances)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"{cls} AP against the knob's levels")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    out["AP against the levels"] = save_figure_png(fig, folder / "ap_by_level.png")
-    plt.close(fig)
-    return out

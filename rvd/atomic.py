@@ -99,8 +99,14 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
 
 
 def write_json_atomic(path: str | Path, obj: Any, *, indent: int | None = None, sort_keys: bool = False) -> Path:
-    """``obj`` as JSON (compact unless ``indent``), written atomically."""
-    text = json.dumps(obj, indent=indent, sort_keys=sort_keys, separators=None if indent else (",", ":"))
+    """``obj`` as strict JSON (RFC 8259: no NaN or Infinity; compact unless ``indent``), written atomically.
+
+    A NaN or infinite number in ``obj`` is a bug of the writer, never written: ValueError naming the file."""
+    try:
+        text = json.dumps(obj, indent=indent, sort_keys=sort_keys, separators=None if indent else (",", ":"),
+                          allow_nan=False)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc} (strict JSON has no NaN or Infinity)") from None
     return write_text_atomic(path, text)
 
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -516,6 +517,21 @@ class Dataset:
     @property
     def settings(self) -> dict[str, Any]:
         return dict(self.manifest.get("settings", {}))
+
+    def drive_path(self, k: int) -> Path:
+        """Where the dataset's ``k``-th drive is: its recorded path, relative to the dataset folder in a dataset
+        whose manifest says ``"drive_paths": "relative"`` (so a folder holding both can be moved or copied),
+        as recorded in an older one."""
+        info = self.manifest.get("drives", [])[k]
+        path = Path(str(info.get("path", "")))
+        if self.manifest.get("drive_paths") == "relative" and not path.is_absolute():
+            return Path(os.path.normpath(self.path / path))
+        return path
+
+    def camera_a_focal_px(self) -> tuple[float, float] | None:
+        """Camera A's (fx, fy) in its full pixels, as labelling recorded it (None in an older dataset)."""
+        f = self.settings.get("camera_a_focal_px")
+        return None if f is None else (float(f[0]), float(f[1]))
 
     @property
     def statistics(self) -> dict[str, Any]:

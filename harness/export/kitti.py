@@ -103,7 +103,7 @@ def _drives(dataset: Dataset, drives_dir: Path | None) -> dict[str, Drive]:
     out: dict[str, Drive] = {}
     for k, info in enumerate(dataset.manifest.get("drives", [])):
         name = str(info.get("name"))
-        candidates = [Path(info["path"])] if info.get("path") else []
+        candidates = [dataset.drive_path(k)] if info.get("path") else []
         if drives_dir is not None:
             candidates.insert(0, drives_dir / name)
         found = next((c for c in candidates if (c / MANIFEST).is_file()), None)

@@ -6,12 +6,19 @@ Two forms:
   scores any detector's COCO results against COCO truth, both decoded strictly
   (:mod:`rvd.evaluation.coco`; ``--ignore-unknown-categories`` leaves out, and counts, results of
   categories the truth does not have, which are refused otherwise);
-* ``rvd evaluate RUN DATASET [--split test] [--against auto|truth] [--json OUT.json]`` runs a
-  trained model over a split, writes its results and PR curves in the run folder, filed by the
+* ``rvd evaluate RUN DATASET [--split test] [--against auto|truth] [--out DIR] [--json OUT.json]`` runs a
+  trained model over a split (refusing a dataset the run was not trained for: image size, classes,
+  radar encoding), writes its results and PR curves under ``DIR`` (default ``eval/<run folder name>``
+  in the working folder; never into the run, which may be on read-only storage), filed by the
   dataset's identity ``<DS>`` (its folder name and its manifest's sha256, so two datasets keep two
-  sets of results: ``RUN/eval/<DS>/<split>/detections.json``, ``RUN/eval/<DS>/<split>-<against>/``,
-  through :mod:`rvd.evaluation.run_scoring`, which ``rvd run`` uses too; ``RUN/eval/<DS>/.lock`` is
-  held meanwhile) and scores them against the split's automatic labels or its truth.
+  sets of results: ``DIR/<DS>/<split>/detections.json``, ``DIR/<DS>/<split>-<against>/``, through
+  :mod:`rvd.evaluation.run_scoring`, which ``rvd run`` uses too for its own runs, under ``RUN/eval``;
+  ``DIR/<DS>/.lock`` is held meanwhile) and scores them against the split's automatic labels or its truth;
+* ``rvd evaluate DATASET --detector M:F | --detector-cmd CMD | --detections NAME=FILE | --model RUN |
+  --system detector|combined|labels ... [--binned] [--ci] [--split test|all] [--out DIR]`` scores any
+  detectors (docs/detectors.md) on a dataset against its truth: AP by object size, or with ``--binned``
+  the stress test's metrics by distance and box height (:mod:`rvd.detectors.scoring`), and each
+  further system's paired difference against the first.
 
 Both print the table and write ``{"<category>": {"all", "small", "medium", "large"}}``.
 ``--ci [--resamples N] [--ci-seed S]`` adds each AP's 95 % bootstrap interval over images
@@ -30,6 +37,8 @@ import sys
 from pathlib import Path
 
 from rvd.atomic import read_json, write_json_atomic
+from rvd.detectors.interface import INPUTS
+from rvd.detectors.systems import BUILTIN
 from rvd.errors import DataError, UserError
 from rvd.evaluation import format_table
 from rvd.evaluation.ap import PRCurve, ap_table, evaluate_arrays
@@ -51,13 +60,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Score detections by object size (small < 0.25%%, medium < 2.5%%, large of the image area). "
                     "Either --labels GT.json --detections RESULTS.json (COCO files), or RUN DATASET to run a "
                     "trained model over a split, or --compare to plot several evaluated runs together.")
-    p.add_argument("run", nargs="?", metavar="RUN", help="training run folder")
+    p.add_argument("run", nargs="?", metavar="RUN", help="training run folder (or, with detectors, the DATASET)")
     p.add_argument("dataset", nargs="?", metavar="DATASET", help="dataset folder")
-    p.add_argument("--split", default="test", choices=("train", "val", "test"), help="split (default test)")
-    p.add_argument("--against", default="auto", choices=("auto", "truth"),
-                   help="score against the automatic labels (auto) or the truth (default auto)")
+    p.add_argument("--split", default="test", choices=("train", "val", "test", "all"),
+                   help="split (default test; all: every split, with detectors only)")
+    p.add_argument("--against", default=None, choices=("auto", "truth"),
+                   help="score against the automatic labels (auto) or the truth (default: auto for RUN DATASET, "
+                        "truth for detectors on a DATASET)")
     p.add_argument("--labels", metavar="GT.json", help="COCO truth file")
-    p.add_argument("--detections", metavar="RESULTS.json", help="COCO results file")
+    p.add_argument("--detections", action="append", default=[], metavar="RESULTS.json | NAME=FILE",
+                   help="with --labels: the COCO results file; with DATASET: NAME=FILE, precomputed results "
+                        "against the dataset's image ids (repeatable)")
+    p.add_argument("--model", action="append", default=[], metavar="RUN",
+                   help="with DATASET: a trained run to score as a detector (repeatable)")
+    p.add_argument("--system", action="append", default=[], choices=BUILTIN,
+                   help="with DATASET: a built-in system (the emulated detector, combined, labels)")
+    p.add_argument("--detector", action="append", default=[], metavar="MODULE:FACTORY",
+                   help="with DATASET: an in-process detector (docs/detectors.md; repeatable)")
+    p.add_argument("--detector-arg", action="append", default=[], metavar="KEY=VALUE",
+                   help="a keyword argument for every --detector factory (VALUE read as TOML, else a string)")
+    p.add_argument("--detector-cmd", action="append", default=[], metavar="CMD",
+                   help="with DATASET: a detector outside Python, a command with {images} and {out}")
+    p.add_argument("--detector-input", default="crop", choices=INPUTS, help="what --detector-cmd sees")
+    p.add_argument("--pair", action="append", default=[], metavar="A,B",
+                   help="with DATASET: also the paired AP difference A - B (system names)")
+    p.add_argument("--binned", action="store_true",
+                   help="with DATASET: AP and recall by distance and box height (the stress test's metrics)")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="where results go (RUN DATASET: default eval/<run folder name>; DATASET: evaluation.json "
+                        "and each system's results)")
     p.add_argument("--ignore-unknown-categories", action="store_true",
                    help="leave out results of categories the truth does not have (say how many) instead of "
                         "refusing the file")
@@ -112,11 +143,12 @@ def _write_outputs(table: dict, curves: dict, args: argparse.Namespace,
 
 def _files(args: argparse.Namespace) -> int:
 
-    if not args.labels or not args.detections:
-        raise UserError("--labels and --detections: both are needed (or give RUN DATASET)")
+    if not args.labels or len(args.detections) != 1:
+        raise UserError("--labels and --detections: one of each is needed (or give RUN DATASET)")
     ci_settings = _ci_settings(args)
     truth = load_truth(args.labels)
-    dets, note = check_results(truth, load_results(args.detections), source=args.detections,
+    results_file = args.detections[0]
+    dets, note = check_results(truth, load_results(results_file), source=results_file,
                                ignore_unknown_categories=args.ignore_unknown_categories)
     if note:
         print(f"rvd evaluate: {note}", file=sys.stderr)
@@ -127,7 +159,7 @@ def _files(args: argparse.Namespace) -> int:
             resamples, seed = ci_settings
             ci = (bootstrap_coco(truth, dets, resamples=resamples, seed=seed), len(truth.image_ids), resamples, seed)
     except ValueError as exc:
-        raise DataError(f"{args.detections}: {exc}") from None
+        raise DataError(f"{results_file}: {exc}") from None
     curves = {truth.categories.get(c, str(c)): v for c, v in by_id.items()}
     _write_outputs(ap_table(curves), curves, args, ci)
     return 0
@@ -135,21 +167,33 @@ def _files(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     # Scoring a run loads torch, which evaluating COCO files never needs.
-    from rvd.evaluation.run_scoring import evaluation_lock, interval_detections, predict_split, score_detections
+    from rvd.evaluation.run_scoring import (
+        check_run_fits,
+        evaluation_lock,
+        interval_detections,
+        predict_split,
+        score_detections,
+    )
 
     if not args.dataset:
         raise UserError("DATASET: missing (rvd evaluate RUN DATASET)")
+    if args.split == "all":
+        raise UserError("--split all: only with detectors (rvd evaluate DATASET --detector ...)")
     ci_settings = _ci_settings(args)
-    with evaluation_lock(args.run, args.dataset):
+    # The run and the dataset are checked before anything is made: a missing run creates nothing.
+    for warning in check_run_fits(args.run, args.dataset, args.split):
+        print(f"rvd evaluate: {warning}", file=sys.stderr)
+    root = args.out if args.out is not None else Path("eval") / Path(args.run).resolve().name
+    with evaluation_lock(args.run, args.dataset, root):
         dets, category_ids = predict_split(args.run, args.dataset, args.split, batch_size=args.batch_size,
-                                           num_workers=args.num_workers, progress=True)
-        score = score_detections(args.run, args.dataset, args.split, args.against, dets, category_ids)
+                                           num_workers=args.num_workers, progress=True, root=root)
+        score = score_detections(args.run, args.dataset, args.split, args.against, dets, category_ids, root)
         table = score.table
         print(format_table(table))
         if ci_settings is not None:
             resamples, seed = ci_settings
             iv = interval_detections(args.run, args.dataset, args.split, args.against, dets, category_ids,
-                                     resamples=resamples, seed=seed)
+                                     resamples=resamples, seed=seed, root=root)
             _print_intervals(iv.estimates, iv.n_images, resamples, seed)
             table = iv.table
     if args.json:
@@ -193,7 +237,20 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _detector_route(args: argparse.Namespace) -> bool:
+    """``rvd evaluate DATASET --detector ...``: systems named, no --labels."""
+    named = args.model or args.system or args.detector or args.detector_cmd
+    return not args.labels and bool(named or (args.detections and all("=" in d for d in args.detections)))
+
+
 def run(args: argparse.Namespace) -> int:
+    if _detector_route(args) and not args.compare:
+        from rvd.commands.evaluate_detectors import evaluate_detectors
+
+        return evaluate_detectors(args)
+    if args.binned or args.pair:
+        raise UserError("--binned, --pair: with detectors on a DATASET (rvd evaluate DATASET --detector ...)")
+    args.against = args.against or "auto"
     if args.compare:
         if args.ci:
             raise UserError("--ci: not with --compare (it plots curves; give RUN DATASET or --labels/--detections)")

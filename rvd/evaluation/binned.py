@@ -203,7 +203,9 @@ class BinRow:
     recall_ci: tuple[float, float] | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {"bin": self.label, "lo": self.lo, "hi": None if math.isinf(self.hi) else self.hi,
+        # An open end (the "all" row's -inf and +inf, an open last bin) is null: strict JSON has no Infinity.
+        return {"bin": self.label, "lo": None if math.isinf(self.lo) else self.lo,
+                "hi": None if math.isinf(self.hi) else self.hi,
                 "n_truth": self.n_truth, "n_nonperceivable": self.n_nonperceivable,
                 "n_nonperceivable_found": self.n_nonperceivable_found, "n_tp": self.n_tp, "n_fp": self.n_fp,
                 "ap": self.ap, "ap_ci": None if self.ap_ci is None else list(self.ap_ci),

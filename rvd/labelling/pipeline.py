@@ -25,6 +25,7 @@ detections before the score threshold are written as COCO results (``detections/
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -363,10 +364,15 @@ def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: L
             "crop_rows_px": [crop.top_px, crop.bottom_px], "downscale_factor": crop.factor,
             "camera_a_size_px": [rig.camera_a.image_size.width_px, rig.camera_a.image_size.height_px],
             "joint_region_box_px": [float(v) for v in rig.joint_region_box()],
+            "camera_a_focal_px": [float(rig.camera_a.K[0, 0]), float(rig.camera_a.K[1, 1])],
         }
+        # Each drive's path relative to the dataset, so a folder holding both moves or copies whole.
+        drives = [{**p.info, "path": os.path.relpath(Path(p.info["path"]).resolve(), Path(out).resolve())}
+                  for p in plans]
         seeds = [p.info["seed"] for p in plans]
-        return writer.finish(statistics=statistics, settings=settings_out, drives=[p.info for p in plans],
-                             seed=seeds[0] if len(seeds) == 1 else None, extra={"drive_seeds": seeds})
+        return writer.finish(statistics=statistics, settings=settings_out, drives=drives,
+                             seed=seeds[0] if len(seeds) == 1 else None,
+                             extra={"drive_seeds": seeds, "drive_paths": "relative"})
     except BaseException:  # an interrupted or failed labelling leaves nothing behind
         writer.abort()
         raise

@@ -574,6 +574,16 @@ def dataset_identity(dataset: Any) -> str:
     return sha256_file(Path(dataset.path) / MANIFEST)[1]
 
 
+def radar_encoding(settings: dict[str, Any]) -> dict[str, Any]:
+    """How a dataset's radar channels encode range and range rate (docs/dataset-format.md): what a model trained
+    on it expects, compared by ``rvd evaluate RUN DATASET``."""
+    radar = settings.get("radar", {}) if isinstance(settings.get("radar"), dict) else {}
+    return {"channels": ["range", "range_rate"], "range_max_m": radar.get("range_max_m"),
+            "range_rate_max_mps": radar.get("range_rate_max_mps"),
+            "range_rate_zero_value": settings.get("range_rate_zero_value"),
+            "circle_radius_px": radar.get("circle_radius_px")}
+
+
 def train(dataset_path: str | Path, run_dir: str | Path, config: TrainConfig, *, progress: bool = True,
           callback: Callable[[int, dict[str, float]], None] | None = None) -> Path:
     """``rvd train``: train ``config`` on the train split of the dataset at ``dataset_path`` (:func:`train_source`)."""
@@ -583,10 +593,25 @@ def train(dataset_path: str | Path, run_dir: str | Path, config: TrainConfig, *,
     source = FrameSource.from_split(ds.split("train"), cats)
     info = {"path": str(Path(dataset_path).resolve()), "image_size": ds.manifest.get("image_size"),
             "splits": ds.manifest.get("splits"), "seed": ds.manifest.get("seed"),
-            "manifest_sha256": dataset_identity(ds)}
+            "manifest_sha256": dataset_identity(ds), "classes": ds.manifest.get("classes"),
+            "radar_encoding": radar_encoding(ds.settings),
+            # the training drives' traffic (scenario, seed): what a stress test checks for leakage
+            "drives": [{"name": d.get("name"), "scenario": d.get("scenario"), "seed": d.get("seed")}
+                       for d in ds.manifest.get("drives", [])]}
     return train_source(source, run_dir, config, category_ids=cats, dataset_info=info, progress=progress,
                         callback=callback)
 
 
-__all__ = ["RunInfo", "class_category_ids", "dataset_identity", "load_trained_model", "read_run", "resolve_device",
-           "resolve_precision", "train", "train_source", "training_step"]
+__all__ = [
+    "RunInfo",
+    "class_category_ids",
+    "dataset_identity",
+    "load_trained_model",
+    "radar_encoding",
+    "read_run",
+    "resolve_device",
+    "resolve_precision",
+    "train",
+    "train_source",
+    "training_step",
+]
