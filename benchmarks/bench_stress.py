@@ -20,8 +20,9 @@ import time
 from pathlib import Path
 
 from harness.generation_spec import parse_seeds
-from harness.stress import level_truth, load_stress_spec, run_stress, system_results
+from harness.stress import level_truth, load_stress_spec, run_stress
 from rvd.dataset import SPLITS, open_dataset
+from rvd.detectors import BuiltinSystem
 from rvd.evaluation.ap import evaluate_arrays
 from rvd.evaluation.binned import binned_metrics, tables_from_coco
 from rvd.evaluation.coco import parse_results, parse_truth
@@ -41,16 +42,16 @@ def _plan(args: argparse.Namespace):
     return dataclasses.replace(plan, generation=dataclasses.replace(plan.generation, units=units), metrics=metrics)
 
 
-def _scoring_baseline(result: dict, metrics) -> tuple[float, float, int]:
+def _scoring_baseline(result: dict, metrics, out: Path) -> tuple[float, float, int]:
     """Seconds of bare AP and of binned metrics without the bootstrap, over every level and system."""
     bare = binned = 0.0
     frames = 0
     for level in result["levels"]:
-        ds = open_dataset(level["dataset"])
+        ds = open_dataset(out / level["dataset"])
         frames += sum(len(ds.split(s)) for s in SPLITS if ds.manifest["splits"].get(s))
         truth = level_truth(ds)
         for system in result["systems"]:
-            results = system_results(system, ds)
+            results = BuiltinSystem(system).results(ds)
             t = time.perf_counter()
             evaluate_arrays(parse_truth(truth), parse_results(results))
             bare += time.perf_counter() - t
@@ -77,7 +78,7 @@ def main() -> None:
         t0 = time.perf_counter()
         result = run_stress(plan, out, workers=args.workers, say=lambda _m: None, times=times)
         total = time.perf_counter() - t0
-        bare, binned, frames = _scoring_baseline(result, plan.metrics)
+        bare, binned, frames = _scoring_baseline(result, plan.metrics, out)
     drives = len(plan.generation.units)
     simulated = sum(u.scenario.duration_s for u in plan.generation.units)
     print(f"stress point: {Path(args.spec).name}, {len(plan.levels)} levels x {drives // len(plan.levels)} seeds, "

@@ -5,6 +5,8 @@ What it says, per class that has truth (docs/stress.md, "Reading the report"):
 * **Headline**, one paragraph per system: at each level, the distance bin (going away from the camera)
   and the box-height bin (going down in size) at which recall at the operating precision first falls
   below :data:`HEADLINE_RECALL`, with the interval, and the bin before it.
+* **Classes a system reports**: a system that made no detection of a class at any level (a people
+  detector and vehicles) is not tabled for it; a note says so.
 * **Identical systems once**: a system whose metrics equal an earlier one's in every cell of every
   level is not tabled again; a note says so.
 * **Thin bins marked**: a cell with fewer than :data:`MIN_TRUTH` perceivable truth boxes is marked
@@ -57,6 +59,16 @@ def report_classes(result: Mapping[str, Any]) -> list[str]:
                     out.append(name)
             break
     return out
+
+
+def reports_class(result: Mapping[str, Any], system: str, cls: str) -> bool:
+    """Whether ``system`` made any detection of ``cls`` at some level (a people detector reports no vehicles:
+    its vehicle rows would be zeros that say nothing about it)."""
+    for level in result["levels"]:
+        a = level["systems"][system]["classes"].get(cls, {}).get("all")
+        if a is not None and (a["n_tp"] + a["n_fp"] > 0 or a["n_nonperceivable_found"] > 0):
+            return True
+    return False
 
 
 def duplicates(result: Mapping[str, Any]) -> dict[str, str]:
@@ -164,15 +176,21 @@ def report_markdown(result: Mapping[str, Any], figures: Mapping[str, Path]) -> s
              "in the bin.", ""]
     for s, t in same.items():
         lines += [f"> {s} gives the same figures as {t} in every cell of every level: shown once, as {t}.", ""]
+    for system in shown:
+        silent = [cls for cls in classes if not reports_class(result, system, cls)]
+        if silent:
+            lines += [f"> {system} made no detection of {', '.join(silent)} at any level: not tabled for it.", ""]
     lines += ["## Headline", ""]
     for cls in classes:
         for system in shown:
-            lines += headline(result, system, cls)
+            if reports_class(result, system, cls):
+                lines += headline(result, system, cls)
     lines += ["## Tables", ""]
     for system in shown:
         lines += _leak_lines(result, system)
         for cls in classes:
-            lines += _tables(result, system, cls)
+            if reports_class(result, system, cls):
+                lines += _tables(result, system, cls)
     for cls in classes:
         lines += _differences_markdown(result, cls)
     if figures:
@@ -268,7 +286,7 @@ def plots(result: Mapping[str, Any], folder: Path) -> dict[str, Path]:
     shown = [s for s in result["systems"] if s not in same]
     for cls in report_classes(result):
         stem_cls = "" if cls == "vehicle" else f"_{cls}"
-        for system in shown:
+        for system in (s for s in shown if reports_class(result, s, cls)):
             stem = system.replace(":", "_")
             for attribute, title in _BINNINGS:
                 suffix = "distance" if attribute == "depth_m" else "height"

@@ -156,9 +156,16 @@ def run_detections(run_dir: str | Path, view: DatasetView, *, min_score: float =
     run = Path(run_dir)
     if not run.is_dir():
         raise DataError(f"{run}: missing: not a training run")
-    folder = eval_dir(run, view.path)  # RUN/eval/<DS>: the run's results on this very dataset
-    files = {split: folder / split / "detections.json" for split in SPLITS}
-    files = {split: f for split, f in files.items() if f.is_file()}
+    # The run's results on this very dataset: RUN/eval/<DS> (a study's), or eval/<run>/<DS> (rvd evaluate's
+    # default --out, in the working folder)
+    candidates = [eval_dir(run, view.path), eval_dir(run, view.path, Path("eval") / run.resolve().name)]
+    files: dict[str, Path] = {}
+    folder = candidates[0]
+    for folder in candidates:
+        files = {split: folder / split / "detections.json" for split in SPLITS}
+        files = {split: f for split, f in files.items() if f.is_file()}
+        if files:
+            break
     if not files:
         raise UserError(f"{folder}: no detections.json of any split: evaluate the run on this dataset first "
                         f"(rvd evaluate {run} {view.path} --split test --against truth)")

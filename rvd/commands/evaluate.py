@@ -95,7 +95,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", metavar="OUT.json", help="write the AP table as JSON")
     p.add_argument("--plot", metavar="PR.png", help="write the PR curves (per size category) as PNG")
     p.add_argument("--compare", nargs="+", metavar="CURVES",
-                   help="curves.json files (or run folders, with --split/--against) to plot together (--plot)")
+                   help="curves.json files (or evaluation folders: a study's run, an --out folder; with "
+                        "--split/--against) to plot together (--plot)")
     p.add_argument("--ci", action="store_true",
                    help="add each AP's 95%% confidence interval: bootstrap over images (docs/evaluation.md)")
     p.add_argument("--resamples", type=int, metavar="N",
@@ -203,13 +204,14 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _run_curves(run: Path, scored: str) -> Path:
-    """The ``curves.json`` of ``run`` for ``scored`` (``<split>-<against>``): the one dataset's it was scored on."""
-    found = sorted(run.glob(f"eval/*/{scored}/curves.json"))
+    """The ``curves.json`` for ``scored`` (``<split>-<against>``) of a folder of evaluations: a study's run
+    (``RUN/eval/<DS>/``) or an ``rvd evaluate --out`` folder (``DIR/<DS>/``), scored on one dataset only."""
+    found = sorted(run.glob(f"eval/*/{scored}/curves.json")) + sorted(run.glob(f"*/{scored}/curves.json"))
     if len(found) > 1:
         names = ", ".join(f.parent.parent.name for f in found)
-        raise UserError(f"{run / 'eval'}: {scored} was scored on {len(found)} datasets ({names}); "
+        raise UserError(f"{run}: {scored} was scored on {len(found)} datasets ({names}); "
                         "give the curves.json of the one to plot")
-    return found[0] if found else run / "eval" / "<dataset>" / scored / "curves.json"
+    return found[0] if found else run / "<DS>" / scored / "curves.json"
 
 
 def _compare(args: argparse.Namespace) -> int:

@@ -11,9 +11,10 @@ than about 100-128 px can be found; upsampling by u moves that limit to about 12
 frame, at u**2 times the pixels to search. ``rvd stress specs/stress/hog-people.toml`` measures exactly that
 (docs/stress.md).
 
-The window holds a margin around the person (the person is about 96 of its 128 rows and 40 of its 64
-columns), so each box is shrunk to the person inside it (``shrink``, default on) before it is scored at
-IoU 0.5 against the truth's tight boxes.
+The window holds a margin around the person (here the person is about 0.71 of its height and 0.48 of
+its width: :data:`WINDOW_MARGINS`), so each box is shrunk to the person inside it (``shrink``, default on)
+before it is scored at IoU 0.5 against the truth's tight boxes; raw HOG boxes reach a median IoU of only
+0.3 with them. So the limit is about 90 / u px of person height (128 / u of window).
 
 Use it as ``--detector rvd.detectors.opencv_hog:people_detector --detector-arg upsample=2``.
 """
@@ -26,8 +27,10 @@ import numpy as np
 
 from rvd.detectors.interface import Detections, FramesBatch
 
-#: The person's share of HOG's 64 x 128 window: (left/right margin, top margin, bottom margin) as fractions.
-WINDOW_MARGINS = (0.1875, 0.125, 0.0625)
+#: The margins of HOG's window around the person in it, as fractions of the window's width (each side) and
+#: height (top, bottom): fitted on this renderer's pedestrians (the median of matched pairs on two urban
+#: drives, 2026-12-22): the person is about 0.71 of the window's height and 0.48 of its width.
+WINDOW_MARGINS = (0.26, 0.13, 0.17)
 
 
 class HogPeopleDetector:

@@ -597,7 +597,7 @@ def train(dataset_path: str | Path, run_dir: str | Path, config: TrainConfig, *,
             "radar_encoding": radar_encoding(ds.settings),
             # the training drives' traffic (scenario, seed): what a stress test checks for leakage
             "drives": [{"name": d.get("name"), "scenario": d.get("scenario"), "seed": d.get("seed")}
-                       for d in ds.manifest.get("drives", [])]}
+                       for d in ds.manifest.get("drives", []) if isinstance(d, dict)]}
     return train_source(source, run_dir, config, category_ids=cats, dataset_info=info, progress=progress,
                         callback=callback)
 

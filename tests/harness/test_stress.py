@@ -39,9 +39,66 @@ def test_every_level_and_system_is_scored_with_intervals(haze):
             for r in vehicle["bins"]["depth_m"]:  # an empty bin is n/a, never 0
                 assert (r["ap"] is None) == (r["n_truth"] == 0)
     report = (out / "report.md").read_text()
-    assert "## labels: by distance" in report and "recall@0.5" in report
+    assert "### labels: vehicle by distance" in report and "recall@0.5" in report
+    assert "## Headline" in report and "**labels**, vehicle, recall at precision 0.5:" in report
     assert (out / "plots" / "ap_by_level.png").stat().st_size > 1000
     assert json.loads((out / "stress.json").read_text()) == json.loads(json.dumps(result))
+
+
+def _strict(text: str):
+    def refuse(name: str):
+        raise ValueError(f"not strict JSON: {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_stress_json_is_strict_and_holds_no_absolute_path(haze):
+    _, out = haze
+    text = (out / "stress.json").read_text()
+    result = _strict(text)
+    assert result["levels"][0]["systems"]["labels"]["classes"]["vehicle"]["all"]["lo"] is None
+    for path in [out / "stress.json", out / "plan.json", *out.glob("levels/*/dataset/manifest.json")]:
+        assert str(out) not in path.read_text() and str(out.resolve()) not in path.read_text(), path
+
+
+def test_a_moved_stress_folder_is_rescored_to_the_same_stress_json(haze, tmp_path):
+    """Moved (the original is gone meanwhile, so nothing can be read through an old path), rescored: the same
+    bytes, and nothing made again."""
+    import shutil
+
+    _, out = haze
+    before = (out / "stress.json").read_bytes()
+    moved = tmp_path / "moved"
+    shutil.move(out, moved)
+    try:
+        plan = load_stress_spec(SPECS / "haze.toml")
+        run_stress(plan, moved, workers=2, say=lambda _: None)
+        assert (moved / "stress.json").read_bytes() == before
+        assert json.loads((moved / "summary.json").read_text())["made"] == 0
+    finally:
+        shutil.move(moved, out)
+
+
+def test_a_failed_rerun_leaves_no_older_results(haze, capsys):
+    """A rerun whose scoring fails (a detector command that exits 3) leaves no stress.json or report.md of the
+    run before beside the new files."""
+    import sys
+
+    _, out = haze
+    assert (out / "stress.json").exists()
+    toy = Path(__file__).resolve().parents[1] / "toy_detector.py"
+    before = (out / "stress.json").read_bytes()
+    try:
+        code = main(["stress", str(SPECS / "haze.toml"), "--out", str(out), "--workers", "2", "--detector-cmd",
+                     f"{sys.executable} {toy} {{images}} {{out}} {out}/levels/m0/dataset 2 fail"])
+        assert code != 0
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert "exited with status 3: toy: the model file is missing" in err
+        assert not (out / "stress.json").exists() and not (out / "report.md").exists()
+        assert not (out / "plots").exists()
+    finally:  # the module's other tests read the results: score again, and it is the same
+        run_stress(load_stress_spec(SPECS / "haze.toml"), out, workers=2, say=lambda _: None)
+        assert (out / "stress.json").read_bytes() == before
 
 
 def test_haze_lowers_recall_of_the_labels_and_hides_more_of_the_truth(haze):
@@ -113,9 +170,43 @@ def test_radar_spec_scores_models_and_their_paired_advantage_by_distance(radar):
         assert d["all"]["difference"] == pytest.approx(concat - none)
         assert len(d["bins"]) == len(depth) and {"ci", "established", "verdict"} <= set(d["all"])
     report = (out / "report.md").read_text()
-    assert "## Advantage model:concat - model:none: AP difference by distance" in report
+    assert "## Advantage model:concat - model:none: AP difference by distance (vehicle)" in report
+    # both runs were trained on the first level's drives: the same traffic as every level's
+    for level in result["levels"]:
+        shared = level["leakage"]["model:none"]["shared"]
+        assert {"scenario": "stress-distance", "seed": 1} in shared
+        assert level["leakage"]["labels"] == {"known": True, "shared": []}
+    assert "**Leakage:** model:none was trained on drives of the same traffic" in report
+
+
+def test_hog_people_spec_a_third_party_detector_finds_taller_people_and_more_when_upsampled(tmp_path,
+                                                                                           ray_session):
+    """OpenCV's HOG people detector on pedestrians of the urban scenario, upsampling 1, 2, 3 (the shipped SPEC at
+    its CI size): nobody under 8 px is found at any factor; at 3x it finds people of 16-64 px; and recall over
+    all pedestrians grows with the factor. One drive serves every level (the knob is the detector's)."""
+    out = tmp_path / "hog"
+    result = run_stress(load_stress_spec(SPECS / "hog-people.toml"), out, workers=2, say=lambda _: None)
+    assert [lv["values"]["detectors.hog.upsample"] for lv in result["levels"]] == [1.0, 2.0, 3.0]
+    assert {lv["dataset"] for lv in result["levels"]} == {"levels/m0/dataset"}
+    assert result["systems"] == ["detector", "hog"]
+    rows = []
+    for level in result["levels"]:
+        ped = level["systems"]["hog"]["classes"]["pedestrian_cyclist"]
+        rows.append({r["bin"]: r for r in ped["bins"]["height_px"]})
+        assert level["systems_used"][1]["detector"]["settings"]["upsample"] == level["values"]["detectors.hog.upsample"]
+        assert level["leakage"]["hog"] == {"known": True, "shared": []}
+        for small in ("2-4 px", "4-8 px"):
+            assert rows[-1][small]["n_truth"] > 0 and rows[-1][small]["recall_at_precision"] == 0.0
+    tall = max(rows[2][b]["recall_at_precision"] or 0.0 for b in ("16-32 px", "32-64 px"))
+    assert tall > 0.2
+    recall = [lv["systems"]["hog"]["classes"]["pedestrian_cyclist"]["all"]["recall_at_precision"]
+              for lv in result["levels"]]
+    assert recall[0] <= recall[1] <= recall[2] and recall[0] < recall[2]
+    report = (out / "report.md").read_text()
+    assert "hog made no detection of vehicle at any level" in report
+    assert (out / "plots" / "hog_pedestrian_cyclist_recall_by_height.png").stat().st_size > 1000
 
 
 def test_every_shipped_stress_spec_is_run_here():
     """A new SPEC under specs/stress/ must get a run in this file (what ships, runs)."""
-    assert [p.name for p in STRESS_SPECS] == ["haze.toml", "radar-dropout.toml"]
+    assert [p.name for p in STRESS_SPECS] == ["haze.toml", "hog-people.toml", "radar-dropout.toml"]

@@ -130,7 +130,7 @@ def test_evaluate_ci_options_are_checked(tmp_path, capsys, extra, message):
 
 
 @pytest.mark.usefixtures("one_torch_thread")
-def test_evaluate_run_with_ci_writes_the_intervals_beside_the_run_s_table(tmp_path, capsys):
+def test_evaluate_run_with_ci_writes_the_intervals_beside_the_table(tmp_path, capsys):
     # A trained run loads torch: the tiny dataset and training of tests/rvd/test_train.py.
     from test_train import H, W, write_dataset
 
@@ -141,14 +141,15 @@ def test_evaluate_run_with_ci_writes_the_intervals_beside_the_run_s_table(tmp_pa
     run = tmp_path / "run"
     assert main(["train", str(dataset), "--out", str(run), "--fusion", "none", "--config", str(cfg)]) == 0
     out = tmp_path / "ap.json"
+    root = tmp_path / "evaluations"
     assert main(["evaluate", str(run), str(dataset), "--against", "truth", "--json", str(out), "--ci",
-                 "--resamples", "50"]) == 0
+                 "--resamples", "50", "--out", str(root)]) == 0
     printed = capsys.readouterr().out
     assert "95 % intervals (bootstrap over 3 images, 50 resamples, seed 0, percentile)" in printed
     table = json.loads(out.read_text())
     from rvd.evaluation.run_scoring import eval_dir
 
-    plain = json.loads((eval_dir(run, dataset) / "test-truth" / "ap.json").read_text())
+    plain = json.loads((eval_dir(run, dataset, root) / "test-truth" / "ap.json").read_text())
     assert {s: table["vehicle"][s] for s in plain["vehicle"]} == plain["vehicle"]
-    assert json.loads((eval_dir(run, dataset) / "test-truth" / "ci.json").read_text()) == table
+    assert json.loads((eval_dir(run, dataset, root) / "test-truth" / "ci.json").read_text()) == table
     assert set(table["vehicle"]["ci95"]) == {"all", "small", "medium", "large"}

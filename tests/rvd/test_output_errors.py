@@ -159,21 +159,25 @@ def test_evaluate_files_results_by_dataset_and_refuses_a_second_evaluation(tmp_p
                    f'device = "cpu"\n[model]\ninput_width_px = {W}\ninput_height_px = {H}\n')
     run = tmp_path / "run"
     assert main(["train", str(ds1), "--out", str(run), "--fusion", "none", "--config", str(cfg)]) == 0
+    root = tmp_path / "evaluations"
     for ds in (ds1, ds2):
-        assert main(["evaluate", str(run), str(ds), "--against", "truth"]) == 0
-    keys = sorted(p.name for p in (run / "eval").iterdir())
+        assert main(["evaluate", str(run), str(ds), "--against", "truth", "--out", str(root)]) == 0
+    assert not (run / "eval").exists()  # never into the run
+    keys = sorted(p.name for p in root.iterdir())
     assert keys == sorted([dataset_key(ds1), dataset_key(ds2)]) and keys[0].startswith("ds1-")
     for ds, n_test in ((ds1, 2), (ds2, 3)):  # both kept: DS2 did not overwrite DS1
-        out = eval_dir(run, ds)
+        out = eval_dir(run, ds, root)
         assert {r["image_id"] for r in json.loads((out / "test" / "detections.json").read_text())} <= \
             set(open_dataset(ds).split("test").image_ids.tolist())
         assert len(open_dataset(ds).split("test")) == n_test
-        assert json.loads((out / "dataset.json").read_text())["path"] == str(ds.resolve())
+        recorded = json.loads((out / "dataset.json").read_text())["path"]  # relative to the folder: portable
+        assert not Path(recorded).is_absolute() and (out / recorded).resolve() == ds.resolve()
         assert (out / "test-truth" / "ap.json").is_file()
-    # --compare RUN: which dataset's curves is ambiguous now
-    assert main(["evaluate", "--compare", str(run), "--against", "truth", "--plot", str(tmp_path / "c.png")]) == 2
+    # --compare DIR: which dataset's curves is ambiguous now
+    assert main(["evaluate", "--compare", str(root), "--against", "truth", "--plot", str(tmp_path / "c.png")]) == 2
     _one_line(capsys, "test-truth was scored on 2 datasets")
     capsys.readouterr()
-    with evaluation_lock(run, ds1):
-        assert main(["evaluate", str(run), str(ds1), "--against", "truth"]) == 1
-    _one_line(capsys, f"{eval_dir(run, ds1)}: locked by rvd evaluate (pid {os.getpid()}); wait for it or stop it")
+    with evaluation_lock(run, ds1, root):
+        assert main(["evaluate", str(run), str(ds1), "--against", "truth", "--out", str(root)]) == 1
+    _one_line(capsys, f"{eval_dir(run, ds1, root)}: locked by rvd evaluate (pid {os.getpid()}); wait for it or "
+              "stop it")

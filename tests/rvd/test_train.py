@@ -242,18 +242,20 @@ def test_train_and_evaluate_commands(tmp_path, dataset, capsys):
     assert info["config"]["model"]["fusion"] == "add" and info["category_ids"] == [1]
     assert len(info["normalisation"]["radar_mean"]) == 2
     out = tmp_path / "ap.json"
+    root = tmp_path / "evaluations"
     assert main(["evaluate", str(run), str(dataset), "--split", "test", "--against", "truth",
-                 "--json", str(out)]) == 0
+                 "--json", str(out), "--out", str(root)]) == 0
     table = json.loads(out.read_text())
     assert set(table) == {"vehicle"} and set(table["vehicle"]) == {"all", "small", "medium", "large"}
     from rvd.evaluation.run_scoring import dataset_key
 
-    scored = run / "eval" / dataset_key(dataset)  # filed by the dataset's identity (docs/evaluation.md)
+    scored = root / dataset_key(dataset)  # filed by the dataset's identity (docs/evaluation.md)
+    assert not (run / "eval").exists()  # never into the run
     results = json.loads((scored / "test" / "detections.json").read_text())
     assert all(r["category_id"] == 1 for r in results)
     assert (scored / "test-truth" / "pr.png").stat().st_size > 1000
     assert json.loads((scored / "test-truth" / "ap.json").read_text()) == table
-    assert main(["evaluate", "--compare", str(run), str(run), "--split", "test", "--against", "truth",
+    assert main(["evaluate", "--compare", str(root), str(root), "--split", "test", "--against", "truth",
                  "--plot", str(tmp_path / "cmp.png")]) == 0
     assert (tmp_path / "cmp.png").stat().st_size > 1000
     captured = capsys.readouterr()
