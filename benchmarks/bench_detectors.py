@@ -18,6 +18,11 @@ then times, over every frame of every split:
   the process), in ms.
 
 Each timing is the best of ``--repeat`` runs (``time.perf_counter``).
+
+Measured 2026-12-22 on the 2-core machine (docs/detectors.md, "Cost"): ci-tiny 6 s (12 frames, camera A
+640 x 480): HOG bare 66.1 ms/frame, through the interface ratio 1.024; fixed cost 0.10 ms/frame; command
+route overhead 7.3 ms/frame (crop), 37.6 ms/frame (camera A). The HOG stress dataset (60 frames, camera A
+1280 x 960, ``--dataset``): ratio 0.987, fixed cost 0.07 ms/frame, command route 15.4 / 140 ms/frame.
 """
 
 from __future__ import annotations
@@ -25,12 +30,14 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bench_eval import best_of  # noqa: E402
 
 from rvd.dataset import SPLITS, open_dataset  # noqa: E402
 from rvd.detectors import Detections, PythonSystem  # noqa: E402
@@ -51,15 +58,6 @@ class Nothing:
 
     def detect(self, batch: Any) -> list[Detections]:
         return [Detections.empty() for _ in range(len(batch))]
-
-
-def _best(fn: Any, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def _make(seconds: float, scenario: str, folder: Path) -> Path:
@@ -101,17 +99,19 @@ def main() -> None:
                     for i in range(len(sp)):
                         Nothing().detect([sp.rgb[i]])
 
-        t_bare_a = _best(bare_a, args.repeat)
-        t_if_a = _best(lambda: PythonSystem(hog).results(ds, SPLITS), args.repeat)
-        t_bare_c = _best(bare_crop, args.repeat)
-        t_if_c = _best(lambda: PythonSystem(Nothing()).results(ds, SPLITS), args.repeat)
+        t_bare_a = best_of(args.repeat, bare_a)
+        t_if_a = best_of(args.repeat, lambda: PythonSystem(hog).results(ds, SPLITS))
+        t_bare_c = best_of(args.repeat, bare_crop)
+        t_if_c = best_of(args.repeat, lambda: PythonSystem(Nothing()).results(ds, SPLITS))
         cmd = f"{sys.executable} -c \"{_EMPTY_CMD}\" {{images}} {{out}}"
         work = Path(tmp) / "work"
-        t_cmd_c = _best(lambda: CommandSystem(cmd, input_kind="crop").results(ds, SPLITS, work_dir=work), args.repeat)
-        t_cmd_a = _best(lambda: CommandSystem(cmd, input_kind="camera_a").results(ds, SPLITS, work_dir=work),
-                        args.repeat)
+        t_cmd_c = best_of(args.repeat,
+                          lambda: CommandSystem(cmd, input_kind="crop").results(ds, SPLITS, work_dir=work))
+        t_cmd_a = best_of(args.repeat,
+                          lambda: CommandSystem(cmd, input_kind="camera_a").results(ds, SPLITS, work_dir=work))
     a = ds.settings.get("camera_a_size_px", ["?", "?"])
-    print(f"detector interface: {n} frames of {args.scenario} ({args.seconds:g} s), camera A {a[0]}x{a[1]}, "
+    source = f"dataset {args.dataset.name}" if args.dataset else f"{args.scenario} ({args.seconds:g} s)"
+    print(f"detector interface: {n} frames of {source}, camera A {a[0]}x{a[1]}, "
           f"dataset {ds.width_px}x{ds.height_px}; best of {args.repeat}")
     print(f"  HOG (upsample {args.upsample:g}) on camera A: bare {n / t_bare_a:7.2f} frames/s "
           f"({1e3 * t_bare_a / n:.1f} ms/frame); in-process {n / t_if_a:7.2f} frames/s; "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +15,8 @@ BENCHMARKS = sorted((Path(__file__).resolve().parents[1] / "benchmarks").glob("b
 def test_every_stage_has_a_benchmark() -> None:
     names = {p.stem for p in BENCHMARKS}
     assert {"bench_traffic", "bench_render", "bench_radar", "bench_simulate", "bench_label", "bench_train",
-            "bench_eval", "bench_reproduction", "bench_export", "bench_stress", "bench_memory"} <= names
+            "bench_eval", "bench_reproduction", "bench_export", "bench_stress", "bench_memory",
+            "bench_detectors"} <= names
 
 
 @pytest.mark.parametrize("path", BENCHMARKS, ids=[p.stem for p in BENCHMARKS])
@@ -36,3 +38,16 @@ def test_traffic_benchmark_runs_the_closed_form_and_highway_env_backends() -> No
     rows = {line.split()[0]: line.split() for line in proc.stdout.splitlines()[2:4]}
     assert rows["stress-distance"][1] == "placed" and rows["ci-tiny"][1] == "highway-env"
     assert all(float(rows[n][5]) > 0 for n in rows)  # adapter / bare
+
+
+def test_detector_interface_benchmark_runs_every_route() -> None:
+    """A short run of bench_detectors: HOG bare and through the interface, the zero-cost detector, the command."""
+    bench = next(p for p in BENCHMARKS if p.stem == "bench_detectors")
+    proc = subprocess.run([sys.executable, str(bench), "--seconds", "2", "--repeat", "1"], capture_output=True,
+                          text=True, check=False, timeout=300, env={**os.environ,
+                                                                     "PYOPENGL_PLATFORM": "egl"})
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    ratio = float(out.split("ratio ")[1].split()[0])
+    assert ratio > 0.5  # the same detector on the same frames: the interface cannot make it twice as fast
+    assert "interface's fixed cost" in out and "command route" in out

@@ -64,17 +64,10 @@ class FrameRef:
     t_ns: int
 
 
-@dataclass(frozen=True)
-class CropBatch:
-    """N dataset frames as rvd's own model sees them.
-
-    ``rgb`` (N, H, W, 3) uint8; ``radar`` (N, H, W, 2) uint8, channel 0 range and channel 1 range rate
-    in the dataset's encoding; ``frames`` (N,) where each came from. Boxes are returned in these pixels.
-    """
+class _Batch:
+    """What every batch has: ``frames`` (N,) and their image ids."""
 
     frames: tuple[FrameRef, ...]
-    rgb: NDArray[np.uint8]
-    radar: NDArray[np.uint8]
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -85,7 +78,20 @@ class CropBatch:
 
 
 @dataclass(frozen=True)
-class FramesBatch:
+class CropBatch(_Batch):
+    """N dataset frames as rvd's own model sees them.
+
+    ``rgb`` (N, H, W, 3) uint8; ``radar`` (N, H, W, 2) uint8, channel 0 range and channel 1 range rate
+    in the dataset's encoding; ``frames`` (N,) where each came from. Boxes are returned in these pixels.
+    """
+
+    frames: tuple[FrameRef, ...]
+    rgb: NDArray[np.uint8]
+    radar: NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
+class FramesBatch(_Batch):
     """N dataset frames as the full camera images they were made from.
 
     ``camera_a[i]`` (H_A, W_A, 3) uint8 RGB: camera A's frame ``frames[i].frame_index``; ``camera_b[i]``
@@ -101,13 +107,6 @@ class FramesBatch:
     camera_b: tuple[NDArray[np.uint8] | None, ...]
     b_frame_index: tuple[int, ...]
     rigs: tuple[Rig, ...]
-
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    @property
-    def image_ids(self) -> NDArray[np.int64]:
-        return np.array([f.image_id for f in self.frames], dtype=np.int64)
 
 
 @dataclass(frozen=True)
