@@ -330,6 +330,12 @@ def run_stress(plan: StressPlan, out: str | Path, *, models: Sequence[str] = (),
     times["label"] = time.perf_counter() - clock
     clock = time.perf_counter()
     say(f"[3/3] scoring {', '.join(names)} against the truth")
+    if choice.models:  # a run is scored only on datasets it was trained for (image size, classes, radar)
+        from rvd.evaluation.run_scoring import check_run_fits
+
+        for run in choice.models:
+            for dataset_dir in datasets:
+                check_run_fits(run, dataset_dir)
     levels = []
     try:
         for k, values in enumerate(plan.levels):

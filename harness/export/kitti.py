@@ -25,7 +25,10 @@ Labels (``labels``): ``"truth"`` (default) the dataset's truth (``truth/<split>.
 * ``occluded``: from the truth's ``visibility`` v (visible pixels / pixels the actor would cover unoccluded):
   0 when v >= 0.8, 1 when v >= 0.4, else 2 (:func:`occlusion_level`); automatic labels 3 (KITTI's "unknown");
 * ``x1 y1 x2 y2``: the dataset's box (COCO ``x, y, w, h`` -> ``x, y, x + w, y + h``), pixels of the dataset image,
-  written with Python's shortest round-trip repr, so they parse back to the same float64;
+  kept within ``[0, W-1] x [0, H-1]`` (a box reaching the right or bottom edge, ``x + w = W``, ends at the last
+  pixel, ``W - 1``: :func:`kitti_box`), written with Python's shortest round-trip repr, so they parse back to the
+  same float64;
+* line order: the objects first, in the dataset's order, then the ``DontCare`` regions, as KITTI lists them;
 * ``h w l``, ``x y z``, ``ry``, ``alpha`` (truth): the actor's 3-D box from the drive's camera truth (same frame,
   same actor id): height, width, length (m); the bottom centre of the box in camera A's frame (OpenCV axes, which
   are KITTI's: x right, y down, z forward; cropping and scaling change the intrinsics only, not this frame);
@@ -46,6 +49,7 @@ as they are. The folder is written through ``OUT.partial/`` with its manifest la
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -153,14 +157,29 @@ def _truth_3d(drive: Drive, frame: int, actor_id: int) -> tuple[float, ...]:
     return height, width, length, x, y, z, ry, alpha
 
 
-def label_lines(annotations: Sequence[Mapping[str, Any]], source: str, drive: Drive | None, frame: int) -> list[str]:
-    """The label_2 lines of one image's COCO annotations (``source`` "truth" or "auto"; module docstring)."""
-    lines = []
+def kitti_box(box_xyxy: Sequence[float], width_px: int, height_px: int) -> list[float]:
+    """A dataset box (continuous, in [0, W] x [0, H]) as KITTI's pixel box: within [0, W-1] x [0, H-1], the
+    index range of the image's pixels that KITTI's devkit and its consumers assume (x2 and y2 are clipped
+    to the last pixel; nothing else changes)."""
+    x1, y1, x2, y2 = (float(v) for v in box_xyxy)
+    w1, h1 = float(width_px - 1), float(height_px - 1)
+    return [min(max(x1, 0.0), w1), min(max(y1, 0.0), h1), min(max(x2, 0.0), w1), min(max(y2, 0.0), h1)]
+
+
+def label_lines(annotations: Sequence[Mapping[str, Any]], source: str, drive: Drive | None, frame: int,
+                size_px: tuple[int, int] | None = None) -> list[str]:
+    """The label_2 lines of one image's COCO annotations (``source`` "truth" or "auto"; module docstring):
+    the objects in the order of the annotations, then the ``DontCare`` regions, last, as KITTI lists them
+    (OpenPCDet's and mmdet3d's info builders take the first N rows as the N objects). ``size_px`` (W, H) of
+    the image: boxes are kept within [0, W-1] x [0, H-1] (:func:`kitti_box`)."""
+    lines, dont_care = [], []
     boxes = xywh_to_xyxy([a["bbox"] for a in annotations])
+    if size_px is not None:
+        boxes = [kitti_box(b, *size_px) for b in boxes]
     for a, box in zip(annotations, boxes, strict=True):
         if source == "truth" and a.get("perceivable") is False:  # in the truth, marked: KITTI's DontCare region
-            lines.append(" ".join([DONT_CARE, "-1", "-1", "-10", *(_num(v) for v in box), "-1", "-1", "-1",
-                                   "-1000", "-1000", "-1000", "-10"]))
+            dont_care.append(" ".join([DONT_CARE, "-1", "-1", "-10", *(_num(v) for v in box), "-1", "-1", "-1",
+                                       "-1000", "-1000", "-1000", "-10"]))
             continue
         if source == "truth":
             kitti_type = KITTI_TYPE_OF_ACTOR.get(str(a.get("actor_class")),
@@ -178,7 +197,7 @@ def label_lines(annotations: Sequence[Mapping[str, Any]], source: str, drive: Dr
         fields = [kitti_type, _num(truncated), str(occluded), _num(alpha), *(_num(v) for v in box),
                   *(_num(v) for v in (h, w, length, x, y, z, ry))]
         lines.append(" ".join(fields) + extra)
-    return lines
+    return lines + dont_care
 
 
 def _grouped(coco: Mapping[str, Any]) -> dict[int, list[dict[str, Any]]]:
@@ -211,6 +230,10 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
     frames_out: list[dict[str, Any]] = []
     image_sets: dict[str, list[str]] = {s: [] for s in SPLITS}
     n_boxes = dict.fromkeys(SPLITS, 0)
+    for split in SPLITS:
+        if not dataset.manifest["splits"].get(split):
+            print(f"rvd export: {dataset.path}: split {split} is empty: ImageSets/{split}.txt will list no frame",
+                  file=sys.stderr)
     with FolderWriter(out, KITTI_KIND, force=force) as writer:
         for split in SPLITS:
             sp = dataset.split(split)
@@ -225,7 +248,8 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
                                     f"dataset's drives ({', '.join(drives)})")
                 name = f"{index[folder]:06d}"
                 index[folder] += 1
-                lines = label_lines(by_image.get(int(record["image_id"]), []), labels, drives[drive_name], frame)
+                lines = label_lines(by_image.get(int(record["image_id"]), []), labels, drives[drive_name], frame,
+                                    (dataset.width_px, dataset.height_px))
                 n_boxes[split] += len(lines)
                 writer.put(f"{folder}/image_2/{name}.png", png_bytes(np.ascontiguousarray(sp.rgb[i])))
                 writer.put(f"{folder}/label_2/{name}.txt", "".join(f"{line}\n" for line in lines).encode())
@@ -236,7 +260,7 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
         for split, names in image_sets.items():
             writer.put(f"ImageSets/{split}.txt", "".join(f"{n}\n" for n in names).encode())
         writer.put("rvd_kitti.json", json_bytes({
-            "dataset": str(dataset.path), "labels": labels, "frames": frames_out,
+            "dataset": dataset.path.name, "labels": labels, "frames": frames_out,
             "radar_2": "(H, W, 2) uint8 per frame: channel 0 range, channel 1 range rate (docs/dataset-format.md)",
         }))
         writer.close({"labels": labels, "frames": {s: len(v) for s, v in image_sets.items()}})

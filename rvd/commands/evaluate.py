@@ -57,9 +57,11 @@ from rvd.evaluation.plots import plot_compare_runs, plot_pr_curves
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "evaluate", help="average precision by object size (VOC2012, IoU 0.5)",
-        description="Score detections by object size (small < 0.25%%, medium < 2.5%%, large of the image area). "
+        description="Score detections by object size (small < 0.25 %, medium < 2.5 %, large of the image area). "
                     "Either --labels GT.json --detections RESULTS.json (COCO files), or RUN DATASET to run a "
-                    "trained model over a split, or --compare to plot several evaluated runs together.")
+                    "trained model over a split, or DATASET with --detector/--detector-cmd/--detections NAME=FILE/"
+                    "--model/--system to score any detectors (--binned: by distance and box height; "
+                    "docs/detectors.md), or --compare to plot several evaluated runs together.")
     p.add_argument("run", nargs="?", metavar="RUN", help="training run folder (or, with detectors, the DATASET)")
     p.add_argument("dataset", nargs="?", metavar="DATASET", help="dataset folder")
     p.add_argument("--split", default="test", choices=("train", "val", "test", "all"),

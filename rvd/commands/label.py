@@ -25,7 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "label", help="label drives automatically into a dataset (paper section III)",
         description="Combine the wide and long cameras' detections into labels, project the radar into "
                     "range and range-rate channels, select, crop and downscale frames, split 70/10/20 in time "
-                    "order (several drives: whole drives to each split) and write a dataset (docs/dataset-format.md). "
+                    "order (several drives: whole traffic, i.e. drives of one scenario traffic and seed, to each "
+                    "split) and write a dataset (docs/dataset-format.md). "
                     "Several drives are labelled in parallel on Ray (docs/generation.md).")
     p.add_argument("drives", nargs="+", metavar="DRIVE", help="drive folders (written by `rvd simulate` or a car)")
     p.add_argument("--out", required=True, metavar="DATASET", help="the dataset folder to write")
@@ -41,6 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="radius of each radar target's circle, in dataset pixels")
     p.add_argument("--target-height-m", type=float, default=d.radar.target_height_m,
                    help="height above the ground at which radar targets are placed (the radar gives none)")
+    p.add_argument("--allow-shared-traffic", action="store_true",
+                   help="several drives of one traffic (the same scenario traffic and seed): split them by drive "
+                        "anyway (train and test then share that traffic; recorded in the manifest)")
     p.add_argument("--workers", help="label in this many Ray worker processes (default: 1, in this process, for one "
                                      "drive; the machine's cores for several)")
     p.add_argument("--address", metavar="ADDR", help="label on a running Ray cluster ('auto', HOST:PORT, ray://...)")
@@ -54,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
             combine=CombineSettings(tau=args.tau, score_threshold=args.score_threshold),
             radar=RadarChannelSettings(circle_radius_px=args.radius_px, target_height_m=args.target_height_m),
             crop=CropSettings(),
-            max_offset_ns=round(args.max_offset_ms * 1e6), every=args.every)
+            max_offset_ns=round(args.max_offset_ms * 1e6), every=args.every,
+            allow_shared_traffic=args.allow_shared_traffic)
     except ValueError as exc:
         raise UserError(f"rvd label: {exc}") from None
     t0 = time.perf_counter()

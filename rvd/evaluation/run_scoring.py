@@ -96,7 +96,7 @@ def evaluation_lock(run_dir: str | Path, dataset_path: str | Path, root: str | P
         yield out
 
 
-def check_run_fits(run_dir: str | Path, dataset_path: str | Path, split: str) -> list[str]:
+def check_run_fits(run_dir: str | Path, dataset_path: str | Path, split: str | None = None) -> list[str]:
     """Refuse (one :class:`DataError` line naming both) a dataset the run was not trained for: another image
     size, classes the run's model predicts that the dataset does not have, another radar encoding. Returns
     warnings (an empty split). The run is opened first, so a missing run is refused before anything is made."""
@@ -123,7 +123,7 @@ def check_run_fits(run_dir: str | Path, dataset_path: str | Path, split: str) ->
         raise DataError(f"{where}: radar_encoding.{key}: the run was trained on {enc.get(key)!r}, the dataset has "
                         f"{mine.get(key)!r}")
     warnings = []
-    if not ds.manifest["splits"].get(split):
+    if split is not None and not ds.manifest["splits"].get(split):
         warnings.append(f"{dataset_path}: split {split} is empty: nothing to score")
     return warnings
 

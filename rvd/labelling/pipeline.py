@@ -49,7 +49,14 @@ from rvd.labelling.combine import (
 )
 from rvd.labelling.crop import Crop, CropSettings, crop_image, transform_boxes
 from rvd.labelling.radar_channels import RadarChannelSettings, compensate_range_rate, radar_channels
-from rvd.labelling.splits import PAPER_FRACTIONS, check_fractions, drive_splits, split_indices
+from rvd.labelling.splits import (
+    PAPER_FRACTIONS,
+    SharedTrafficError,
+    check_fractions,
+    split_indices,
+    traffic_identity,
+    traffic_splits,
+)
 from rvd.labelling.stats import LabelCounter, format_statistics, merge
 from rvd.timing import StageTimer
 from rvd.typed_config import to_dict
@@ -70,6 +77,8 @@ class LabelSettings:
     max_ab_offset_ns: int = 1_000_000
     split_fractions: tuple[float, float, float] = PAPER_FRACTIONS
     truth_min_visibility: float = 0.0
+    #: Several drives of one traffic split by drive (train and test then share that traffic): off by default.
+    allow_shared_traffic: bool = False
 
     def __post_init__(self) -> None:
         if self.max_offset_ns < 0:
@@ -152,6 +161,7 @@ def plan_drive(path: str | Path, settings: LabelSettings) -> _DrivePlan:
         "frames_without_camera_b": int((b_frames < 0).sum()),
         "splits": {name: int(idx.size) for name, idx in splits.items()},
         "has_truth": drive.has(f"truth/cameras/{a}.npz"),
+        "traffic": traffic_identity({**drive.meta, "name": drive.path.name}),
     }
     return _DrivePlan(drive, drive.path.name, frames, splits, info, b_frames, scan_of_frame, rr)
 
@@ -329,8 +339,15 @@ def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: L
         raise UserError("label: no drives given")
     _check_distinct(paths)
     plans = [plan_drive(p, settings) for p in paths]
-    if len(plans) > 1:  # whole drives to each split, so no test frame is a near-copy of a training frame
-        for plan, split in zip(plans, drive_splits(len(plans), settings.split_fractions), strict=True):
+    if len(plans) > 1:  # whole traffic to each split, so no test frame is a near-copy of a training frame
+        identities = [p.info["traffic"] for p in plans]
+        try:
+            assignment = traffic_splits(identities, settings.split_fractions,
+                                        allow_shared=settings.allow_shared_traffic)
+        except SharedTrafficError as exc:
+            raise UserError(f"{paths[0]}: {exc}; label drives of other seeds too, or give --allow-shared-traffic "
+                            "(train and test then share that traffic; recorded in the manifest)") from None
+        for plan, split in zip(plans, assignment, strict=True):
             plan.splits = {name: np.arange(plan.frames.size if name == split else 0, dtype=np.int64)
                            for name in SPLITS}
             plan.info["splits"] = {name: int(idx.size) for name, idx in plan.splits.items()}
@@ -372,10 +389,26 @@ def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: L
         seeds = [p.info["seed"] for p in plans]
         return writer.finish(statistics=statistics, settings=settings_out, drives=drives,
                              seed=seeds[0] if len(seeds) == 1 else None,
-                             extra={"drive_seeds": seeds, "drive_paths": "relative"})
+                             extra={"drive_seeds": seeds, "drive_paths": "relative",
+                                    "split_rule": split_rule(plans, settings)})
     except BaseException:  # an interrupted or failed labelling leaves nothing behind
         writer.abort()
         raise
+
+
+def split_rule(plans: Sequence[_DrivePlan], settings: LabelSettings) -> dict[str, Any]:
+    """How the frames were split, for the manifest: ``rule`` ("time": one drive, its frames in time order, so
+    train and test share its traffic; "traffic": whole traffic groups to each split; "drive, shared traffic
+    allowed"), and which splits hold each traffic."""
+    held: dict[str, set[str]] = {}
+    for p in plans:
+        for split, idx in p.splits.items():
+            if idx.size:
+                held.setdefault(p.info["traffic"], set()).add(split)
+    shared = sorted(t for t, s in held.items() if len(s) > 1)
+    rule = "time" if len(plans) == 1 else "drive, shared traffic allowed" if shared else "traffic"
+    return {"rule": rule, "traffic": {t: sorted(s, key=SPLITS.index) for t, s in sorted(held.items())},
+            "shared": shared}
 
 
 def _labelled(plans: Sequence[_DrivePlan], split: str, rig: Rig, crop: Crop, settings: LabelSettings,
@@ -399,9 +432,27 @@ def _labelled(plans: Sequence[_DrivePlan], split: str, rig: Rig, crop: Crop, set
 
 
 def format_manifest_statistics(manifest: Mapping[str, Any]) -> str:
-    """The manifest's label statistics as text (what ``rvd label`` prints)."""
+    """The manifest's label statistics as text (what ``rvd label`` prints), and which drives went to which split."""
     stats = manifest["statistics"]
     parts = [format_statistics(stats["all"], "labels (all splits)")]
     parts.append("splits: " + ", ".join(f"{s} {manifest['splits'][s]} frames / {stats[s]['labels']} labels"
                                         for s in SPLITS))
+    parts.append(format_assignment(manifest))
     return "\n".join(parts)
+
+
+def format_assignment(manifest: Mapping[str, Any]) -> str:
+    """One line: the split rule and each split's drives with their traffic (first 8 hex digits)."""
+    rule = manifest.get("split_rule", {}).get("rule", "?")
+    by_split: dict[str, list[str]] = {s: [] for s in SPLITS}
+    for d in manifest.get("drives", []):
+        for s, n in d.get("splits", {}).items():
+            if n:
+                by_split[s].append(f"{d.get('name')} (traffic {str(d.get('traffic', '?'))[:8]})")
+    shown = "; ".join(f"{s}: {', '.join(v) or '-'}" for s, v in by_split.items())
+    note = ""
+    if manifest.get("split_rule", {}).get("shared"):
+        note = " (shared traffic allowed: train and test share traffic)"
+    elif rule == "time":
+        note = " (one drive: its frames in time order; train and test share its traffic)"
+    return f"split by {rule}{note}: {shown}"

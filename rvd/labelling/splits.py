@@ -14,11 +14,21 @@ time would still put near-copies of its last training frames at the start of its
 with many drives the splits can be drive-disjoint at no cost. Counts of drives use the same
 cumulative rounding, then at least one drive goes to test (two drives or more) and to val (three or
 more), taken from train: 2 drives give 1 / 0 / 1, 3 give 1 / 1 / 1, 5 give 3 / 1 / 1, 10 give 7 / 1 / 2.
+
+**By traffic** (:func:`traffic_splits`): drives that share their traffic (the same traffic settings, ego
+and seed, whatever the sensor, look or world overrides and the duration: :func:`traffic_identity`) are
+near-copies of each other too (the same vehicles in the same places), so whole *traffic groups* go to
+each split, by the rule above applied to the groups in the order their first drive is given. A plan in
+which one traffic would still be on both sides (several drives, all of one traffic) is refused unless
+shared traffic is allowed (then whole drives go to each split as before, and the manifest says so).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -67,3 +77,40 @@ def drive_splits(n_drives: int, fractions: Sequence[float] = PAPER_FRACTIONS) ->
             sizes[donor] -= 1
             sizes[split] += 1
     return [name for name in SPLITS for _ in range(sizes[name])]
+
+
+#: The scenario tables that make the traffic: what two drives must share to be near-copies of each other.
+TRAFFIC_KEYS = ("traffic", "ego")
+
+
+def traffic_identity(meta: Mapping[str, Any]) -> str:
+    """A drive's traffic identity: 16 hex digits of the sha256 of its scenario's traffic and ego tables and
+    its seed (meta.json: ``scenario``, ``seed``); drives of equal identity drive among the same vehicles.
+    A drive whose meta has no scenario (a real car's) is its own traffic: its name stands in."""
+    scenario = meta.get("scenario")
+    if not isinstance(scenario, Mapping):
+        return "drive:" + str(meta.get("name", id(meta)))
+    key = {k: scenario.get(k) for k in TRAFFIC_KEYS}
+    key["seed"] = meta.get("seed", scenario.get("seed"))
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+
+
+class SharedTrafficError(ValueError):
+    """Several drives, all of one traffic: no split keeps it on one side (:func:`traffic_splits`)."""
+
+
+def traffic_splits(identities: Sequence[str], fractions: Sequence[float] = PAPER_FRACTIONS, *,
+                   allow_shared: bool = False) -> list[str]:
+    """The split of each drive (in the order given) such that drives of one traffic share a split.
+
+    Groups of equal identity are split like drives (:func:`drive_splits`), in the order of their first
+    drive. Several drives of one traffic only: :class:`SharedTrafficError`, unless ``allow_shared`` (then
+    :func:`drive_splits` of the drives themselves)."""
+    groups = list(dict.fromkeys(identities))
+    if len(groups) == 1 and len(identities) > 1:
+        if not allow_shared:
+            raise SharedTrafficError(f"all {len(identities)} drives share one traffic ({groups[0]}): whole "
+                                     "traffic to each split leaves no test split")
+        return drive_splits(len(identities), fractions)
+    of_group = dict(zip(groups, drive_splits(len(groups), fractions), strict=True))
+    return [of_group[i] for i in identities]

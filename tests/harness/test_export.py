@@ -331,6 +331,22 @@ def _label_rows(path: Path) -> list[list[str]]:
     return [line.split() for line in path.read_text().splitlines()]
 
 
+def _check_truth_rows(rows: list[list[str]], want: list[dict[str, Any]], width: int, height: int) -> None:
+    """One label_2 file against the truth: objects then DontCare, boxes exact within [0, W-1] x [0, H-1]."""
+    kinds = [r[0] == DONT_CARE for r in rows]
+    assert kinds == sorted(kinds)
+    for row, a in zip(rows, want, strict=True):
+        x1, y1, x2, y2 = xywh_to_xyxy([a["bbox"]])[0]
+        np.testing.assert_array_equal([float(v) for v in row[4:8]], [x1, y1, min(x2, width - 1), min(y2, height - 1)])
+        assert 0 <= float(row[4]) <= float(row[6]) <= width - 1 and 0 <= float(row[5]) <= float(row[7]) <= height - 1
+        if not a["perceivable"]:
+            assert row[0] == DONT_CARE
+            continue
+        assert row[0] == KITTI_TYPE_OF_ACTOR[a["actor_class"]]
+        assert CLASS_OF_KITTI_TYPE[row[0]] == a["category_id"]
+        assert float(row[1]) == a["truncation"] and int(row[2]) == occlusion_level(a["visibility"])
+
+
 def test_kitti_export_parses_back_to_the_datasets_boxes(work: dict[str, Path]) -> None:
     ds = open_dataset(work["dataset"])
     drive = open_drive(work["drive"])
@@ -354,22 +370,20 @@ def test_kitti_export_parses_back_to_the_datasets_boxes(work: dict[str, Path]) -
                                           sp.rgb[i])
             np.testing.assert_array_equal(np.load(out_truth / folder / "radar_2" / f"{name}.npy"), sp.radar[i])
             want = [a for a in truth if a["image_id"] == image_id]
+            # KITTI lists the DontCare regions last (its consumers take the first N rows as the N objects)
+            want = [a for a in want if a["perceivable"]] + [a for a in want if not a["perceivable"]]
             rows = _label_rows(out_truth / folder / "label_2" / f"{name}.txt")
             assert len(rows) == len(want)
-            for row, a in zip(rows, want, strict=True):
-                np.testing.assert_array_equal([float(v) for v in row[4:8]], xywh_to_xyxy([a["bbox"]])[0])
-                if not a["perceivable"]:
-                    assert row[0] == DONT_CARE
-                    continue
-                assert row[0] == KITTI_TYPE_OF_ACTOR[a["actor_class"]]
-                assert CLASS_OF_KITTI_TYPE[row[0]] == a["category_id"]
-                assert float(row[1]) == a["truncation"] and int(row[2]) == occlusion_level(a["visibility"])
+            _check_truth_rows(rows, want, ds.width_px, ds.height_px)
             n_boxes += len(rows)
             auto = [a for a in labels if a["image_id"] == image_id]
             rows = _label_rows(out_auto / folder / "label_2" / f"{name}.txt")
             assert [CLASS_OF_KITTI_TYPE[r[0]] for r in rows] == [a["category_id"] for a in auto]
+            want_auto = xywh_to_xyxy([a["bbox"] for a in auto]).reshape(-1, 4)
+            want_auto[:, 2] = np.minimum(want_auto[:, 2], ds.width_px - 1)
+            want_auto[:, 3] = np.minimum(want_auto[:, 3], ds.height_px - 1)
             np.testing.assert_array_equal(np.array([[float(v) for v in r[4:8]] for r in rows]).reshape(-1, 4),
-                                          xywh_to_xyxy([a["bbox"] for a in auto]))
+                                          want_auto)
             assert [float(r[15]) for r in rows] == [a["score"] for a in auto]
             assert all(r[1] == "-1.0" and r[2] == "3" for r in rows)
     assert n_boxes >= 10
@@ -435,3 +449,17 @@ def test_a_missing_or_corrupt_drive_or_an_unwritable_output_is_one_line_and_exit
     assert main(["export", str(work["dataset"]), "--format", "kitti", "--out", str(blocker / "k")]) == 1
     _one_line_error(capsys, "a-file")
     assert sorted(p.name for p in root.iterdir()) == ["a-file", "corrupt"]
+
+
+def test_kitti_lists_dont_care_last_and_keeps_boxes_on_the_pixels() -> None:
+    """A DontCare region given first is written after the objects; a box reaching the image's right and bottom
+    edges ends at the last pixel (W-1, H-1), as KITTI's consumers read it."""
+    from harness.export.kitti import label_lines
+
+    hidden = {"bbox": [10.0, 5.0, 4.0, 3.0], "category_id": 1, "perceivable": False}
+    car = {"bbox": [300.0, 100.0, 20.0, 28.0], "category_id": 1, "perceivable": True, "actor_class": "car",
+           "truncation": 0.25, "visibility": 0.9}
+    lines = label_lines([hidden, car], "truth", None, 0, (320, 128))
+    assert [ln.split()[0] for ln in lines] == ["Car", DONT_CARE]
+    assert [float(v) for v in lines[0].split()[4:8]] == [300.0, 100.0, 319.0, 127.0]
+    assert [float(v) for v in lines[1].split()[4:8]] == [10.0, 5.0, 14.0, 8.0]

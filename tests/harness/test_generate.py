@@ -18,6 +18,7 @@ import pytest
 from harness.generation import generate
 from harness.generation_spec import load_spec
 from rvd.cli import main
+from rvd.dataset import SPLITS
 from rvd.errors import UserError
 from rvd.locks import folder_lock
 
@@ -244,6 +245,33 @@ def test_every_shipped_spec_runs(tmp_path, ray_session, spec):
             for part in section.split("."):
                 table = table[part]
             assert table[field] == value, (unit.name, key)
+
+
+def test_the_haze_noise_spec_labelled_keeps_each_traffic_on_one_side(tmp_path, ray_session, capsys):
+    """ci-haze-noise: 2 seeds x 4 looks. Labelled, the four drives of a seed go to one split together (issue 27:
+    whole traffic to each split), so the test split's traffic is one that no training frame has seen; the
+    assignment is printed; all four looks of one seed alone are refused in one line."""
+    from rvd.dataset import open_dataset
+
+    spec = Path(__file__).resolve().parents[2] / "specs" / "ci-haze-noise.toml"
+    out = tmp_path / "gen"
+    assert main(["generate", str(spec), "--out", str(out), "--workers", "2", "--label"]) == 0
+    printed = capsys.readouterr().out
+    assert "split by traffic: train: ci-haze-noise-m0-s1 (traffic " in printed
+    ds = open_dataset(out / "dataset")
+    seed_of = {d["name"]: d["seed"] for d in ds.manifest["drives"]}
+    seeds = {split: {seed_of[d["name"]] for d in ds.manifest["drives"] if d["splits"][split]} for split in SPLITS}
+    assert seeds["train"] == {1} and seeds["test"] == {2} and not seeds["val"]
+    assert ds.manifest["split_rule"]["rule"] == "traffic" and ds.manifest["split_rule"]["shared"] == []
+    one_seed = sorted((out / "drives").glob("*-s1"))
+    assert main(["label", *map(str, one_seed), "--out", str(tmp_path / "one"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "all 4 drives share one traffic" in err and "--allow-shared-traffic" in err
+    assert not (tmp_path / "one").exists()
+    assert main(["label", *map(str, one_seed), "--out", str(tmp_path / "one"), "--quiet", "--workers", "1",
+                 "--allow-shared-traffic"]) == 0
+    manifest = open_dataset(tmp_path / "one").manifest
+    assert manifest["settings"]["allow_shared_traffic"] is True and manifest["split_rule"]["shared"]
 
 
 def _ray_daemons() -> set[int]:

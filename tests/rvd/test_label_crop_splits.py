@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from rvd.frame_selection import select_frames
 from rvd.labelling.crop import Crop, CropSettings, crop_image, transform_boxes
-from rvd.labelling.splits import split_indices, split_sizes
+from rvd.labelling.splits import SharedTrafficError, split_indices, split_sizes, traffic_identity, traffic_splits
 from rvd.labelling.stats import LabelCounter, size_category
 from sensors.rig import RigConfig, build_rig
 
@@ -84,3 +86,36 @@ def test_statistics_sizes_and_sources():
     assert d["by_size"] == {"small": 2, "medium": 1, "large": 1}
     assert d["by_source"] == {"A": 2, "B": 2}
     assert d["by_source_and_size"]["B"] == {"small": 2, "medium": 0, "large": 0}
+
+
+# ------------------------------------------------------------------------------ splits by traffic identity
+
+
+@given(st.lists(st.integers(0, 5), min_size=2, max_size=40), st.sampled_from([(0.7, 0.1, 0.2), (0.5, 0.0, 0.5),
+                                                                              (0.34, 0.33, 0.33)]))
+def test_drives_of_one_traffic_always_share_a_split(groups, fractions):
+    """Any plan (SPEC matrices give many drives per seed): one traffic never lands on two sides, and with two
+    traffics or more there is a test split."""
+    ids = [f"t{g}" for g in groups]
+    if len(set(ids)) == 1:
+        with pytest.raises(SharedTrafficError):
+            traffic_splits(ids, fractions)
+        assert len(traffic_splits(ids, fractions, allow_shared=True)) == len(ids)
+        return
+    splits = traffic_splits(ids, fractions)
+    by_traffic: dict[str, set[str]] = {}
+    for i, s in zip(ids, splits, strict=True):
+        by_traffic.setdefault(i, set()).add(s)
+    assert all(len(v) == 1 for v in by_traffic.values())
+    assert "test" in splits and "train" in splits
+
+
+def test_traffic_identity_ignores_the_look_and_the_duration_not_the_seed():
+    base = {"seed": 1, "scenario": {"traffic": {"backend": "sumo", "vehicles_per_hour": 900}, "ego": {"lane": 0},
+                                    "cameras": {"haze_visibility_m": [400, 400]}, "duration_s": 10.0}}
+    hazier = {**base, "scenario": {**base["scenario"], "cameras": {"haze_visibility_m": [3000, 3000]},
+                                   "duration_s": 20.0}}
+    assert traffic_identity(base) == traffic_identity(hazier)
+    assert traffic_identity(base) != traffic_identity({**base, "seed": 2})
+    denser = {**base, "scenario": {**base["scenario"], "traffic": {"backend": "sumo", "vehicles_per_hour": 1800}}}
+    assert traffic_identity(base) != traffic_identity(denser)
