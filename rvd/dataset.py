@@ -71,7 +71,7 @@ RADAR_CHANNELS: tuple[str, ...] = ("range", "range_rate")
 RANGE_RATE_ZERO_VALUE = 127
 DETECTION_KINDS: tuple[str, ...] = ("wide", "combined")
 
-_OWN_ENTRIES = frozenset({MANIFEST, *SPLITS, "truth", "detections", "label_quality"})
+_OWN_ENTRIES = frozenset({MANIFEST, *SPLITS, "truth", "detections", "label_quality", "README.md"})
 #: The dataset as a manifest-last folder (rvd.manifest): arrays are hashed when their split is opened,
 #: the rest on open; replacing a folder holding anything but a dataset's entries is refused.
 DATASET_KIND = FolderKind(FORMAT, VERSION, "dataset", VERSION_HISTORY,

@@ -51,3 +51,14 @@ def test_detector_interface_benchmark_runs_every_route() -> None:
     ratio = float(out.split("ratio ")[1].split()[0])
     assert ratio > 0.5  # the same detector on the same frames: the interface cannot make it twice as fast
     assert "interface's fixed cost" in out and "command route" in out
+
+
+def test_dataset_export_benchmark_times_every_format() -> None:
+    """A short run of bench_dataset_export: every format's throughput and its ratio to reading the arrays."""
+    bench = next(p for p in BENCHMARKS if p.stem == "bench_dataset_export")
+    proc = subprocess.run([sys.executable, str(bench), "--seconds", "2", "--repeat", "1"], capture_output=True,
+                          text=True, check=False, timeout=300, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
+    assert proc.returncode == 0, proc.stderr
+    rows = [ln.split() for ln in proc.stdout.splitlines() if ln.strip().startswith("export ")]
+    assert [r[1] for r in rows] == ["kitti", "coco", "yolo", "webdataset"]
+    assert all(float(r[-5]) >= 1.0 for r in rows)  # an export reads the arrays and writes more: never cheaper

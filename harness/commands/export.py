@@ -1,9 +1,13 @@
-"""``rvd export SOURCE --format mcap|kitti --out PATH``: a drive as a Foxglove-ready MCAP, a dataset as KITTI.
+"""``rvd export SOURCE --format mcap|kitti|coco|yolo|webdataset --out PATH``: a drive as a Foxglove-ready MCAP,
+a dataset in the layouts other frameworks read.
 
 ``--format mcap``: SOURCE is a drive; one MCAP file of Foxglove's well-known schemas
 (:mod:`harness.export.mcap_export`), with ``--topics``, ``--from``/``--to`` and, given ``--dataset`` (and
 ``--run``), the automatic labels (and a model's detections) as image annotations. ``--format kitti``: SOURCE is
-a dataset; its splits in the KITTI object layout (:mod:`harness.export.kitti`). docs/export.md has both.
+a dataset; its splits in the KITTI object layout (:mod:`harness.export.kitti`). ``--format coco`` and ``yolo``
+(:mod:`harness.export.coco`, :mod:`harness.export.yolo`): image files and COCO / Ultralytics labels;
+``--format webdataset`` (:mod:`harness.export.webdataset`): tar shards, SOURCE a dataset or a generation
+folder. Each dataset export carries the dataset card (README.md). docs/export.md has them all.
 A missing or corrupt input, or an output that cannot be written, is one line and exit status 1; a bad
 argument, exit status 2. Nothing that looks complete is left behind by a failed export.
 """
@@ -14,6 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from harness.export.coco import export_coco
 from harness.export.kitti import LABEL_SOURCES, export_kitti
 from harness.export.mcap_export import COMPRESSIONS, export_mcap
 from harness.export.options import (
@@ -23,22 +28,28 @@ from harness.export.options import (
     overlays_for,
     time_range_ns,
 )
+from harness.export.webdataset import DEFAULT_SHARD_SIZE, export_webdataset, webdataset_source
+from harness.export.yolo import export_yolo
 from rvd.dataset import open_dataset
 from rvd.drive import open_drive
 from rvd.errors import UserError
 
-FORMATS: tuple[str, ...] = ("mcap", "kitti")
+FORMATS: tuple[str, ...] = ("mcap", "kitti", "coco", "yolo", "webdataset")
+#: The formats whose SOURCE is a dataset, and what --labels does for each.
+DATASET_FORMATS: tuple[str, ...] = ("kitti", "coco", "yolo", "webdataset")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "export", help="a drive as an MCAP file for Foxglove, or a dataset in the KITTI object layout",
+        "export", help="a drive as an MCAP file for Foxglove, or a dataset as KITTI, COCO, YOLO or WebDataset",
         description="--format mcap: write DRIVE as one MCAP file of Foxglove's well-known schemas (camera images "
                     "and calibrations, boxes as image annotations, radar point clouds, the truth's 3-D boxes, "
                     "poses and transforms, the ego-motion estimate beside the truth). --format kitti: write "
-                    "DATASET's splits in the KITTI object layout (image_2, label_2, calib, radar_2). "
-                    "docs/export.md.")
-    p.add_argument("source", type=Path, metavar="DRIVE|DATASET", help="a drive (mcap) or a dataset (kitti)")
+                    "DATASET's splits in the KITTI object layout (image_2, label_2, calib, radar_2, velodyne: radar "
+                    "points). --format coco / yolo: image files with COCO annotations / Ultralytics labels, radar "
+                    "channels beside. --format webdataset: tar shards. docs/export.md.")
+    p.add_argument("source", type=Path, metavar="DRIVE|DATASET",
+                   help="a drive (mcap), a dataset (kitti, coco, yolo, webdataset) or a generation folder (webdataset)")
     p.add_argument("--format", required=True, choices=FORMATS, help="what to write")
     p.add_argument("--out", required=True, type=Path, metavar="PATH", help="the MCAP file, or the KITTI folder")
     p.add_argument("--force", action="store_true", help="replace an existing output")
@@ -49,12 +60,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_overlay_arguments(g)
     g.add_argument("--compression", choices=tuple(COMPRESSIONS), default="zstd",
                    help="the MCAP's chunk compression (default zstd)")
-    k = p.add_argument_group("kitti")
+    k = p.add_argument_group("kitti, coco, yolo")
     k.add_argument("--labels", choices=LABEL_SOURCES, default="truth",
-                   help="label_2 from the dataset's truth (default; with truncation, occlusion, 3-D boxes) or its "
-                        "automatic labels")
+                   help="labels from the dataset's truth (default; KITTI: with truncation, occlusion, 3-D boxes) or "
+                        "its automatic labels")
     k.add_argument("--drives", type=Path, metavar="DIR",
                    help="the folder holding the dataset's drives by name (default: the paths its manifest records)")
+    w = p.add_argument_group("webdataset")
+    w.add_argument("--shard-size", type=int, default=DEFAULT_SHARD_SIZE, metavar="N",
+                   help=f"samples per tar shard (default {DEFAULT_SHARD_SIZE})")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
 
@@ -62,7 +76,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.format == "mcap":
         return _mcap(args)
-    return _kitti(args)
+    if args.shard_size != DEFAULT_SHARD_SIZE and args.format != "webdataset":
+        raise UserError("--shard-size: only with --format webdataset")
+    if args.format == "kitti":
+        return _kitti(args)
+    return _dataset_export(args)
+
+
+def _dataset_export(args: argparse.Namespace) -> int:
+    """coco, yolo, webdataset: a dataset's frames and labels in another framework's layout."""
+    mcap_only = [f for f, v in (("--topics", args.topics), ("--from", args.t_from), ("--to", args.t_to),
+                                ("--dataset", args.dataset), ("--run", args.run)) if v is not None]
+    if mcap_only or args.compression != "zstd" or args.drives is not None:
+        raise UserError(f"{', '.join(mcap_only) or '--compression, --drives'}: not with --format {args.format}")
+    if args.format == "webdataset":
+        if args.labels != "truth":
+            raise UserError("--labels: --format webdataset writes both the automatic labels and the truth")
+        summary = export_webdataset(open_dataset(webdataset_source(args.source)), args.out,
+                                    shard_size=args.shard_size, force=args.force)
+    else:
+        export = export_coco if args.format == "coco" else export_yolo
+        summary = export(open_dataset(args.source), args.out, labels=args.labels, force=args.force)
+    if not args.quiet:
+        print(f"wrote {summary.path}: " + ", ".join(f"{s} {n} frames / {summary.boxes[s]} boxes"
+                                                   for s, n in summary.frames.items())
+              + f" ({summary.labels} labels) as {args.format}", file=sys.stderr)
+    return 0
 
 
 def _mcap(args: argparse.Namespace) -> int:

@@ -8,9 +8,15 @@
         label_2/000000.txt     one line per box: type truncated occluded alpha x1 y1 x2 y2 h w l x y z ry [score]
         calib/000000.txt       P0..P3, R0_rect, Tr_velo_to_cam, Tr_imu_to_velo
         radar_2/000000.npy     the dataset's radar channels of the frame: (H, W, 2) uint8, range and range rate
+        velodyne/000000.bin    RADAR points, not lidar: the radar scan nearest in time to the frame (the one its
+                               radar channels were drawn from), float32 (N, 4): x, y, z in the radar frame (x
+                               forward, y left, z up, m; z = 0: the radar measures no elevation) and the target's
+                               amplitude (dB) as the fourth value, where a lidar has its reflectance; Tr_velo_to_cam
+                               takes them into camera A, as KITTI's builders expect
       testing/                 the test split, the same four folders (with labels: the dataset has them)
       ImageSets/train.txt, val.txt, test.txt    the indices of each split (test's are testing/'s)
       rvd_kitti.json           per exported frame its split, image id, drive, frame index and time; the mapping
+      README.md                the dataset card (rvd.dataset_card)
       manifest.json            written last (rvd.manifest): every file's size and sha256
 
 Labels (``labels``): ``"truth"`` (default) the dataset's truth (``truth/<split>.json``) with the drive's 3-D boxes,
@@ -60,13 +66,16 @@ import numpy as np
 from rvd.atomic import read_json
 from rvd.boxes import xywh_to_xyxy
 from rvd.dataset import SPLITS, Dataset
-from rvd.drive import Drive, npy_bytes, open_drive, png_bytes
+from rvd.dataset_card import dataset_card
+from rvd.drive import Drive, RadarScans, npy_bytes, open_drive, png_bytes
 from rvd.errors import DataError, UserError
+from rvd.frame_selection import nearest_index
 from rvd.manifest import MANIFEST, FolderKind, FolderWriter, json_bytes
 
 KITTI_KIND = FolderKind("rvd-kitti", 1, "KITTI export", {1: "the first layout"},
                         fix_old="export the dataset again (rvd export DATASET --format kitti --force)",
-                        entries=frozenset({MANIFEST, "training", "testing", "ImageSets", "rvd_kitti.json"}))
+                        entries=frozenset({MANIFEST, "training", "testing", "ImageSets", "rvd_kitti.json",
+                                           "README.md"}))
 #: The KITTI folder of each split.
 FOLDER_OF_SPLIT: dict[str, str] = {"train": "training", "val": "training", "test": "testing"}
 KITTI_TYPE_OF_ACTOR: dict[str, str] = {"car": "Car", "van": "Van", "truck": "Truck", "bus": "Misc",
@@ -200,6 +209,18 @@ def label_lines(annotations: Sequence[Mapping[str, Any]], source: str, drive: Dr
     return lines + dont_care
 
 
+def radar_points(scans: RadarScans, t_ns: int) -> np.ndarray:
+    """The radar scan nearest in time to ``t_ns`` as KITTI velodyne points (module docstring): (N, 4) float32."""
+    if scans.n_scans == 0:
+        return np.zeros((0, 4), dtype=np.float32)
+    s = int(nearest_index(scans.t_ns, np.array([t_ns], dtype=np.int64))[0])
+    rows = scans.rows_of_scan(s)
+    r = scans.range_m[rows].astype(np.float64)
+    az = scans.azimuth_rad[rows].astype(np.float64)
+    return np.stack([r * np.cos(az), r * np.sin(az), np.zeros_like(r), scans.amplitude_db[rows].astype(np.float64)],
+                    axis=1).astype(np.float32)
+
+
 def _grouped(coco: Mapping[str, Any]) -> dict[int, list[dict[str, Any]]]:
     out: dict[int, list[dict[str, Any]]] = {}
     for a in coco.get("annotations", []):
@@ -226,6 +247,7 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
     drives = _drives(dataset, Path(drives_dir) if drives_dir is not None else None)
     factor, top = _crop(dataset)
     calibs = {name: calib_text(d, factor, top).encode() for name, d in drives.items()}
+    scans = {name: d.radar_scans() for name, d in drives.items()}
     index = {"training": 0, "testing": 0}
     frames_out: list[dict[str, Any]] = []
     image_sets: dict[str, list[str]] = {s: [] for s in SPLITS}
@@ -255,6 +277,8 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
                 writer.put(f"{folder}/label_2/{name}.txt", "".join(f"{line}\n" for line in lines).encode())
                 writer.put(f"{folder}/calib/{name}.txt", calibs[drive_name])
                 writer.put(f"{folder}/radar_2/{name}.npy", npy_bytes(np.ascontiguousarray(sp.radar[i])))
+                points = radar_points(scans[drive_name], int(record["t_ns"]))
+                writer.put(f"{folder}/velodyne/{name}.bin", points.tobytes())
                 image_sets[split].append(name)
                 frames_out.append({"folder": folder, "index": name, "split": split, **record})
         for split, names in image_sets.items():
@@ -262,6 +286,11 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
         writer.put("rvd_kitti.json", json_bytes({
             "dataset": dataset.path.name, "labels": labels, "frames": frames_out,
             "radar_2": "(H, W, 2) uint8 per frame: channel 0 range, channel 1 range rate (docs/dataset-format.md)",
+            "velodyne": "RADAR points, not lidar: float32 (N, 4) x, y, z (radar frame: x forward, y left, z up, m; "
+                        "z = 0) and amplitude (dB), of the scan nearest in time (docs/export.md)",
         }))
-        writer.close({"labels": labels, "frames": {s: len(v) for s, v in image_sets.items()}})
+        frames_by_split = {s: len(v) for s, v in image_sets.items()}
+        writer.put("README.md", dataset_card(dataset, export={"format": "kitti", "labels": labels,
+                                                               "frames": frames_by_split, "boxes": n_boxes}).encode())
+        writer.close({"labels": labels, "frames": frames_by_split})
     return KittiSummary(Path(out), {s: len(v) for s, v in image_sets.items()}, n_boxes, labels)

@@ -463,3 +463,24 @@ def test_kitti_lists_dont_care_last_and_keeps_boxes_on_the_pixels() -> None:
     assert [ln.split()[0] for ln in lines] == ["Car", DONT_CARE]
     assert [float(v) for v in lines[0].split()[4:8]] == [300.0, 100.0, 319.0, 127.0]
     assert [float(v) for v in lines[1].split()[4:8]] == [10.0, 5.0, 14.0, 8.0]
+
+
+def test_kitti_velodyne_holds_the_radar_scan_nearest_each_frame(work: dict[str, Path]) -> None:
+    """velodyne/*.bin: radar points (not lidar), the scan nearest in time, x = r cos az, y = r sin az, z = 0 in the
+    radar frame, amplitude (dB) fourth: what Tr_velo_to_cam takes into camera A."""
+    out = work["root"] / "kitti-velodyne"
+    assert main(["export", str(work["dataset"]), "--format", "kitti", "--out", str(out), "--quiet"]) == 0
+    scans = open_drive(work["drive"]).radar_scans()
+    n_points = 0
+    for f in read_json(out / "rvd_kitti.json")["frames"]:
+        pts = np.fromfile(out / f["folder"] / "velodyne" / f"{f['index']}.bin", dtype=np.float32).reshape(-1, 4)
+        s = int(np.argmin(np.abs(scans.t_ns - f["t_ns"])))
+        rows = scans.rows_of_scan(s)
+        r, az = scans.range_m[rows].astype(np.float64), scans.azimuth_rad[rows].astype(np.float64)
+        np.testing.assert_allclose(pts[:, 0], r * np.cos(az), rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(pts[:, 1], r * np.sin(az), rtol=1e-6, atol=1e-5)
+        assert (pts[:, 2] == 0).all()
+        np.testing.assert_array_equal(pts[:, 3], scans.amplitude_db[rows])
+        n_points += len(pts)
+    assert n_points > 10
+    assert (out / "README.md").read_text().startswith("# Dataset card: dataset (kitti export)")

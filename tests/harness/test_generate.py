@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from harness.generation import generate
 from harness.generation_spec import load_spec
@@ -327,3 +329,34 @@ def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
     assert main(["generate", str(_tiny_spec(tmp_path, seeds="[1]")), "--out", str(blocker / "gen"), "--quiet"]) == 1
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and f"{blocker / 'gen'}: cannot be created: Not a directory" in err
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.lists(st.integers(1, 4), min_size=1, max_size=3, unique=True),
+       st.lists(st.sampled_from([400.0, 1000.0, 3000.0]), min_size=1, max_size=3, unique=True),
+       st.lists(st.sampled_from([0.0, 0.1, 0.5]), min_size=1, max_size=2, unique=True))
+def test_every_spec_matrix_keeps_each_seeds_traffic_on_one_side(tmp_path_factory, seeds, haze, dropout):
+    """Over SPECs with matrices of look and sensor keys: every drive of one seed has one traffic identity, drives
+    of different seeds have different ones, and the split plan never puts one traffic on two sides."""
+    from rvd.labelling.splits import SharedTrafficError, traffic_identity, traffic_splits
+
+    spec = tmp_path_factory.mktemp("spec") / "spec.toml"
+    spec.write_text(f'seconds = 1.5\n[[drives]]\nscenario = "ci-tiny"\nseeds = {seeds}\n[drives.matrix]\n'
+                    f'"cameras.haze_visibility_m" = {[[h, h] for h in haze]}\n"radar.dropout_probability" = {dropout}\n')
+    plan = load_spec(spec)
+    ids = [traffic_identity({"scenario": json.loads(json.dumps(u.scenario.to_dict())), "seed": u.seed})
+           for u in plan.units]
+    by_seed: dict[int, set[str]] = {}
+    for u, i in zip(plan.units, ids, strict=True):
+        by_seed.setdefault(u.seed, set()).add(i)
+    assert all(len(v) == 1 for v in by_seed.values())
+    assert len({next(iter(v)) for v in by_seed.values()}) == len(seeds)
+    try:
+        splits = traffic_splits(ids)
+    except SharedTrafficError:
+        assert len(seeds) == 1 and len(ids) > 1
+        return
+    side: dict[str, set[str]] = {}
+    for i, s in zip(ids, splits, strict=True):
+        side.setdefault(i, set()).add(s)
+    assert all(len(v) == 1 for v in side.values())
