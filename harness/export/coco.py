@@ -75,13 +75,13 @@ def coco_annotation(a: Mapping[str, Any], ann_id: int, labels: str) -> dict[str,
 def export_coco(dataset: Dataset, out: str | Path, *, labels: str = "truth", force: bool = False) -> ExportSummary:
     """Write ``dataset`` as COCO at ``out`` (module docstring)."""
     check_labels(dataset, labels)
-    warn_empty_splits(dataset, "annotations/instances_{split}.json will hold no image")
     info = {"description": f"rvd dataset {dataset.path.name} ({labels} labels)", "version": "1",
             **dataset_info(dataset, labels)}
     categories = [{"id": int(c["id"]), "name": str(c["name"]), "supercategory": "road_user"} for c in dataset.classes]
     frames, boxes = dict.fromkeys(SPLITS, 0), dict.fromkeys(SPLITS, 0)
     ann_id = 0
-    with FolderWriter(out, COCO_KIND, force=force) as writer:
+    with FolderWriter(out, COCO_KIND, force=force) as writer:  # the output is checked first, then the warnings
+        warn_empty_splits(dataset, "annotations/instances_{split}.json will hold no image")
         for split in SPLITS:
             images, annotations = [], []
             for f in split_frames(dataset, split, labels):

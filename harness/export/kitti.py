@@ -252,11 +252,11 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
     frames_out: list[dict[str, Any]] = []
     image_sets: dict[str, list[str]] = {s: [] for s in SPLITS}
     n_boxes = dict.fromkeys(SPLITS, 0)
-    for split in SPLITS:
-        if not dataset.manifest["splits"].get(split):
-            print(f"rvd export: {dataset.path}: split {split} is empty: ImageSets/{split}.txt will list no frame",
-                  file=sys.stderr)
-    with FolderWriter(out, KITTI_KIND, force=force) as writer:
+    with FolderWriter(out, KITTI_KIND, force=force) as writer:  # the output is checked first, then the warnings
+        for split in SPLITS:
+            if not dataset.manifest["splits"].get(split):
+                print(f"rvd export: {dataset.path}: split {split} is empty: ImageSets/{split}.txt will list no "
+                      "frame", file=sys.stderr)
         for split in SPLITS:
             sp = dataset.split(split)
             coco_path = dataset.truth_path(split) if labels == "truth" else dataset.labels_path(split)

@@ -100,12 +100,12 @@ def export_webdataset(dataset: Dataset, out: str | Path, *, shard_size: int = DE
     """Write ``dataset`` as WebDataset tar shards at ``out`` (module docstring)."""
     if isinstance(shard_size, bool) or not isinstance(shard_size, int) or shard_size < 1:
         raise UserError(f"--shard-size: expected a positive number of samples, got {shard_size!r}")
-    warn_empty_splits(dataset, "it has no shard")
     has_truth = all(d.get("has_truth") for d in dataset.manifest.get("drives", []))
     identity = dataset_info(dataset, "auto")
     frames, boxes = dict.fromkeys(SPLITS, 0), dict.fromkeys(SPLITS, 0)
     shards: dict[str, list[dict[str, Any]]] = {s: [] for s in SPLITS}
-    with FolderWriter(out, WEBDATASET_KIND, force=force) as writer:
+    with FolderWriter(out, WEBDATASET_KIND, force=force) as writer:  # the output is checked, then the warnings
+        warn_empty_splits(dataset, "it has no shard")
         for split in SPLITS:
             truth = annotations_by_image(dataset, split, "truth") if has_truth and dataset.manifest["splits"].get(
                 split) else {}

@@ -59,10 +59,10 @@ def data_yaml(names: list[str]) -> str:
 def export_yolo(dataset: Dataset, out: str | Path, *, labels: str = "truth", force: bool = False) -> ExportSummary:
     """Write ``dataset`` in the Ultralytics layout at ``out`` (module docstring)."""
     check_labels(dataset, labels)
-    warn_empty_splits(dataset, "images/{split}/ will be empty")
     classes = sorted(dataset.classes, key=lambda c: int(c["id"]))
     frames, boxes = dict.fromkeys(SPLITS, 0), dict.fromkeys(SPLITS, 0)
-    with FolderWriter(out, YOLO_KIND, force=force) as writer:
+    with FolderWriter(out, YOLO_KIND, force=force) as writer:  # the output is checked first, then the warnings
+        warn_empty_splits(dataset, "images/{split}/ will be empty")
         for split in SPLITS:
             (writer.partial / "images" / split).mkdir(parents=True, exist_ok=True)
             (writer.partial / "labels" / split).mkdir(parents=True, exist_ok=True)

@@ -342,7 +342,8 @@ def test_every_spec_matrix_keeps_each_seeds_traffic_on_one_side(tmp_path_factory
 
     spec = tmp_path_factory.mktemp("spec") / "spec.toml"
     spec.write_text(f'seconds = 1.5\n[[drives]]\nscenario = "ci-tiny"\nseeds = {seeds}\n[drives.matrix]\n'
-                    f'"cameras.haze_visibility_m" = {[[h, h] for h in haze]}\n"radar.dropout_probability" = {dropout}\n')
+                    f'"cameras.haze_visibility_m" = {[[h, h] for h in haze]}\n'
+                    f'"radar.dropout_probability" = {dropout}\n')
     plan = load_spec(spec)
     ids = [traffic_identity({"scenario": json.loads(json.dumps(u.scenario.to_dict())), "seed": u.seed})
            for u in plan.units]
