@@ -7,6 +7,10 @@ Makes a drive and its dataset (or uses ``--dataset``, its drives beside it for K
 dataset order (what any export must do), and each export into a fresh folder. Prints frames per second and
 each export's time over the baseline's (its cost beyond reading: PNG encoding, label files, hashing for
 the manifest, the card).
+
+Measured 2026-12-22 (docs/export.md): ci-tiny 6 s, 12 frames of 320 x 128: reading 55600 frames/s; KITTI 106,
+COCO 119, YOLO 149, WebDataset 166 frames/s; 60 frames of 640 x 256: 11200; 50, 56, 60, 60 (PNG encoding
+is most of it).
 """
 
 from __future__ import annotations
