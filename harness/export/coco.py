@@ -30,11 +30,10 @@ manifest sha256, format version), the label source and the radar channels' encod
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harness.export.frames import check_labels, dataset_info, is_ignore, split_frames, warn_empty_splits
+from harness.export.frames import ExportSummary, check_labels, dataset_info, is_ignore, split_frames, warn_empty_splits
 from rvd.boxes import xywh_to_xyxy
 from rvd.dataset import SPLITS, Dataset
 from rvd.dataset_card import dataset_card
@@ -46,14 +45,6 @@ COCO_KIND = FolderKind("rvd-coco", 1, "COCO export", {1: "the first layout"},
                        entries=frozenset({MANIFEST, "images", "radar", "annotations", "README.md"}))
 #: Truth fields kept on each COCO annotation (beside COCO's own).
 TRUTH_EXTRAS = ("actor_id", "actor_class", "depth_m", "visibility", "truncation", "perceivable")
-
-
-@dataclass(frozen=True)
-class ExportSummary:
-    path: Path
-    frames: dict[str, int]
-    boxes: dict[str, int]
-    labels: str
 
 
 def image_name(image_id: int) -> str:

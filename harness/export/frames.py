@@ -14,6 +14,7 @@ import hashlib
 import sys
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,16 @@ from rvd.errors import UserError
 from rvd.manifest import MANIFEST
 
 LABEL_SOURCES: tuple[str, ...] = ("truth", "auto")
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    """What a dataset export wrote: ``path``, frames per split, boxes (label lines) per split, the label source."""
+
+    path: Path
+    frames: dict[str, int]
+    boxes: dict[str, int]
+    labels: str
 
 
 @dataclass(frozen=True)

@@ -57,12 +57,12 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from harness.export.frames import ExportSummary
 from rvd.atomic import read_json
 from rvd.boxes import xywh_to_xyxy
 from rvd.dataset import SPLITS, Dataset
@@ -101,14 +101,8 @@ def _num(v: float) -> str:
     return repr(float(v))
 
 
-@dataclass(frozen=True)
-class KittiSummary:
-    """What :func:`export_kitti` wrote: ``path``, frames per split, label lines per split, the label source."""
-
-    path: Path
-    frames: dict[str, int]
-    boxes: dict[str, int]
-    labels: str
+#: What :func:`export_kitti` wrote (frames and label lines per split): the summary every dataset export gives.
+KittiSummary = ExportSummary
 
 
 def _drives(dataset: Dataset, drives_dir: Path | None) -> dict[str, Drive]:

@@ -38,8 +38,8 @@ import tarfile
 from pathlib import Path
 from typing import Any
 
-from harness.export.coco import ExportSummary, image_name
-from harness.export.frames import annotations_by_image, dataset_info, split_frames, warn_empty_splits
+from harness.export.coco import image_name
+from harness.export.frames import ExportSummary, annotations_by_image, dataset_info, split_frames, warn_empty_splits
 from rvd.dataset import SPLITS, Dataset
 from rvd.dataset_card import dataset_card
 from rvd.drive import npy_bytes, png_bytes

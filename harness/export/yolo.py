@@ -28,8 +28,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.export.coco import ExportSummary, image_name
-from harness.export.frames import check_labels, is_ignore, split_frames, warn_empty_splits
+from harness.export.coco import image_name
+from harness.export.frames import ExportSummary, check_labels, is_ignore, split_frames, warn_empty_splits
 from rvd.dataset import SPLITS, Dataset
 from rvd.dataset_card import dataset_card
 from rvd.drive import npy_bytes, png_bytes
