@@ -180,3 +180,22 @@ def test_an_export_over_a_non_empty_folder_or_of_an_old_dataset_is_one_line_and_
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "version: the dataset is of format version 1" in err
     assert not (tmp_path / "c").exists() and not list(tmp_path.glob("c.partial*"))
+
+
+def test_ray_data_reads_the_webdataset_shards(work, ray_session):
+    """``ray.data.read_webdataset`` (Ray Data, the engine's own loader) streams the shards: every frame, its
+    image decoded to the dataset's pixels, its identity and radar channels."""
+    import ray.data
+
+    out = work["root"] / "wds-ray"
+    assert main(["export", str(work["dataset"]), "--format", "webdataset", "--out", str(out), "--quiet"]) == 0
+    rows = ray.data.read_webdataset(sorted(str(p) for p in out.glob("*.tar"))).take_all()
+    ds = open_dataset(work["dataset"])
+    assert len(rows) == sum(ds.manifest["splits"].values())
+    for row in rows:
+        frame = row["frame.json"]
+        sp = ds.split(frame["split"])
+        k = sp.image_ids.tolist().index(frame["image_id"])
+        assert row["__key__"] == f"{frame['image_id']:06d}"
+        np.testing.assert_array_equal(row["png"], sp.rgb[k])
+        np.testing.assert_array_equal(row["radar.npy"], sp.radar[k])
