@@ -359,8 +359,10 @@ class DatasetWriter:
         return SplitWriter(self, name, int(n_frames))
 
     def finish(self, *, statistics: Mapping[str, Any], settings: Mapping[str, Any], drives: Sequence[Any],
-               seed: int | None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """Write any split not yet written as empty, then ``manifest.json`` (last). Returns the manifest."""
+               seed: int | None, extra: Mapping[str, Any] | None = None, card: bool = False) -> dict[str, Any]:
+        """Write any split not yet written as empty, then (``card``) the dataset card ``README.md``
+        (:mod:`rvd.dataset_card`, from the finished splits and the manifest's content), then ``manifest.json``
+        (last): the card is part of the dataset, listed and hashed like its other files. Returns the manifest."""
         for name in SPLITS:
             if name not in self._split_sizes:
                 self.split(name, 0).close()
@@ -373,6 +375,12 @@ class DatasetWriter:
             "statistics": dict(statistics), "settings": dict(settings), "drives": list(drives), "seed": seed,
             **(dict(extra) if extra else {}),
         }
+        if card:
+            from rvd.dataset_card import dataset_card  # the card reads the splits through the dataset reader
+
+            pending = Dataset(_Pending(self.partial, {"format": FORMAT, "version": VERSION, **content}),
+                              name=self.path.name)
+            (self.partial / "README.md").write_text(dataset_card(pending))
         manifest = self._folder.close(content)
         self._finished = True
         return manifest
@@ -458,12 +466,22 @@ class DatasetSplit:
         return self._grouped()[3][i]
 
 
-class Dataset:
-    """An opened dataset (see the module docstring). Use :func:`open_dataset`."""
+@dataclass(frozen=True)
+class _Pending:
+    """A dataset being finished, as the reader sees it: its partial folder and the manifest's content to be."""
 
-    def __init__(self, folder: Folder) -> None:
+    path: Path
+    manifest: dict[str, Any]
+
+
+class Dataset:
+    """An opened dataset (see the module docstring). Use :func:`open_dataset`. ``name``: the folder's name
+    (a dataset being finished is read in its partial folder under its final name)."""
+
+    def __init__(self, folder: Folder | _Pending, *, name: str | None = None) -> None:
         self._folder = folder
         self.path = folder.path
+        self.name = name or folder.path.name
         self.manifest = folder.manifest
         mpath = self.path / MANIFEST
         try:

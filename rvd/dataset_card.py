@@ -1,4 +1,5 @@
-"""The dataset card: ``README.md`` in every dataset (``rvd label``) and every export, in the style of the dataset
+"""The dataset card: ``README.md`` in every dataset (``rvd label``: written into it before its manifest, so it is
+listed and hashed like the dataset's other files) and every export, in the style of the dataset
 cards people publish with their data.
 
 What it says, from the dataset itself (its manifest, its COCO files) and, where they are found beside it,
@@ -22,7 +23,6 @@ import itertools
 import json
 import math
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 from rvd.dataset import SPLITS, Dataset
@@ -131,7 +131,9 @@ def dataset_card(ds: Dataset, *, export: Mapping[str, Any] | None = None) -> str
     m = ds.manifest
     s = ds.settings
     has_truth = all(d.get("has_truth") for d in m.get("drives", []))
-    title = f"# Dataset card: {ds.path.name}" + (f" ({export['format']} export)" if export else "")
+    # No folder name (nor path) in the card: a dataset's bytes do not depend on where it is written.
+    drives = [str(d.get("name")) for d in m.get("drives", [])]
+    title = "# Dataset card" + (f" ({export['format']} export of dataset {ds.name})" if export else "")
     classes = ", ".join(f"{c['id']} {c['name']}" for c in ds.classes)
     lines = [title, "",
              f"Synthetic driving frames for distant vehicle detection with radar and vision, made by rvd's simulation "
@@ -184,13 +186,8 @@ def dataset_card(ds: Dataset, *, export: Mapping[str, Any] | None = None) -> str
               f"{json.dumps(s.get('combine'), sort_keys=True)}.", "",
               "## Reproduce and cite", "",
               "Each drive is made by `rvd simulate SCENARIO --seed SEED --seconds S` (or `rvd generate SPEC`) and the "
-              "dataset by `rvd label DRIVE... --out " + ds.path.name + "`; the same scenario and seed give the same "
+              "dataset by `rvd label " + " ".join(drives) + " --out DATASET` (in that order: it sets the splits); "
+              "the same scenario and seed give the same "
               "bytes. The method:", "", f"> {CITATION}", ""]
     return "\n".join(lines)
 
-
-def write_card(ds: Dataset) -> Path:
-    """Write ``README.md`` into the dataset folder (beside the manifest, not listed in it: like label_quality/)."""
-    from rvd.atomic import write_text_atomic
-
-    return write_text_atomic(ds.path / "README.md", dataset_card(ds))

@@ -387,19 +387,14 @@ def label_drives(drive_paths: Iterable[str | Path], out: str | Path, settings: L
         drives = [{**p.info, "path": os.path.relpath(Path(p.info["path"]).resolve(), Path(out).resolve())}
                   for p in plans]
         seeds = [p.info["seed"] for p in plans]
-        manifest = writer.finish(statistics=statistics, settings=settings_out, drives=drives,
-                                 seed=seeds[0] if len(seeds) == 1 else None,
-                                 extra={"drive_seeds": seeds, "drive_paths": "relative",
-                                        "split_rule": split_rule(plans, settings)})
+        # card: README.md, the dataset card (rvd.dataset_card), written into the dataset before its manifest
+        return writer.finish(statistics=statistics, settings=settings_out, drives=drives,
+                             seed=seeds[0] if len(seeds) == 1 else None,
+                             extra={"drive_seeds": seeds, "drive_paths": "relative",
+                                    "split_rule": split_rule(plans, settings)}, card=True)
     except BaseException:  # an interrupted or failed labelling leaves nothing behind
         writer.abort()
         raise
-    # The dataset card (README.md, beside the manifest like label_quality/: rvd.dataset_card).
-    from rvd.dataset import open_dataset
-    from rvd.dataset_card import write_card
-
-    write_card(open_dataset(out))
-    return manifest
 
 
 def split_rule(plans: Sequence[_DrivePlan], settings: LabelSettings) -> dict[str, Any]:

@@ -87,7 +87,7 @@ def label_quality(dataset: Dataset, split: str = "test") -> QualityResult:
         raise DataError(f"{dataset.path}: split: must be one of {', '.join(SPLITS)} or all, got {split!r}")
     refs = {
         "truth": _merge_coco([_load(dataset.truth_path(s)) for s in splits]),
-        "labels": _merge_coco([_load(dataset.split(s).labels_path) for s in splits]),
+        "labels": _merge_coco([_load(dataset.labels_path(s)) for s in splits]),
     }
     dets = {k: [r for s in splits for r in _load(dataset.detections_path(s, k))] for k in ("wide", "combined")}
     if not refs["truth"]["annotations"] and not refs["labels"]["annotations"]:

@@ -71,7 +71,7 @@ def test_coco_export_loads_in_pycocotools_and_equals_the_dataset(work):
             ev.evaluate()
             ev.accumulate()
             assert ev.eval["precision"][0, :, :, 0, -1].max() == pytest.approx(1.0)
-    assert (out / "README.md").read_text().startswith("# Dataset card: dataset (coco export)")
+    assert (out / "README.md").read_text().startswith("# Dataset card (coco export of dataset dataset)")
     assert str(work["root"]) not in (out / "annotations" / "instances_train.json").read_text()
 
 
@@ -152,13 +152,14 @@ def test_webdataset_export_streams_in_the_webdataset_loader_and_is_deterministic
 def test_the_dataset_card_counts_are_the_datasets(work):
     ds = open_dataset(work["dataset"])
     card = (work["dataset"] / "README.md").read_text()
-    assert card.startswith("# Dataset card: dataset")
+    assert card.startswith("# Dataset card\n")
     for split in SPLITS:
         n_truth = len(read_json(ds.truth_path(split))["annotations"])
         row = f"| {split} | {ds.manifest['splits'][split]} | {ds.statistics[split]['labels']} | {n_truth} |"
         assert row in card
     assert "| tiny | ci-tiny | 8 | 3 s |" in card and "## Label quality" in card
-    assert "rvd label DRIVE... --out dataset" in card and "Distant Vehicle Detection Using Radar and Vision" in card
+    assert "rvd label tiny --out DATASET" in card and "Distant Vehicle Detection Using Radar and Vision" in card
+    assert ds.manifest["files"]["README.md"]["size"] == len(card.encode())  # part of the dataset, hashed
 
 
 def test_an_export_over_a_non_empty_folder_or_of_an_old_dataset_is_one_line_and_writes_nothing(work, tmp_path,

@@ -483,4 +483,4 @@ def test_kitti_velodyne_holds_the_radar_scan_nearest_each_frame(work: dict[str, 
         np.testing.assert_array_equal(pts[:, 3], scans.amplitude_db[rows])
         n_points += len(pts)
     assert n_points > 10
-    assert (out / "README.md").read_text().startswith("# Dataset card: dataset (kitti export)")
+    assert (out / "README.md").read_text().startswith("# Dataset card (kitti export of dataset dataset)")
