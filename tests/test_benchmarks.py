@@ -43,9 +43,8 @@ def test_traffic_benchmark_runs_the_closed_form_and_highway_env_backends() -> No
 def test_detector_interface_benchmark_runs_every_route() -> None:
     """A short run of bench_detectors: HOG bare and through the interface, the zero-cost detector, the command."""
     bench = next(p for p in BENCHMARKS if p.stem == "bench_detectors")
-    proc = subprocess.run([sys.executable, str(bench), "--seconds", "2", "--repeat", "1"], capture_output=True,
-                          text=True, check=False, timeout=300, env={**os.environ,
-                                                                     "PYOPENGL_PLATFORM": "egl"})
+    proc = subprocess.run([sys.executable, str(bench), "--seconds", "1.5", "--repeat", "1"], capture_output=True,
+                          text=True, check=False, timeout=300, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
     ratio = float(out.split("ratio ")[1].split()[0])
@@ -56,7 +55,7 @@ def test_detector_interface_benchmark_runs_every_route() -> None:
 def test_dataset_export_benchmark_times_every_format() -> None:
     """A short run of bench_dataset_export: every format's throughput and its ratio to reading the arrays."""
     bench = next(p for p in BENCHMARKS if p.stem == "bench_dataset_export")
-    proc = subprocess.run([sys.executable, str(bench), "--seconds", "2", "--repeat", "1"], capture_output=True,
+    proc = subprocess.run([sys.executable, str(bench), "--seconds", "1.5", "--repeat", "1"], capture_output=True,
                           text=True, check=False, timeout=300, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
     assert proc.returncode == 0, proc.stderr
     rows = [ln.split() for ln in proc.stdout.splitlines() if ln.strip().startswith("export ")]

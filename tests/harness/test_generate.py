@@ -233,13 +233,26 @@ def test_a_two_node_cluster_runs_a_spec_through_address(tmp_path, reference):
 SPECS = sorted((Path(__file__).resolve().parents[2] / "specs").glob("*.toml"))
 
 
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory, ray_session):
+    """Each shipped SPEC generated once for the file: (its summary, its folder)."""
+    made: dict[Path, tuple[object, Path]] = {}
+
+    def make(spec: Path) -> tuple[object, Path]:
+        if spec not in made:
+            out = tmp_path_factory.mktemp("shipped") / "gen"
+            made[spec] = (generate(load_spec(spec), out, workers=2), out)
+        return made[spec]
+    return make
+
+
 @pytest.mark.parametrize("spec", SPECS, ids=[p.stem for p in SPECS])
-def test_every_shipped_spec_runs(tmp_path, ray_session, spec):
+def test_every_shipped_spec_runs(shipped, spec):
     plan = load_spec(spec)
-    summary = generate(plan, tmp_path / "gen", workers=2)
+    summary, out = shipped(spec)
     assert (summary.made, summary.failed) == (len(plan.units), 0)
     for unit in plan.units:
-        meta = json.loads((tmp_path / "gen" / "drives" / unit.name / "meta.json").read_text())
+        meta = json.loads((out / "drives" / unit.name / "meta.json").read_text())
         assert meta["seed"] == unit.seed
         for key, value in unit.overrides.items():  # the override is what the drive was made with
             section, _, field = key.rpartition(".")
@@ -249,14 +262,14 @@ def test_every_shipped_spec_runs(tmp_path, ray_session, spec):
             assert table[field] == value, (unit.name, key)
 
 
-def test_the_haze_noise_spec_labelled_keeps_each_traffic_on_one_side(tmp_path, ray_session, capsys):
+def test_the_haze_noise_spec_labelled_keeps_each_traffic_on_one_side(tmp_path, shipped, capsys):
     """ci-haze-noise: 2 seeds x 4 looks. Labelled, the four drives of a seed go to one split together (issue 27:
     whole traffic to each split), so the test split's traffic is one that no training frame has seen; the
     assignment is printed; all four looks of one seed alone are refused in one line."""
     from rvd.dataset import open_dataset
 
     spec = Path(__file__).resolve().parents[2] / "specs" / "ci-haze-noise.toml"
-    out = tmp_path / "gen"
+    _, out = shipped(spec)  # the drives made once for the file; this run labels them
     assert main(["generate", str(spec), "--out", str(out), "--workers", "2", "--label"]) == 0
     printed = capsys.readouterr().out
     assert "split by traffic: train: ci-haze-noise-m0-s1 (traffic " in printed
