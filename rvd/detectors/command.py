@@ -185,17 +185,11 @@ def read_command_results(data: Any, index: dict[str, Any], ds: Dataset, source: 
             raise DataError(f"{source}: results[{k}]: image {image_id} has no camera {camera} image in the manifest")
     cam = cameras if default_camera is None else np.full(len(dets), default_camera)
     frame = DatasetFrame.of(ds)
-    rigs = dict.fromkeys(index.get("calibration", {}))
     out_img, out_cat, out_box, out_score = [], [], [], []
-    drives = DatasetDrives(ds) if kind != "crop" else None
+    drives = DatasetDrives(ds) if kind != "crop" else None  # opens each drive once, for its rig
     by_image = {int(e["id"]): e for e in index["images"]}
     for k in range(len(dets)):
-        rig = None
-        if drives is not None:
-            name = by_image[int(dets.image_ids[k])]["drive"]
-            if rigs.get(name) is None:
-                rigs[name] = drives.drive(name).rig
-            rig = rigs[name]
+        rig = None if drives is None else drives.drive(by_image[int(dets.image_ids[k])]["drive"]).rig
         checked = CheckedDetections(dets.boxes_xyxy_px[k:k + 1], dets.scores[k:k + 1], np.zeros(1, dtype=object),
                                     np.array([cam[k]]) if kind == "cameras" else None)
         b = bx.clip(to_dataset(checked, kind, rig, frame), frame.width_px, frame.height_px)

@@ -24,6 +24,7 @@ The harness's side of the interface (:mod:`rvd.detectors.interface`, docs/detect
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -70,6 +71,28 @@ class RunCounts:
         return {"boxes": self.boxes, "kept": self.kept, "left_out_class": self.unmapped_class,
                 "left_out_outside_image": self.outside_image, "frames": self.frames,
                 "unmapped_labels": dict(sorted(self.unmapped_labels.items()))}
+
+
+class ProgressLog:
+    """A line on stderr at most every ``every_s`` seconds (stage, frames done / total, rate, ETA), only when
+    stderr is not a terminal (a log, CI): a slow detector is never silent for minutes there."""
+
+    def __init__(self, stage: str, total: int, every_s: float = 30.0) -> None:
+        from rvd.progress import is_terminal
+
+        self.stage, self.total, self.every_s = stage, total, every_s
+        self.start = self.last = time.perf_counter()
+        self.enabled = not is_terminal()
+
+    def update(self, done: int) -> None:
+        now = time.perf_counter()
+        if not self.enabled or now - self.last < self.every_s:
+            return
+        self.last = now
+        rate = done / max(now - self.start, 1e-9)
+        eta = (self.total - done) / rate if rate > 0 else float("nan")
+        print(f"{self.stage}: {done}/{self.total} frames, {rate:.2f} frames/s, ETA {eta:.0f} s", file=sys.stderr,
+              flush=True)
 
 
 def frame_refs(ds: Dataset, splits: Sequence[str] = SPLITS) -> list[FrameRef]:
@@ -258,11 +281,14 @@ def detect_dataset(detector: Any, ds: Dataset, splits: Sequence[str] = SPLITS, *
     batches = crop_batches(ds, splits, batch_size) if kind == "crop" else frames_batches(ds, splits, batch_size,
                                                                                           kind)
     img, cat, boxes, scores = [], [], [], []
+    total = sum(int(ds.manifest["splits"].get(s) or 0) for s in splits)
+    log = ProgressLog(f"{where} on {ds.path.name}", total)
     for batch in batches:
         clock = time.perf_counter()
         out = detector.detect(batch)
         counts.detect_s += time.perf_counter() - clock
         counts.frames += len(batch)
+        log.update(counts.frames)
         rigs = getattr(batch, "rigs", (None,) * len(batch))
         for ref, rig, d in zip(batch.frames, rigs, check_detections(out, len(batch), where,
                                                                     with_camera=kind == "cameras"), strict=True):

@@ -21,10 +21,13 @@ a file                 ``--detections NAME=FILE`` (:class:`FileSystem`): COCO re
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from rvd.dataset import SPLITS, Dataset
 from rvd.detectors.interface import describe
@@ -65,8 +68,6 @@ def checked_results(ds: Dataset, data: Any, source: str, splits: Sequence[str] =
 
 
 def _checked(ds: Dataset, dets: CocoDetections, source: str, splits: Sequence[str]) -> list[dict[str, Any]]:
-    import numpy as np
-
     every = dataset_image_ids(ds, SPLITS)
     wanted = dataset_image_ids(ds, splits)
     ids = dets.image_ids
@@ -119,8 +120,6 @@ class BuiltinSystem(System):
 
     def results(self, ds: Dataset, splits: Sequence[str] = SPLITS, *, level: int = 0,
                 work_dir: Path | None = None) -> list[dict[str, Any]]:
-        import json
-
         out: list[dict[str, Any]] = []
         for split in splits:
             if not ds.manifest["splits"].get(split):
