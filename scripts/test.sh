@@ -12,4 +12,7 @@ export PYOPENGL_PLATFORM=egl
 # One OpenMP (torch) thread per process: two workers with two threads each oversubscribed the
 # 2 cores (the suite took 21 min; with one thread, 14.4 min, the end-to-end study 359 s, not 508).
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+# One drive cache for the whole suite (harness/check/cache.py, docs/ci.md): a drive the regression gate, the
+# pytest plugin's fixtures and the end-to-end study need is recorded once, by whichever worker asks first.
+export RVD_CACHE_DIR=${RVD_CACHE_DIR:-$PWD/.rvd-cache}
 exec .venv/bin/python -m pytest -n "${RVD_TEST_WORKERS:-2}" --dist loadfile "$@"

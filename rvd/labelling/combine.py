@@ -157,6 +157,13 @@ def cut_by_border(boxes_xyxy_px: ArrayLike, width_px: float, height_px: float, m
     return (b[:, 0] <= mx) | (b[:, 1] <= my) | (b[:, 2] >= width_px - mx) | (b[:, 3] >= height_px - my)
 
 
+def transfer_b_to_a(rig: Rig, boxes_b_xyxy_px: ArrayLike) -> NDArray[np.float64]:
+    """B's boxes (N, 4) in A's pixels (N, 4), unclipped: the box around the four corners moved by
+    ``H_AB = K_A R_AB K_B^-1`` (rule 4). The one transfer labelling uses (the regression gate measures it
+    against the truth: docs/ci.md)."""
+    return geometry.transfer_boxes(rig.H_AB, boxes_b_xyxy_px)
+
+
 def combine_detections(rig: Rig, det_a: CameraDetections, det_b: CameraDetections | None,
                        settings: CombineSettings) -> CombinedLabels:
     """Combine one frame's detections of A and B into labels in A's pixels (module docstring).
@@ -169,7 +176,7 @@ def combine_detections(rig: Rig, det_a: CameraDetections, det_b: CameraDetection
         return _labels(a, None, np.ones(len(a), bool), wa, ha)
     b = det_b.take(det_b.scores >= settings.score_threshold)
     joint = rig.joint_region_box()
-    boxes_b_in_a = bx.clip(geometry.transfer_boxes(rig.H_AB, b.boxes_xyxy_px), wa, ha)
+    boxes_b_in_a = bx.clip(transfer_b_to_a(rig, b.boxes_xyxy_px), wa, ha)
     wb, hb = rig.camera_b.image_size.width_px, rig.camera_b.image_size.height_px
     cut = cut_by_border(b.boxes_xyxy_px, wb, hb, settings.border_margin_px, settings.border_margin_frac)
 
