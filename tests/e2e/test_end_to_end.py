@@ -1,7 +1,7 @@
 """The whole study on the tiny CI scenario, on the real code path, checked against the truth.
 
-simulate (sim + sensors) -> label (rvd) -> train the RGB + radar (concatenation) detector for a
-hundred iterations -> evaluate against the automatic labels and the truth -> report.
+simulate (sim + sensors; the drive from the test run's drive cache, shared with the smoke suite's check)
+-> label (rvd) -> train the RGB + radar (concatenation) detector for a hundred iterations -> evaluate against the automatic labels and the truth -> report.
 Nothing is mocked and nothing is skipped. It takes about five minutes on 2 cores.
 
 The floors are documented in docs/end-to-end.md: measured with the CPU setting (ci-tiny, seed 8)
@@ -12,6 +12,7 @@ that, so the test fails when the pipeline breaks, not when a number moves a litt
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -28,9 +29,12 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+def study(tmp_path_factory: pytest.TempPathFactory, rvd_drive) -> tuple[Path, object]:
     out = tmp_path_factory.mktemp("study")
     scenario = load_scenario("ci-tiny")
+    # The drive from the suite's drive cache (the smoke suite's very drive: recorded once per test run); the
+    # study finds it complete and of this scenario, and labels, trains and evaluates on it.
+    shutil.copytree(rvd_drive("ci-tiny"), out / "drive")
     result = run_study(scenario, out, StudySettings(variants=("concat",), iterations=ITERATIONS), progress=False,
                        say=lambda _m: None)
     return out, result

@@ -102,8 +102,11 @@ def test_a_simulator_change_is_the_world_changing_named_by_part(tmp_path):
 def test_update_writes_the_same_evidence_and_what_moved(tmp_path, capsys):
     (tmp_path / "s.toml").write_text(TINY_SUITE.format(world="unpaired"))
     b1, b2 = tmp_path / "b1.npz", tmp_path / "b2.npz"
-    assert main(["check", str(tmp_path / "s.toml"), "--baseline", str(b1), "--update", "--out", str(tmp_path / "o")]) == 0
-    assert main(["check", str(tmp_path / "s.toml"), "--baseline", str(b2), "--update", "--out", str(tmp_path / "o")]) == 0
+
+    def update(b: Path) -> int:
+        return main(["check", str(tmp_path / "s.toml"), "--baseline", str(b), "--update", "--out", str(tmp_path / "o")])
+
+    assert update(b1) == 0 and update(b2) == 0
     suite = load_suite(tmp_path / "s.toml")
     (h1, e1), (h2, e2) = (read_baseline(b, suite_name="tiny", suite_sha256=suite.identity(), cases=["short"])
                           for b in (b1, b2))
@@ -112,7 +115,7 @@ def test_update_writes_the_same_evidence_and_what_moved(tmp_path, capsys):
     assert sorted(a1) == sorted(a2) and all(np.array_equal(a1[k], a2[k], equal_nan=True) for k in a1)
     assert not list(tmp_path.glob("*.tmp*"))  # written atomically: no temporary left
     capsys.readouterr()
-    assert main(["check", str(tmp_path / "s.toml"), "--baseline", str(b1), "--update", "--out", str(tmp_path / "o")]) == 0
+    assert update(b1) == 0
     assert "0 metric rows moved" in capsys.readouterr().err  # nothing moved (the timings are not in this suite)
 
 
