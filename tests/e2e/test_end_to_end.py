@@ -1,7 +1,8 @@
 """The whole study on the tiny CI scenario, on the real code path, checked against the truth.
 
 simulate (sim + sensors; the drive from the test run's drive cache, shared with the smoke suite's check)
--> label (rvd) -> train the RGB + radar (concatenation) detector for a hundred iterations -> evaluate against the automatic labels and the truth -> report.
+-> label (rvd) -> train the RGB + radar (concatenation) detector for a hundred iterations -> evaluate
+against the automatic labels and the truth -> report.
 Nothing is mocked and nothing is skipped. It takes about five minutes on 2 cores.
 
 The floors are documented in docs/end-to-end.md: measured with the CPU setting (ci-tiny, seed 8)
