@@ -16,7 +16,7 @@ def test_every_stage_has_a_benchmark() -> None:
     names = {p.stem for p in BENCHMARKS}
     assert {"bench_traffic", "bench_render", "bench_radar", "bench_simulate", "bench_label", "bench_train",
             "bench_eval", "bench_reproduction", "bench_export", "bench_stress", "bench_memory",
-            "bench_detectors"} <= names
+            "bench_detectors", "bench_check"} <= names
 
 
 @pytest.mark.parametrize("path", BENCHMARKS, ids=[p.stem for p in BENCHMARKS])
@@ -61,3 +61,15 @@ def test_dataset_export_benchmark_times_every_format() -> None:
     rows = [ln.split() for ln in proc.stdout.splitlines() if ln.strip().startswith("export ")]
     assert [r[1] for r in rows] == ["kitti", "coco", "yolo", "webdataset"]
     assert all(float(r[-5]) >= 1.0 for r in rows)  # an export reads the arrays and writes more: never cheaper
+
+
+def test_check_benchmark_times_the_suite_cold_and_warm() -> None:
+    """A short run of bench_check: the smoke suite's cases shortened to 3 s, cold (recorded) and warm (served)."""
+    bench = next(p for p in BENCHMARKS if p.stem == "bench_check")
+    proc = subprocess.run([sys.executable, str(bench), "--length", "3"], capture_output=True, text=True, check=False,
+                          timeout=300, env={**os.environ, "PYOPENGL_PLATFORM": "egl"})
+    assert proc.returncode == 0, proc.stderr
+    cold = float(proc.stdout.split("cold cache ")[1].split()[0])
+    warm = float(proc.stdout.split("warm cache ")[1].split()[0])
+    assert warm < cold  # the drive is recorded once, then served
+    assert "exit 0" in proc.stdout and "the check itself: comparison" in proc.stdout
