@@ -214,3 +214,24 @@ def test_every_mutation_still_applies_to_the_code(tmp_path):
     for m in (*MUTATIONS, *WORLD_MUTATIONS):
         dest = mutated_copy(m, tmp_path / m.name)
         assert m.new in (dest / m.file).read_text()
+
+
+def test_the_documented_suite_validates(tmp_path):
+    text = (REPO / "docs" / "ci.md").read_text().split("```toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "doc.toml").write_text(text)
+    suite = load_suite(tmp_path / "doc.toml")
+    assert [c.name for c in suite.cases] == ["tiny"] and suite.case("tiny").units[0].overrides
+    assert [m.key for m in suite.metrics][-1] == "timing/label_ratio" and not suite.metrics[-1].gate
+
+
+def test_the_ci_recipe_sets_up_as_the_readme_and_runs_the_committed_suite():
+    yaml = pytest.importorskip("yaml", reason="the workflow is YAML (pyyaml comes with ray)")
+    workflow = yaml.safe_load((REPO / "docs" / "examples" / "github-workflow.yml").read_text())
+    runs = [s.get("run", "") for s in workflow["jobs"]["check"]["steps"]]
+    assert "bash scripts/setup.sh" in runs and "bash scripts/setup.sh" in (REPO / "README.md").read_text()
+    gate = next(r for r in runs if "rvd check" in r)
+    suite, baseline = gate.split()[2], gate.split()[4]
+    assert (REPO / suite).is_file() and (REPO / baseline).is_file()
+    uses = [s.get("uses", "") for s in workflow["jobs"]["check"]["steps"]]
+    assert any(u.startswith("actions/cache") for u in uses) and any(u.startswith("actions/upload-artifact")
+                                                                     for u in uses)
