@@ -88,11 +88,12 @@ def _label(case: Case, drives: list[Path], out: Path, say: Callable[[str], None]
     label_drives(drives, dataset, force=dataset.exists())
     label_s = time.perf_counter() - t0
     ds = open_dataset(dataset)
+    opened = {x["name"]: open_drive(drives[k]) for k, x in enumerate(ds.manifest["drives"])}
     pngs = []
     for split in SPLITS:
         if ds.manifest["splits"].get(split):
             for f in ds.split(split).frames:
-                d = open_drive(drives[[x["name"] for x in ds.manifest["drives"]].index(f["drive"])])
+                d = opened[f["drive"]]
                 pngs.append(d.frame_png(d.rig.camera_a.name, int(f["frame_index"])))
     n = len(pngs)
     t0 = time.perf_counter()

@@ -235,3 +235,53 @@ def test_the_ci_recipe_sets_up_as_the_readme_and_runs_the_committed_suite():
     uses = [s.get("uses", "") for s in workflow["jobs"]["check"]["steps"]]
     assert any(u.startswith("actions/cache") for u in uses) and any(u.startswith("actions/upload-artifact")
                                                                      for u in uses)
+
+
+ROUTES_SUITE = """
+name = "routes"
+[check]
+resamples = 200
+[cases.train]
+scenario = "ci-tiny"
+seeds = [9]
+seconds = 4.0
+score = false
+[cases.short]
+scenario = "ci-tiny"
+seeds = [8]
+seconds = 4.0
+[systems.trained]
+train = {{ fusion = "concat", config = "cpu", iterations = 2 }}
+train_case = "train"
+[systems.hog]
+factory = "rvd.detectors.opencv_hog:people_detector"
+args = {{ upsample = 1.0 }}
+[systems.cmd]
+command = "{python} -c 'import sys; open(sys.argv[2], \\"w\\").write(\\"[]\\")' {{images}} {{out}}"
+[metrics]
+"ap/trained/vehicle/all" = {{ tolerance = 0.02 }}
+"ap/hog/pedestrian_cyclist/all" = {{ tolerance = 0.02 }}
+"recall/cmd/vehicle/all" = {{ tolerance = 0.02 }}
+"""
+
+
+def test_every_system_route_runs_trained_in_process_and_command(tmp_path):
+    import sys
+
+    (tmp_path / "r.toml").write_text(ROUTES_SUITE.format(python=sys.executable))
+    base = tmp_path / "r.npz"
+    assert main(["check", str(tmp_path / "r.toml"), "--baseline", str(base), "--update", "--out", str(tmp_path / "u")]
+                ) == 0
+    assert (tmp_path / "u" / "work" / "runs" / "trained" / "model.pt").is_file()
+    assert main(["check", str(tmp_path / "r.toml"), "--baseline", str(base), "--out", str(tmp_path / "o")]) == 0
+    rows = {m["metric"]: m for m in json.loads((tmp_path / "o" / "check.json").read_text())["metrics"]}
+    assert rows["recall/cmd/vehicle/all"]["now"] == 0.0  # the command reports nothing: recall 0, not an error
+    assert rows["ap/trained/vehicle/all"]["now"] is not None and rows["ap/trained/vehicle/all"]["paired"]
+
+
+def test_a_training_case_that_shares_traffic_with_a_scored_case_is_refused(tmp_path, capsys):
+    import sys
+
+    (tmp_path / "r.toml").write_text(ROUTES_SUITE.format(python=sys.executable).replace("seeds = [9]", "seeds = [8]"))
+    code, err = _check(capsys, tmp_path / "r.toml", "--baseline", tmp_path / "r.npz", "--out", tmp_path / "o")
+    assert code == 2 and "systems.trained.train_case" in err and "shares traffic" in err, err
