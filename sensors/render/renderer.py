@@ -182,6 +182,28 @@ def _install_colour_only_readback(renderer: pyrender.OffscreenRenderer) -> None:
     inner._read_main_framebuffer = read
 
 
+def _install_stable_draw_order(renderer: pyrender.OffscreenRenderer) -> None:
+    """Draw the scene's mesh nodes in an order fixed by the scene alone: pyrender's own (opaque, then
+    transparent, each far to near by node position), with ties broken by node name.
+
+    pyrender (< 0.2) sorts ``scene.mesh_nodes``, a set, with a stable sort, so nodes at the same
+    distance keep the set's order, which follows their ``id()`` (memory addresses: it changes from
+    process to process and with what was allocated before). The ground and every roadside tile sit at
+    the world origin, so they always tie; where two of them meet at the same depth, the one drawn first
+    wins the 4x-MSAA samples there, and a recording's pixels there changed by a few DN from run to run.
+    Every mesh node of the renderer's scenes is named (``ground``, ``tile <t>``, ``actor <id>``).
+    Installed once per context."""
+    inner = renderer._renderer
+
+    def sorted_mesh_nodes(scene: pyrender.Scene) -> list[pyrender.Node]:
+        cam = scene.get_pose(scene.main_camera_node)[:3, 3]
+        return sorted(scene.mesh_nodes, key=lambda n: (bool(n.mesh.is_transparent),
+                                                       -float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam)),
+                                                       n.name or ""))
+
+    inner._sorted_mesh_nodes = sorted_mesh_nodes
+
+
 def _slot_colours(slots: np.ndarray) -> np.ndarray:
     """Slot numbers (N,) as SEG colours (N, 3) 0..255: R + 256 G + 65536 B."""
     s = np.asarray(slots, dtype=np.int64)
@@ -232,6 +254,8 @@ class _RenderContexts:
         _install_colour_only_readback(self.main)
         n_solo = settings.solo_viewport_px
         self.solo = pyrender.OffscreenRenderer(n_solo, n_solo)
+        for r in (self.main, self.solo):
+            _install_stable_draw_order(r)
         self.rays = {cam.name: _camera_rays(cam) for cam in rig.cameras}
 
     def bake(self, meshes: list[pyrender.Mesh]) -> None:
@@ -328,7 +352,7 @@ class CameraRenderer:
                                                   self.seed, far_m=s.zfar_m)
         baked = [_pyrender_mesh(ground, 0.0, 1.0, baked=c)]
         del ground
-        self._ground_node = self._scene.add(baked[0])
+        self._ground_node = self._scene.add(baked[0], name="ground")
         self._tile_nodes: dict[int, pyrender.Node] = {}  # the roadside tiles in the scene (_show_tiles)
 
         sun = np.asarray(c.sun_direction_world)
@@ -452,7 +476,7 @@ class CameraRenderer:
             self._keys[actor_id] = (class_index, size.copy())
             pm = _pyrender_mesh(mesh, 0.3, 0.55)
             pm.is_visible = False
-            node = self._scene.add(pm)
+            node = self._scene.add(pm, name=f"actor {actor_id}")
             self._nodes[actor_id] = node
         return node
 
@@ -461,7 +485,7 @@ class CameraRenderer:
         if node is None:
             pm = _pyrender_mesh(self._trimeshes[actor_id], 0.0, 1.0)
             pm.is_visible = False
-            node = self._solo_scene.add(pm)
+            node = self._solo_scene.add(pm, name=f"actor {actor_id}")
             self._solo_nodes[actor_id] = node
         return node
 
@@ -547,7 +571,7 @@ class CameraRenderer:
         if new:
             meshes = [_pyrender_mesh(self._tiles.mesh(t), 0.0, 1.0, baked=self.conditions) for t in new]
             for t, mesh in zip(new, meshes, strict=True):
-                self._tile_nodes[t] = self._scene.add(mesh)
+                self._tile_nodes[t] = self._scene.add(mesh, name=f"tile {t}")
             self._contexts.bake(meshes)
 
     def _render_passes(self, view: _CameraView, T_world_from_cam: np.ndarray, drawn: list[pyrender.Node]
