@@ -44,7 +44,7 @@ def _frames(monkeypatch: pytest.MonkeyPatch, rig: Any, run: Any, times_ns: list[
 
 def test_draw_order_does_not_follow_the_node_sets_order(monkeypatch: pytest.MonkeyPatch) -> None:
     """Ground and roadside tiles all sit at the origin (equal distance): their order must still be fixed."""
-    from test_render_reuse import FRAMES_NS, RUN_X  # noqa: PLC0415 (the synthetic drive with roadside objects)
+    from test_render_reuse import FRAMES_NS, RUN_X  # the synthetic drive with roadside objects
 
     (fwd, rev), (img_fwd, img_rev) = _frames(monkeypatch, build_rig(RigConfig(scale=0.25)), RUN_X, list(FRAMES_NS))
     assert fwd == rev
