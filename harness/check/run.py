@@ -104,7 +104,7 @@ def _label(case: Case, drives: list[Path], out: Path, say: Callable[[str], None]
     return dataset, {"label_s_per_frame": label_s / max(n, 1), "png_decode_s_per_frame": decode_s / max(n, 1)}
 
 
-def _system(s: SuiteSystem, runs: Mapping[str, Path]) -> System:
+def _system(s: SuiteSystem, runs: Mapping[str, Path], suite_dir: Path) -> System:
     from rvd.detectors.command import CommandSystem
     from rvd.detectors.interface import load_factory
     from rvd.detectors.ssd_run import RunDetector
@@ -112,7 +112,8 @@ def _system(s: SuiteSystem, runs: Mapping[str, Path]) -> System:
     if s.route == "builtin":
         return BuiltinSystem(s.value)
     if s.route in ("model", "train"):
-        return PythonSystem(RunDetector(runs[s.name] if s.route == "train" else s.value), name=s.name)
+        run = runs[s.name] if s.route == "train" else suite_dir / s.value  # a model's folder: relative to the suite
+        return PythonSystem(RunDetector(run), name=s.name)
     if s.route == "factory":
         return PythonSystem(load_factory(s.value, s.args), factory=s.value, args=s.args, name=s.name)
     return CommandSystem(s.value, name=s.name, input_kind=s.input)
@@ -148,7 +149,7 @@ def run_cases(suite: Suite, out: Path, say: Callable[[str], None]) -> dict[str, 
         results = {b: BuiltinSystem(b).results(ds, SPLITS) for b in BUILTIN}
         work = out / "work" / name / "systems"
         for s in suite.systems:
-            results[s.name] = _system(s, trained).results(ds, SPLITS, work_dir=work)
+            results[s.name] = _system(s, trained, Path(suite.source).parent).results(ds, SPLITS, work_dir=work)
         cr.evidence = case_evidence(ds, results, timings=cr.timings)
         cr.seconds["score_s"] = time.perf_counter() - t0
         say(f"check: {name}: {cr.evidence.meta['n_images']} images, {len(suite.systems)} systems scored")

@@ -4,6 +4,7 @@ world from a worse system, and refuses bad input in one line (exit 2, nothing wr
 from __future__ import annotations
 
 import json
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -277,6 +278,55 @@ def test_every_system_route_runs_trained_in_process_and_command(tmp_path):
     rows = {m["metric"]: m for m in json.loads((tmp_path / "o" / "check.json").read_text())["metrics"]}
     assert rows["recall/cmd/vehicle/all"]["now"] == 0.0  # the command reports nothing: recall 0, not an error
     assert rows["ap/trained/vehicle/all"]["now"] is not None and rows["ap/trained/vehicle/all"]["paired"]
+    # the same run named as a model (a folder relative to the suite) scores the same on the same images
+    shutil.copytree(tmp_path / "u" / "work" / "runs" / "trained", tmp_path / "runs" / "concat")
+    (tmp_path / "m.toml").write_text(MODEL_SUITE)
+    assert main(["check", str(tmp_path / "m.toml"), "--baseline", str(tmp_path / "m.npz"), "--update", "--out",
+                 str(tmp_path / "mo")]) == 0
+    m_id = load_suite(tmp_path / "m.toml").identity()
+    ev = read_baseline(tmp_path / "m.npz", suite_name="model", suite_sha256=m_id, cases=["short"])[1]
+    base = read_baseline(base, suite_name="routes", suite_sha256=load_suite(tmp_path / "r.toml").identity(),
+                         cases=["short"])[1]
+    for k in ("image", "boxes", "score"):
+        assert np.array_equal(ev["short"].arrays[f"det.run.{k}"], base["short"].arrays[f"det.trained.{k}"])
+
+
+MODEL_SUITE = """
+name = "model"
+[cases.short]
+scenario = "ci-tiny"
+seeds = [8]
+seconds = 4.0
+[systems.run]
+model = "runs/concat"
+[metrics]
+"ap/run/vehicle/all" = { tolerance = 0.02 }
+"""
+
+GENERATION_SPEC = """
+seconds = 3.0
+[[drives]]
+scenario = "ci-tiny"
+name = "gen"
+seeds = [8]
+[drives.overrides]
+"cameras.haze_visibility_m" = [800.0, 800.0]
+"""
+
+
+def test_a_case_may_be_a_generation_spec(tmp_path):
+    (tmp_path / "gen.toml").write_text(GENERATION_SPEC)
+    (tmp_path / "s.toml").write_text('[cases.g]\nspec = "gen.toml"\n[systems.labels]\nbuiltin = "labels"\n'
+                                     '[metrics]\n"ap/labels/vehicle/all" = { tolerance = 0.02 }\n')
+    suite = load_suite(tmp_path / "s.toml")
+    assert [u.name for u in suite.case("g").units] == ["gen-s8"]
+    assert suite.case("g").units[0].scenario.to_dict()["cameras"]["haze_visibility_m"] == [800.0, 800.0]
+    base = tmp_path / "b.npz"
+    for update in (True, False):
+        args = ["check", str(tmp_path / "s.toml"), "--baseline", str(base), "--out", str(tmp_path / "o")]
+        assert main(args + (["--update"] if update else [])) == 0
+    payload = json.loads((tmp_path / "o" / "check.json").read_text())
+    assert payload["metrics"][0]["paired"] and payload["metrics"][0]["difference"] == 0.0
 
 
 def test_a_training_case_that_shares_traffic_with_a_scored_case_is_refused(tmp_path, capsys):

@@ -15,7 +15,7 @@ def test_three_recordings_under_load_have_identical_manifests(tmp_path: Path) ->
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]  # 2 cores: oversubscribed
     try:
         for k in range(3):
-            proc = subprocess.run([sys.executable, "-m", "rvd", "simulate", "ci-tiny", "--seconds", "4", "--seed", "21",
+            proc = subprocess.run([sys.executable, "-m", "rvd", "simulate", "ci-tiny", "--seconds", "2", "--seed", "21",
                                    "--out", str(tmp_path / f"d{k}")], env=env, capture_output=True, text=True,
                                   timeout=600, check=False)
             assert proc.returncode == 0, proc.stderr

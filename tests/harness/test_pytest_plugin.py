@@ -14,20 +14,28 @@ pytest_plugins = ["pytester"]
 EXAMPLE = REPO / "docs" / "examples" / "test_my_labelling.py"
 
 
-def test_the_documented_example_runs_under_xdist_with_one_cache(pytester, tmp_path):
-    cache = tmp_path / "cache"
+def test_the_documented_example_runs_under_xdist_with_one_cache(pytester, rvd_cache_dir, monkeypatch):
+    """The example, as a user runs it: two xdist workers, the suite's own drive cache (its 20 s drive is the smoke
+    suite's, shared with the other test files). Its 10 s drive is recorded once, then served."""
+    from harness.check.cache import drive_key
+    from harness.scenario import load_scenario
+
     shutil.copy(EXAMPLE, pytester.path / "test_example.py")
-    for d in ("suites",):  # the example's gate test reads the suite from the rootdir
-        shutil.copytree(REPO / d, pytester.path / d)
-    result = pytester.runpytest_subprocess("-p", "xdist", "-n", "2", "--rvd-cache", str(cache), "-q")
+    shutil.copytree(REPO / "suites", pytester.path / "suites")  # the gate test reads the suite from the rootdir
+    pytester.makeini("[pytest]\n")  # the rootdir: a user's repository
+    monkeypatch.setenv("RVD_CACHE_DIR", str(rvd_cache_dir))
+    result = pytester.runpytest_subprocess("-p", "xdist", "-n", "2", "-q")
     result.assert_outcomes(passed=3)
-    drives = sorted(p.name for p in (cache / "drives").iterdir())
-    assert len([d for d in drives if d.startswith("ci-tiny-s8-")]) == 2  # 10 s (the example) and 20 s (the suite)
-    datasets = list((cache / "datasets").iterdir())
-    assert len(datasets) == 2  # the default settings and the stricter threshold, the same drive
-    again = pytester.runpytest_subprocess("--rvd-cache", str(cache), "-q", "-k", "long_camera")
+    scenario = load_scenario("ci-tiny").with_overrides(seconds=10, seed=8)
+    drive = rvd_cache_dir / "drives" / f"ci-tiny-s8-{drive_key(scenario)[:16]}"
+    assert (drive / "manifest.json").is_file()
+    stamp = (drive / "manifest.json").stat().st_mtime_ns
+    monkeypatch.delenv("RVD_CACHE_DIR")  # the option instead of the environment
+    again = pytester.runpytest_subprocess(f"--rvd-cache={rvd_cache_dir}", f"--rootdir={pytester.path}", "-q", "-k",
+                                          "long_camera")
     again.assert_outcomes(passed=1)
-    assert sorted(p.name for p in (cache / "drives").iterdir()) == drives  # served, not recorded again
+    assert (drive / "manifest.json").stat().st_mtime_ns == stamp  # served, not recorded again
+    assert not list((rvd_cache_dir / "drives").glob("*.partial"))  # two workers, one maker per entry
 
 
 def _imports(path: Path) -> set[str]:
