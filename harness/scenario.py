@@ -127,9 +127,12 @@ def shipped_scenarios() -> list[Path]:
 
 
 def scenario_path(path_or_name: str | Path) -> Path:
-    """The file of a scenario given as a path or as the name of a shipped one (``ci-tiny``)."""
+    """The file of a scenario given as a path or as the name of a shipped one (``ci-tiny``); a name that is
+    also a folder of the working directory is the shipped scenario."""
     path = Path(path_or_name)
-    if not path.exists() and path.suffix != ".toml" and _NAME.match(str(path_or_name)):
+    # A name that is also a folder here (``rvd simulate sumo-highway --out sumo-highway``) is the shipped
+    # scenario: a folder is never a scenario file.
+    if not path.is_file() and path.suffix != ".toml" and _NAME.match(str(path_or_name)):
         candidate = scenarios_dir() / f"{path_or_name}.toml"
         if candidate.exists():
             path = candidate

@@ -296,3 +296,15 @@ def test_scenarios_check_refuses_nan_without_a_traceback(tmp_path: Path) -> None
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 2
     assert proc.stderr == f"rvd scenarios: error: {path}: traffic.tick_s: must be a finite number, got nan\n"
+
+
+def test_an_unknown_training_config_name_lists_the_shipped_ones():
+    import pytest
+
+    from rvd.errors import ConfigError
+    from rvd.training.config import load_train_config
+
+    with pytest.raises(ConfigError) as e:
+        load_train_config("cpuu")
+    assert str(e.value) == "cpuu: -: no such file, nor a shipped config (shipped: cpu, paper)"
+    assert "rvd/configs" not in str(e.value)  # not a path inside the installed package

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
+from rvd.errors import ConfigError
 from rvd.model.config import ModelConfig
 from rvd.typed_config import FieldError, bounded, check_fields, load
 
@@ -108,8 +109,11 @@ def load_train_config(path_or_name: str | Path | None = None, *, fusion: str | N
     if path_or_name is None:
         path_or_name = "paper"
     p = Path(path_or_name)
-    if not p.suffix and not p.exists():
+    if not p.suffix and not p.is_file():
         p = shipped_config_path(str(path_or_name))
+        if not p.is_file():
+            shipped = ", ".join(sorted(f.stem for f in CONFIG_DIR.glob("*.toml")))
+            raise ConfigError(str(path_or_name), "-", f"no such file, nor a shipped config (shipped: {shipped})")
     config = load(TrainConfig, p)
     if fusion is not None:
         config = replace(config, model=replace(config.model, fusion=fusion))

@@ -132,3 +132,11 @@ def test_console_command_exits_2_without_traceback(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_folder_named_like_a_shipped_scenario_does_not_shadow_it(tmp_path, monkeypatch):
+    """``rvd simulate sumo-highway --out sumo-highway`` leaves a folder of that name; the name still means the
+    shipped scenario."""
+    (tmp_path / "ci-tiny").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario("ci-tiny").name == "ci-tiny"
