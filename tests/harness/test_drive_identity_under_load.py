@@ -11,18 +11,19 @@ from pathlib import Path
 
 
 def test_three_recordings_under_load_have_identical_manifests(tmp_path: Path) -> None:
+    """Three recordings at once (each loading the cores for the others) beside a busy loop, on 2 cores."""
     env = {**os.environ, "PYOPENGL_PLATFORM": "egl"}
-    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]  # 2 cores: oversubscribed
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
-        for k in range(3):
-            proc = subprocess.run([sys.executable, "-m", "rvd", "simulate", "ci-tiny", "--seconds", "2", "--seed", "21",
-                                   "--out", str(tmp_path / f"d{k}")], env=env, capture_output=True, text=True,
-                                  timeout=600, check=False)
-            assert proc.returncode == 0, proc.stderr
+        runs = [subprocess.Popen([sys.executable, "-m", "rvd", "simulate", "ci-tiny", "--seconds", "2", "--seed", "21",
+                                  "--out", str(tmp_path / f"d{k}")], env=env, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.PIPE, text=True) for k in range(3)]
+        for p in runs:
+            _, err = p.communicate(timeout=600)
+            assert p.returncode == 0, err
     finally:
-        for p in busy:
-            p.kill()
-            p.wait()
+        busy.kill()
+        busy.wait()
     manifests = [(tmp_path / f"d{k}" / "manifest.json").read_bytes() for k in range(3)]
     assert manifests[0] == manifests[1] == manifests[2]
     assert b"cameras/camera_b/frames/" in manifests[0]  # frames were rendered and are in the comparison
