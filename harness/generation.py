@@ -9,7 +9,8 @@ Layout of the output folder ``DIR`` (docs/generation.md)::
                            ``rvd simulate`` writes it (atomic: ``<name>.partial/`` until complete)
     DIR/running/<name>.json  while a drive is being made: the worker's host, pid and start time
     DIR/failures.json      the drives that failed in the last run, each with its one-line reason
-    DIR/summary.json       the last run's figures (what :func:`format_summary` prints)
+    DIR/summary.json       the last run's figures (what :func:`format_summary` prints) and ``runs``: every
+                           run's, in order
 
 A drive already complete, verified (every file hashed against its manifest) and made from the
 same scenario is skipped; a partial one is made again; a complete one from another scenario is
@@ -54,7 +55,9 @@ class GenerationSummary:
     simulated_s: float = 0.0
     made_simulated_s: float = 0.0
     wall_s: float = 0.0
-    workers: int = 1
+    #: the workers the run used (0: nothing to make, no engine started) and those asked for (None: the machine's)
+    workers: int = 0
+    requested_workers: int | None = None
     failures: list[dict[str, Any]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
@@ -63,7 +66,8 @@ class GenerationSummary:
         return {"drives": self.drives, "made": self.made, "reused": self.reused, "failed": self.failed,
                 "camera_frames": self.frames, "rendered_frame_sets": self.rendered_frame_sets,
                 "simulated_hours": self.simulated_s / 3600.0, "wall_s": self.wall_s, "workers": self.workers,
-                "simulated_s_per_wall_s": rate, "drives_per_hour": per_hour}
+                "requested_workers": self.requested_workers, "simulated_s_per_wall_s": rate,
+                "drives_per_hour": per_hour}
 
 
 def format_summary(summary: GenerationSummary, out: Path) -> str:
@@ -72,8 +76,9 @@ def format_summary(summary: GenerationSummary, out: Path) -> str:
     lines = [f"{out}: {d['drives']} drives: {d['made']} made, {d['reused']} already complete, {d['failed']} failed",
              f"frames: {d['camera_frames']} camera frames ({d['rendered_frame_sets']} frame sets rendered); "
              f"simulated {summary.simulated_s / 3600:.3f} h ({summary.simulated_s:.0f} s)",
-             f"wall time {summary.wall_s:.1f} s on {summary.workers} worker(s): "
-             f"{d['simulated_s_per_wall_s']:.2f} simulated s per wall s, {d['drives_per_hour']:.0f} drives/hour"]
+             (f"wall time {summary.wall_s:.1f} s on {summary.workers} worker(s): "
+              f"{d['simulated_s_per_wall_s']:.2f} simulated s per wall s, {d['drives_per_hour']:.0f} drives/hour"
+              if summary.workers else f"wall time {summary.wall_s:.1f} s: nothing to make, no worker started")]
     if summary.failures:
         lines.append(f"failures ({out / 'failures.json'}):")
         lines += [f"  {f['drive']}: {f['reason']}" for f in summary.failures]
@@ -164,7 +169,7 @@ def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = Non
         running.mkdir(exist_ok=True)
         write_json_atomic(out / "plan.json", {"spec": Path(plan.source).name, "retries": plan.retries,
                                               "drives": [u.describe() for u in plan.units]}, indent=1)
-        summary = GenerationSummary(drives=len(plan.units))
+        summary = GenerationSummary(drives=len(plan.units), requested_workers=workers)
         todo = _triage(plan, drives_dir, force, summary)
         by_name = {u.name: u for u in todo}
         units = [(u.name, (u.scenario, str(drives_dir / u.name), str(running), True)) for u in todo]
@@ -195,8 +200,22 @@ def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = Non
         summary.wall_s = time.perf_counter() - t0
         summary.failures.sort(key=lambda f: f["drive"])
         write_json_atomic(out / "failures.json", {"failures": summary.failures}, indent=1)
-        write_json_atomic(out / "summary.json", summary.as_dict(), indent=1)
+        write_json_atomic(out / "summary.json", _summary_json(out / "summary.json", summary), indent=1)
     return summary
+
+
+def _summary_json(path: Path, summary: GenerationSummary) -> dict[str, Any]:
+    """``summary.json``: this run's figures at the top (what :func:`format_summary` prints) and ``runs``, every
+    run's figures in order (an earlier file's figures are kept, never overwritten)."""
+    runs: list[dict[str, Any]] = []
+    try:
+        earlier = json.loads(path.read_text())
+        if isinstance(earlier, dict):
+            runs = earlier.get("runs") or [{k: v for k, v in earlier.items() if k != "runs"}]
+    except (OSError, ValueError):
+        pass
+    now = summary.as_dict()
+    return {**now, "runs": [*runs, now]}
 
 
 def label_generated(out: str | Path, *, workers: int | None = None, address: str | None = None,
