@@ -7,7 +7,8 @@ renderer holds EGL contexts), and Ray, not this module, starts, places and resta
 
 * No address (the embedded default): a local Ray instance is started with ``workers`` CPUs (default:
   the machine's cores), bound to 127.0.0.1, no dashboard, and shut down when the engine closes.
-* ``address="auto"``, ``"HOST:PORT"`` or ``"ray://HOST:PORT"``: the engine joins that cluster
+* ``address="auto"`` or ``"HOST:PORT"``: the engine joins that cluster (a ``ray://`` Ray Client address is
+  refused: the client needs ``ray[client]``, which rvd does not install)
   (started with ``ray start --head`` / ``ray start --address``) and only disconnects at the end;
   ``workers`` then caps how many units run at once (default: the cluster's CPUs).
 * Ray already initialised in this process (a test session's shared instance): it is used as it is
@@ -86,6 +87,9 @@ class Engine:
             raise UserError(f"--workers: must be a positive integer, got {workers}")
         if retries < 0:
             raise UserError(f"retries: must be >= 0, got {retries}")
+        if address is not None and address.startswith("ray://"):
+            raise UserError(f"--address {address}: Ray Client addresses are not supported (the client needs "
+                            "ray[client], which rvd does not install); give the head node's HOST:PORT")
         self.requested_workers = workers
         self.address = address
         self.retries = retries

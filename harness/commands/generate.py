@@ -28,7 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="the output folder")
     p.add_argument("--workers", help="drives made at once (default: the machine's or the cluster's CPUs)")
     p.add_argument("--address", metavar="ADDR",
-                   help="join a running Ray cluster: 'auto', HOST:PORT or ray://HOST:PORT (default: start one here)")
+                   help="join a running Ray cluster: 'auto' or HOST:PORT (default: start one here)")
     p.add_argument("--force", action="store_true", help="make every drive again, replacing those there")
     p.add_argument("--label", action="store_true", help="then label the drives into DIR/dataset")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

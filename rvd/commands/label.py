@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "anyway (train and test then share that traffic; recorded in the manifest)")
     p.add_argument("--workers", help="label in this many Ray worker processes (default: 1, in this process, for one "
                                      "drive; the machine's cores for several)")
-    p.add_argument("--address", metavar="ADDR", help="label on a running Ray cluster ('auto', HOST:PORT, ray://...)")
+    p.add_argument("--address", metavar="ADDR", help="label on a running Ray cluster ('auto' or HOST:PORT)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
 

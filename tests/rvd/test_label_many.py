@@ -73,3 +73,11 @@ def test_engine_labelling_gives_the_inline_dataset(drives, tmp_path, ray_session
     assert parallel["files"] == inline["files"]  # every file's sha256
     assert parallel["statistics"] == inline["statistics"]
     assert json.loads((tmp_path / "parallel" / "manifest.json").read_text())["splits"] == inline["splits"]
+
+
+def test_a_ray_client_address_is_refused_in_one_line(tmp_path, capsys):
+    """``ray://`` needs ray[client], which rvd does not install: one line, exit 2, nothing written."""
+    code = main(["label", str(tmp_path / "drive"), "--out", str(tmp_path / "ds"), "--address", "ray://127.0.0.1:10001"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Ray Client addresses are not supported" in err
+    assert not (tmp_path / "ds").exists()
