@@ -335,3 +335,14 @@ def test_a_training_case_that_shares_traffic_with_a_scored_case_is_refused(tmp_p
     (tmp_path / "r.toml").write_text(ROUTES_SUITE.format(python=sys.executable).replace("seeds = [9]", "seeds = [8]"))
     code, err = _check(capsys, tmp_path / "r.toml", "--baseline", tmp_path / "r.npz", "--out", tmp_path / "o")
     assert code == 2 and "systems.trained.train_case" in err and "shares traffic" in err, err
+
+
+def test_two_checks_give_the_same_rows_but_the_timings(smoke, tmp_path):
+    _, first, _ = smoke
+    assert main(["check", str(SMOKE), "--baseline", str(SMOKE_BASELINE), "--out", str(tmp_path)]) == 0
+    again = json.loads((tmp_path / "check.json").read_text())
+
+    def rows(p):
+        return [m for m in p["metrics"] if not m["metric"].startswith("timing/")]
+
+    assert rows(again) == rows(first) and again["world"] == first["world"]
