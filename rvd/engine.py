@@ -6,7 +6,12 @@ process: one simulator and one renderer per process (libsumo allows one simulati
 renderer holds EGL contexts), and Ray, not this module, starts, places and restarts the processes.
 
 * No address (the embedded default): a local Ray instance is started with ``workers`` CPUs (default:
-  the machine's cores), bound to 127.0.0.1, no dashboard, and shut down when the engine closes.
+  the machine's cores), every listening socket of it (GCS, raylet, object manager, workers, the runtime-env
+  agent, the driver) on 127.0.0.1, no dashboard, and shut down when the engine closes. ``ray.init``
+  rewrites a loopback ``_node_ip_address`` to the machine's own address, and its servers then listen on
+  every interface; Ray's single-machine switch (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``, meant for
+  laptops, honoured on Linux too), turned off while the instance starts, keeps the node's address on
+  loopback, and Ray's servers bind to the node's address when it is loopback (:func:`_single_machine_ray`).
 * ``address="auto"`` or ``"HOST:PORT"``: the engine joins that cluster (a ``ray://`` Ray Client address is
   refused: the client needs ``ray[client]``, which rvd does not install)
   (started with ``ray start --head`` / ``ray start --address``) and only disconnects at the end;
@@ -28,6 +33,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,6 +42,8 @@ from rvd.errors import UserError
 #: Attempts after the first for a unit whose worker process died.
 DEFAULT_RETRIES = 2
 LOOPBACK = "127.0.0.1"
+#: Ray's switch for clusters on Windows and macOS; "0" keeps a local node's address on loopback.
+_SINGLE_MACHINE_SWITCH = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
 @dataclass(frozen=True)
@@ -69,6 +77,25 @@ def parse_workers(text: str | int | None) -> int | None:
 def _is_loopback(address: str) -> bool:
     host = address.split("://", 1)[-1].rsplit(":", 1)[0].strip("[]")
     return host in ("localhost", "::1") or host.startswith("127.")
+
+
+@contextmanager
+def _single_machine_ray() -> Iterator[None]:
+    """Ray's single-machine mode while a local instance starts: its node address stays 127.0.0.1.
+
+    ``ray._private.ray_constants.ENABLE_RAY_CLUSTER`` (read from ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER``
+    when Ray is imported) decides whether ``ray.init`` replaces a loopback node address by the machine's
+    own; it is read again at each call, so setting it here also covers a process that imported Ray
+    before the variable was set. Restored afterwards (a later ``--address`` join is unaffected).
+    """
+    from ray._private import ray_constants
+
+    before = ray_constants.ENABLE_RAY_CLUSTER
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = before
 
 
 def _one_line(exc: BaseException) -> str:
@@ -109,7 +136,7 @@ class Engine:
         if self.address is not None and _is_loopback(self.address) and "ray" not in sys.modules:
             # Ray rewrites a loopback address to the machine's own (services.resolve_ip_for_localhost), where
             # a cluster bound to 127.0.0.1 does not listen; with this switch, off, it keeps the loopback one.
-            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+            os.environ.setdefault(_SINGLE_MACHINE_SWITCH, "0")
         # Ray takes seconds to import and start; commands that never scale out never load it.
         import ray
 
@@ -119,8 +146,9 @@ class Engine:
         common = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         if self.address is None:
             # address="local": always a new instance, never one a `ray start` left running here.
-            ray.init(address="local", num_cpus=self.requested_workers or os.cpu_count() or 1,
-                     _node_ip_address=LOOPBACK, **common)
+            with _single_machine_ray():
+                ray.init(address="local", num_cpus=self.requested_workers or os.cpu_count() or 1,
+                         _node_ip_address=LOOPBACK, **common)
         else:
             try:
                 ray.init(address=self.address, **common)

@@ -16,11 +16,13 @@ settings.load_profile("ci" if os.environ.get("CI") else "dev")
 
 @pytest.fixture(scope="session")
 def ray_session():
-    """The one Ray instance of the test run: local, 2 CPUs, bound to 127.0.0.1, no dashboard.
+    """The one Ray instance of the test run, started as rvd starts its own (rvd.engine.Engine): local,
+    2 CPUs, every socket on 127.0.0.1, no dashboard.
 
     :class:`rvd.engine.Engine` finds it initialised and uses it as it is (never shuts it down)."""
-    import ray  # a dependency of the package; imported here so that test runs without Ray-tests do not load it
-    ray.init(address="local", num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False,
-             log_to_driver=False, configure_logging=False)
-    yield ray
-    ray.shutdown()
+    from rvd.engine import Engine  # imports Ray when started: test runs without Ray-tests do not load it
+
+    engine = Engine(workers=2)
+    engine.start()
+    yield engine._ray
+    engine.close()

@@ -23,6 +23,7 @@ from rvd.cli import main
 from rvd.dataset import SPLITS
 from rvd.errors import UserError
 from rvd.locks import folder_lock
+from tests.listening import listeners
 
 SECONDS = 1.5
 SEEDS = (1, 2, 3)
@@ -302,7 +303,8 @@ def _ray_daemons() -> set[int]:
 @pytest.mark.slow
 def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     """SIGINT to `rvd generate` (its own local Ray instance): exit 130, no Ray process left, and the
-    same command again finishes the drives, identical to `rvd simulate`'s.
+    same command again finishes the drives, identical to `rvd simulate`'s, every socket of its Ray instance
+    listening on 127.0.0.1 meanwhile.
 
     Three drives on one worker, signalled once the first has started: two are still to come, so the
     signal always interrupts (with one drive, a quick machine sometimes finished it first: exit 0)."""
@@ -334,8 +336,16 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     while not _ray_daemons() <= before and time.monotonic() < deadline:
         time.sleep(0.5)
     assert _ray_daemons() <= before, "a Ray process outlived the interrupted command by 30 s"
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, check=False)
-    assert done.returncode == 0, done.stderr[-2000:]
+    # The rerun, its process tree's listening sockets polled while it runs: all on loopback (issue 28).
+    rerun = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    seen: set = set()
+    while rerun.poll() is None:
+        seen.update(listeners(rerun.pid))
+        time.sleep(0.25)
+    _, err = rerun.communicate(timeout=600)
+    assert rerun.returncode == 0, err[-2000:]
+    assert {"gcs_server", "raylet"} <= {item.command for item in seen}, seen
+    assert all(item.loopback for item in seen), sorted(f"{i.command} {i.address}:{i.port}" for i in seen)
     _check_same(out, reference)
     assert sorted(p.name for p in (out / "drives").iterdir()) == [f"ci-tiny-s{s}" for s in SEEDS]
 
