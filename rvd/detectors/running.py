@@ -24,7 +24,6 @@ The harness's side of the interface (:mod:`rvd.detectors.interface`, docs/detect
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -49,6 +48,7 @@ from rvd.drive import Drive, open_drive
 from rvd.errors import DataError, UserError
 from rvd.evaluation.coco import results_to_json
 from rvd.frame_selection import nearest_index
+from rvd.progress import progress
 
 #: The labelling's default A-B offset (ns), for a dataset whose settings do not record it.
 _DEFAULT_AB_OFFSET_NS = 1_000_000
@@ -71,28 +71,6 @@ class RunCounts:
         return {"boxes": self.boxes, "kept": self.kept, "left_out_class": self.unmapped_class,
                 "left_out_outside_image": self.outside_image, "frames": self.frames,
                 "unmapped_labels": dict(sorted(self.unmapped_labels.items()))}
-
-
-class ProgressLog:
-    """A line on stderr at most every ``every_s`` seconds (stage, frames done / total, rate, ETA), only when
-    stderr is not a terminal (a log, CI): a slow detector is never silent for minutes there."""
-
-    def __init__(self, stage: str, total: int, every_s: float = 30.0) -> None:
-        from rvd.progress import is_terminal
-
-        self.stage, self.total, self.every_s = stage, total, every_s
-        self.start = self.last = time.perf_counter()
-        self.enabled = not is_terminal()
-
-    def update(self, done: int) -> None:
-        now = time.perf_counter()
-        if not self.enabled or now - self.last < self.every_s:
-            return
-        self.last = now
-        rate = done / max(now - self.start, 1e-9)
-        eta = (self.total - done) / rate if rate > 0 else float("nan")
-        print(f"{self.stage}: {done}/{self.total} frames, {rate:.2f} frames/s, ETA {eta:.0f} s", file=sys.stderr,
-              flush=True)
 
 
 def frame_refs(ds: Dataset, splits: Sequence[str] = SPLITS) -> list[FrameRef]:
@@ -282,29 +260,36 @@ def detect_dataset(detector: Any, ds: Dataset, splits: Sequence[str] = SPLITS, *
                                                                                           kind)
     img, cat, boxes, scores = [], [], [], []
     total = sum(int(ds.manifest["splits"].get(s) or 0) for s in splits)
-    log = ProgressLog(f"{where} on {ds.path.name}", total)
-    for batch in batches:
-        clock = time.perf_counter()
-        out = detector.detect(batch)
-        counts.detect_s += time.perf_counter() - clock
-        counts.frames += len(batch)
-        log.update(counts.frames)
-        rigs = getattr(batch, "rigs", (None,) * len(batch))
-        for ref, rig, d in zip(batch.frames, rigs, check_detections(out, len(batch), where,
-                                                                    with_camera=kind == "cameras"), strict=True):
-            counts.boxes += d.boxes_xyxy_px.shape[0]
-            category = classes(d.labels)
-            for label in d.labels[category == 0]:
-                counts.unmapped_labels[_key(label)] = counts.unmapped_labels.get(_key(label), 0) + 1
-            counts.unmapped_class += int((category == 0).sum())
-            b = bx.clip(to_dataset(d, kind, rig, frame), frame.width_px, frame.height_px)
-            keep = (category > 0) & (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])
-            counts.outside_image += int(((category > 0) & ~keep).sum())
-            counts.kept += int(keep.sum())
-            img.append(np.full(int(keep.sum()), ref.image_id, dtype=np.int64))
-            cat.append(category[keep])
-            boxes.append(b[keep])
-            scores.append(d.scores[keep])
+    with progress(total=total, desc=f"{where} on {ds.path.name}", unit="frame") as bar:
+        for batch in batches:
+            clock = time.perf_counter()
+            out = detector.detect(batch)
+            counts.detect_s += time.perf_counter() - clock
+            counts.frames += len(batch)
+            bar.update(len(batch))
+            _keep(batch, out, kind, where, classes, frame, counts, (img, cat, boxes, scores))
     if not img:
         return []
     return results_to_json(np.concatenate(img), np.concatenate(cat), np.concatenate(boxes), np.concatenate(scores))
+
+
+def _keep(batch: Any, out: Any, kind: str, where: str, classes: ClassMap, frame: DatasetFrame, counts: RunCounts,
+          into: tuple[list[np.ndarray], ...]) -> None:
+    """One batch's detections, checked, mapped to the dataset's classes and pixels, appended to ``into``."""
+    img, cat, boxes, scores = into
+    rigs = getattr(batch, "rigs", (None,) * len(batch))
+    for ref, rig, d in zip(batch.frames, rigs, check_detections(out, len(batch), where,
+                                                                with_camera=kind == "cameras"), strict=True):
+        counts.boxes += d.boxes_xyxy_px.shape[0]
+        category = classes(d.labels)
+        for label in d.labels[category == 0]:
+            counts.unmapped_labels[_key(label)] = counts.unmapped_labels.get(_key(label), 0) + 1
+        counts.unmapped_class += int((category == 0).sum())
+        b = bx.clip(to_dataset(d, kind, rig, frame), frame.width_px, frame.height_px)
+        keep = (category > 0) & (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])
+        counts.outside_image += int(((category > 0) & ~keep).sum())
+        counts.kept += int(keep.sum())
+        img.append(np.full(int(keep.sum()), ref.image_id, dtype=np.int64))
+        cat.append(category[keep])
+        boxes.append(b[keep])
+        scores.append(d.scores[keep])

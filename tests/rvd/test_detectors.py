@@ -218,13 +218,3 @@ def test_a_dataset_records_its_drives_relative_to_itself(work, tmp_path):
     assert ds.drive_path(0) == moved / "drives" / "tiny"
     assert str(tmp_path) not in (moved / "dataset" / "manifest.json").read_text()
 
-
-def test_a_slow_detector_says_where_it_is_in_a_log(capsys):
-    """Piped (stderr not a terminal), the detector's stage prints a line with done/total, rate and ETA, no
-    carriage return."""
-    from rvd.detectors.running import ProgressLog
-
-    log = ProgressLog("detector hog on dataset", 60, every_s=0.0)
-    log.update(12)
-    err = capsys.readouterr().err
-    assert err.startswith("detector hog on dataset: 12/60 frames, ") and "ETA" in err and "\r" not in err
