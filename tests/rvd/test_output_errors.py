@@ -95,6 +95,26 @@ def test_simulate_and_label_into_a_path_that_cannot_be_made(drive, tmp_path, cap
     assert blocker.read_text() == "in the way" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
 
+def test_a_missing_parent_folder_is_created_by_every_command(drive, tmp_path, capsys):
+    """The one rule (README, "Errors"): missing parent folders of an output are made, as ``mkdir -p``; only a
+    parent that cannot be made (the cases above) is refused."""
+    new = tmp_path / "not" / "yet"
+    assert main([*SIMULATE, "--out", str(new / "simulate" / "drive")]) == 0
+    assert main(["label", str(drive), "--out", str(new / "label" / "ds"), "--quiet"]) == 0
+    dataset = new / "label" / "ds"
+    assert main(["label-quality", str(dataset), "--out", str(new / "lq" / "table")]) == 0
+    assert main(["evaluate", "--labels", str(dataset / "truth" / "test.json"), "--detections",
+                 str(dataset / "detections" / "test_wide.json"), "--json", str(new / "evaluate" / "ap.json")]) == 0
+    assert main(["show", str(drive), "--frame", str(open_drive(drive).rendered_frames("camera_a")[0]),
+                 "--out", str(new / "show" / "frame.png")]) == 0
+    assert main(["export", str(dataset), "--format", "coco", "--out", str(new / "export" / "coco")]) == 0
+    assert main(["export", str(drive), "--format", "mcap", "--out", str(new / "mcap" / "drive.mcap")]) == 0
+    capsys.readouterr()
+    made = {p.relative_to(new).parts[0] for p in new.glob("*/*")}
+    assert made == {"simulate", "label", "lq", "evaluate", "show", "export", "mcap"}
+    assert (new / "show" / "frame.png").stat().st_size > 0 and (new / "evaluate" / "ap.json").stat().st_size > 0
+
+
 def test_label_on_a_full_disk_is_one_line_leaves_nothing_and_the_rerun_works(drive, tmp_path, capsys):
     # A dataset of this drive is about 1 MB; the disk holds 256 kB. Arrays are written with plain writes,
     # so a full disk is ENOSPC (a memory-mapped writer would die by SIGBUS here).
