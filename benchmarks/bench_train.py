@@ -35,16 +35,15 @@ import socket
 import statistics
 import time
 
-import numpy as np
 import torch
 from torch import nn
 
 from rvd.host_memory import retain_freed_memory
-from rvd.model import ModelConfig, build_loss, build_model
-from rvd.training.config import AugmentConfig, TrainConfig
-from rvd.training.data import FrameSource, IterationBatches, Normalisation, TrainSamples, collate, make_loader
-from rvd.training.distributed import SINGLE, World, sync_batchnorm
-from rvd.training.loop import make_optimizer, training_step
+from rvd.model import ModelConfig
+from rvd.training.config import AugmentConfig
+from rvd.training.data import IterationBatches, TrainSamples, make_loader
+from rvd.training.distributed import World
+from rvd.training.step_timing import TrainingStep, synchronise, synthetic_source
 
 
 class _Block(nn.Module):
@@ -74,11 +73,6 @@ def bare_resnet18() -> nn.Module:
     return nn.Sequential(*layers)
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-
-
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 
@@ -98,71 +92,19 @@ class BaselineStep:
         self.loss_fn = nn.CrossEntropyLoss()
 
     def __call__(self) -> float:
-        _sync(self.device)
+        synchronise(self.device)
         t = time.perf_counter()
         self.model.zero_grad(set_to_none=True)
         with _autocast(self.device, self.amp_dtype):
             out = self.model(self.x)
         self.loss_fn(out.float(), self.y).backward()
-        _sync(self.device)
+        synchronise(self.device)
         return time.perf_counter() - t
 
 
-def synthetic_source(w: int, h: int, n: int, seed: int = 0) -> FrameSource:
-    rng = np.random.default_rng(seed)
-    rgb = rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8)
-    radar = np.zeros((n, h, w, 2), dtype=np.uint8)
-    boxes, labels = [], []
-    for _ in range(n):
-        k = int(rng.integers(2, 10))
-        xy = rng.uniform(0, [w - 80, h - 40], (k, 2))
-        boxes.append(np.hstack([xy, xy + rng.uniform(4, 80, (k, 2))]).astype(np.float32))
-        labels.append(np.ones(k, dtype=np.int64))
-    return FrameSource(rgb, radar, boxes, labels, np.arange(1, n + 1))
-
-
-class TrainingStep:
-    """One step of ``rvd train``'s process; ``__call__`` returns (step time, batch-making time) in s.
-
-    The step (device side) is: normalise, forward, loss, backward, Adam. The batch is made
-    beforehand as a loader worker makes it (keyed augmented samples, collation).
-    """
-
-    def __init__(self, w: int, h: int, fusion: str, batch: int, device: torch.device,
-                 amp_dtype: torch.dtype | None = None, world: World = SINGLE) -> None:
-        cfg = ModelConfig(fusion=fusion, input_width_px=w, input_height_px=h)
-        torch.manual_seed(0)
-        self.device = device
-        self.amp_dtype = amp_dtype
-        self.world = world
-        self.scaler = torch.amp.GradScaler("cuda") if amp_dtype == torch.float16 else None
-        model = build_model(cfg)
-        if world.distributed:
-            model = sync_batchnorm(model, device.type)
-        self.model = model.to(device).train()
-        self.loss_fn = build_loss(cfg, self.model).to(device)
-        self.opt = make_optimizer(self.model, TrainConfig(model=cfg))
-        self.step_model: nn.Module = self.model
-        if world.distributed:
-            self.step_model = nn.parallel.DistributedDataParallel(
-                self.model, device_ids=[device.index] if device.type == "cuda" else None)
-        self.norm = Normalisation((120.0,) * 3, (60.0,) * 3, (10.0, 127.0), (30.0, 5.0))
-        self.samples = TrainSamples(synthetic_source(w, h, 2 * batch), AugmentConfig(), (w, h), seed=0,
-                                    batch_size=batch)
-        self.batch = batch
-        self.k = 0
-
-    def __call__(self) -> tuple[float, float]:
-        t = time.perf_counter()
-        host = collate([self.samples[(self.k, s)] for s in range(self.batch)])  # what a loader worker does
-        t_data = time.perf_counter() - t
-        self.k += 1
-        _sync(self.device)
-        t = time.perf_counter()
-        training_step(self.step_model, self.loss_fn, self.opt, self.norm, host.to(self.device), world=self.world,
-                      amp_dtype=self.amp_dtype, scaler=self.scaler)  # rvd train's step
-        _sync(self.device)
-        return time.perf_counter() - t, t_data
+def _model(w: int, h: int, fusion: str) -> ModelConfig:
+    """The default model of ``fusion`` at ``w`` x ``h``."""
+    return ModelConfig(fusion=fusion, input_width_px=w, input_height_px=h)
 
 
 def measure(w: int, h: int, fusions: list[str], batch: int, rounds: int, device: torch.device,
@@ -175,7 +117,7 @@ def measure(w: int, h: int, fusions: list[str], batch: int, rounds: int, device:
     warm-up round is not counted.
     """
     baseline = BaselineStep(w, h, batch, device, amp_dtype)
-    steps = {f: TrainingStep(w, h, f, batch, device, amp_dtype) for f in fusions}
+    steps = {f: TrainingStep(_model(w, h, f), batch, device, amp_dtype) for f in fusions}
     base_t: list[float] = []
     times: dict[str, list[tuple[float, float, float]]] = {f: [] for f in fusions}
     for r in range(rounds + 1):
@@ -204,7 +146,7 @@ def measure_loader(w: int, h: int, batch: int, workers: int, batches: int, devic
     for b in it:
         b.to(device)
         n += b.rgb.shape[0]
-    _sync(device)
+    synchronise(device)
     return n / (time.perf_counter() - t)
 
 
@@ -228,7 +170,7 @@ def _ddp_worker(rank: int, spec: dict, results: object) -> None:
         torch.cuda.set_device(device)
         torch.backends.cudnn.benchmark = True
     dist.init_process_group("nccl" if device.type == "cuda" else "gloo", rank=rank, world_size=nproc)
-    step = TrainingStep(w, h, fusion, batch // nproc, device, PRECISIONS[amp], World(rank, nproc, rank))
+    step = TrainingStep(_model(w, h, fusion), batch // nproc, device, PRECISIONS[amp], World(rank, nproc, rank))
     times = []
     for r in range(rounds + 1):
         dist.barrier()
@@ -263,7 +205,7 @@ def _report_ddp(args: argparse.Namespace, device: torch.device) -> None:
         torch.set_num_threads(one_threads)
         single = []
         for _ in range(2):
-            step = TrainingStep(w, h, fusion, args.batch, device, PRECISIONS[amp])
+            step = TrainingStep(_model(w, h, fusion), args.batch, device, PRECISIONS[amp])
             ts = [step()[0] for _ in range(args.rounds + 1)][1:]
             single.append(statistics.median(ts))
             if not single[1:]:

@@ -182,7 +182,7 @@ def run_seed_study(scenario: Scenario, seeds: Sequence[int], out: str | Path, se
 
     def evaluate() -> None:
         for s in seeds:
-            r = run_study(scenarios[s], dirs[s], settings, progress=False, say=_silent)
+            r = run_study(scenarios[s], dirs[s], settings, progress=False, say=_silent, estimate=False)
             per_seed[s] = {"table_i": r.table_i, "table_ii": r.table_ii, "table_iii": r.table_iii,
                            "paired": r.paired, "report": str(r.report)}
 

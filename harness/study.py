@@ -33,16 +33,17 @@ from harness.export.video import write_preview
 from harness.recording import record_drive
 from harness.report import example_frames, label_size_histogram, write_report
 from harness.scenario import Scenario
+from harness.study_estimate import SpeedRecord, estimate_study, iterations_done, stage_key
 from rvd.atomic import write_json_atomic
 from rvd.dataset import Dataset, open_dataset
 from rvd.drive import is_complete_drive, open_drive
 from rvd.errors import DataError, UserError
-from rvd.evaluation.bootstrap import DEFAULT_RESAMPLES, paired_difference_coco
+from rvd.evaluation.bootstrap import DEFAULT_RESAMPLES, Estimate, interval_table, paired_difference_coco
 from rvd.evaluation.coco import CocoDetections, load_truth, results_to_json
 from rvd.evaluation.plots import plot_compare_runs
-from rvd.evaluation.run_scoring import evaluation_lock, predict_split, score_detections
+from rvd.evaluation.run_scoring import evaluation_lock, interval_detections, predict_split, score_detections
 from rvd.labelling.pipeline import label_drives
-from rvd.labelling.quality import COMPARISONS, label_quality, write_quality
+from rvd.labelling.quality import COMPARISONS, label_quality, label_quality_intervals, write_quality
 from rvd.training import train
 from rvd.training.config import TrainConfig, load_train_config
 from rvd.typed_config import FieldError
@@ -91,6 +92,10 @@ class StudyResult:
     seconds: dict[str, float]
     #: :func:`paired_differences`' JSON: "<variant> - RGB only" -> against -> class -> size -> difference
     paired: dict[str, Any] = field(default_factory=dict)
+    #: vehicles' 95 % image-bootstrap intervals: "table_i" / "table_ii" / "table_iii" -> row -> size -> [lo, hi]
+    intervals: dict[str, dict[str, dict[str, list[float] | None]]] = field(default_factory=dict)
+    #: frames per split of the dataset
+    frames: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -107,6 +112,11 @@ class _Evaluations:
     detections: dict[str, CocoDetections] = field(default_factory=dict)
     category_ids: list[int] = field(default_factory=list)
     paired: dict[str, Any] = field(default_factory=dict)
+    #: fusion -> (training seconds, evaluation seconds) of this call
+    seconds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: "table_ii" / "table_iii" -> variant title -> size -> the vehicles' interval
+    intervals: dict[str, dict[str, dict[str, list[float] | None]]] = field(
+        default_factory=lambda: {"table_ii": {}, "table_iii": {}})
 
 
 def _say(message: str) -> None:
@@ -131,9 +141,18 @@ def simulate_stage(scenario: Scenario, drive_dir: Path, *, progress: bool, say: 
         record_drive(scenario, drive_dir, force=False, progress=progress)
 
 
-def label_stage(drive_dir: Path, dataset_dir: Path, split: str, say: Callable[[str], None]
-                ) -> tuple[Dataset, dict[str, dict[str, float | None]], dict[str, Path]]:
-    """2. The dataset (reused when complete) and Table I: (dataset, table I, label-quality figures)."""
+def vehicle_intervals(estimates: dict[str, dict[str, Estimate]]) -> dict[str, list[float] | None]:
+    """The vehicles' intervals by size of :func:`rvd.evaluation.bootstrap.bootstrap_coco`'s estimates."""
+    return interval_table(estimates).get("vehicle", {})
+
+
+def label_stage(drive_dir: Path, dataset_dir: Path, split: str, say: Callable[[str], None],
+                settings: StudySettings | None = None
+                ) -> tuple[Dataset, dict[str, dict[str, float | None]], dict[str, Path],
+                           dict[str, dict[str, list[float] | None]]]:
+    """2. The dataset (reused when complete) and Table I: (dataset, table I, label-quality figures, Table I's
+    vehicle intervals by row title)."""
+    settings = settings or StudySettings()
     try:
         dataset = open_dataset(dataset_dir)
         say(f"      {dataset_dir}: complete, reused")
@@ -145,19 +164,30 @@ def label_stage(drive_dir: Path, dataset_dir: Path, split: str, say: Callable[[s
     quality_files = write_quality(quality, dataset_dir / "label_quality")
     titles = {key: title for key, title, *_ in COMPARISONS}
     table_i = {titles[key]: {s: c.ap for s, c in quality.curves[key]["vehicle"].items()} for key in titles}
-    return dataset, table_i, quality_files
+    intervals = label_quality_intervals(dataset, split, resamples=settings.ci_resamples, seed=settings.ci_seed)
+    table_i_ci = {titles[key]: vehicle_intervals(est) for key, est in intervals.items()}
+    return dataset, table_i, quality_files, table_i_ci
 
 
 def train_evaluate_stage(fusion: str, config: TrainConfig, dataset_dir: Path, run_dir: Path, split: str,
-                         found: _Evaluations, *, progress: bool) -> None:
-    """3. One variant: train it (resuming), score it against the automatic labels and the truth."""
+                         found: _Evaluations, *, progress: bool, settings: StudySettings | None = None) -> None:
+    """3. One variant: train it (resuming), score it against the automatic labels and the truth, with the
+    image-bootstrap intervals of its AP (``settings``' resamples and seed; ``RUN/eval/<DS>/<split>-*/ci.json``)."""
+    settings = settings or StudySettings()
     found.configs[fusion] = dataclasses.asdict(config)
+    t0 = time.perf_counter()
     train(dataset_dir, run_dir, config, progress=progress)
+    t1 = time.perf_counter()
     with evaluation_lock(run_dir, dataset_dir):  # RUN/eval/<DS>/, filed by the dataset's identity
         dets, cats = predict_split(run_dir, dataset_dir, split)
         auto = score_detections(run_dir, dataset_dir, split, "auto", dets, cats)
         truth = score_detections(run_dir, dataset_dir, split, "truth", dets, cats)
-    title = VARIANT_TITLES[fusion]
+        title = VARIANT_TITLES[fusion]
+        for table, against in (("table_ii", "auto"), ("table_iii", "truth")):
+            ci = interval_detections(run_dir, dataset_dir, split, against, dets, cats,
+                                     resamples=settings.ci_resamples, seed=settings.ci_seed)
+            found.intervals[table][title] = vehicle_intervals(ci.estimates)
+    found.seconds[fusion] = (t1 - t0, time.perf_counter() - t1)
     found.detections[fusion] = dets
     found.category_ids = list(cats)
     found.compare["auto"][title] = auto.curves["vehicle"]
@@ -204,7 +234,8 @@ def paired_differences(dataset: Dataset, split: str, detections: dict[str, CocoD
 
 def report_stage(scenario: Scenario, settings: StudySettings, out: Path, dataset: Dataset,
                  table_i: dict[str, dict[str, float | None]], quality_files: dict[str, Path],
-                 found: _Evaluations) -> Path:
+                 found: _Evaluations, intervals: dict[str, dict[str, dict[str, list[float] | None]]] | None = None
+                 ) -> Path:
     """4. The report with the paper's tables and figures; returns its path."""
     report_dir = out / "report"
     figures = dict(found.figures)
@@ -247,12 +278,52 @@ def report_stage(scenario: Scenario, settings: StudySettings, out: Path, dataset
                    "only when its interval excludes zero (docs/evaluation.md).")
     return write_report(report_dir / "report.md", title=f"rvd study: {scenario.name}", settings=run_settings,
                         table_i=table_i, table_ii=found.table_ii, table_iii=found.table_iii, figures=figures,
-                        notes=notes, paired=found.paired, paired_note=paired_note)
+                        notes=notes, paired=found.paired, paired_note=paired_note, intervals=intervals)
+
+
+def _complete_before(out: Path) -> dict[str, bool]:
+    """Which of the first stages' outputs are complete in ``out`` already (the run will reuse them)."""
+    try:
+        open_dataset(out / "dataset")
+        dataset_done = True
+    except DataError:
+        dataset_done = False
+    return {"simulate": is_complete_drive(out / "drive"), "label": dataset_done}
+
+
+def _say_estimate(scenario: Scenario, settings: StudySettings, train_configs: dict[str, TrainConfig], out: Path,
+                  record: SpeedRecord, reused: dict[str, bool], say: Callable[[str], None]) -> None:
+    """Print how long the run will take (:mod:`harness.study_estimate`)."""
+    estimate = estimate_study(scenario.name, scenario.duration_s, settings.train_config, train_configs, out, record,
+                              drive_done=reused["simulate"], dataset_done=reused["label"], titles=VARIANT_TITLES)
+    for line in estimate.lines():
+        say(line)
+
+
+def _record_speeds(record: SpeedRecord, scenario: Scenario, settings: StudySettings,
+                   train_configs: dict[str, TrainConfig], seconds: dict[str, float], found: _Evaluations,
+                   reused: dict[str, bool], iterations_before: dict[str, int]) -> None:
+    """Keep this run's speeds for the next run's estimate: only stages that did their whole work here."""
+    name, driven = scenario.name, scenario.duration_s
+    for stage in ("simulate", "label"):
+        if stage in seconds and not reused[stage]:
+            record.put(stage_key(stage, name), seconds[stage] / driven, "second of driving")
+    for fusion, (train_s, eval_s) in found.seconds.items():
+        if iterations_before.get(fusion, 0) == 0:
+            record.put(stage_key("train", config=settings.train_config, fusion=fusion),
+                       train_s / train_configs[fusion].iterations, "iteration")
+        record.put(stage_key("evaluate", name), eval_s / driven, "second of driving")
+    if "report" in seconds:
+        record.put(stage_key("report", name), seconds["report"], "run")
 
 
 def run_study(scenario: Scenario, out: str | Path, settings: StudySettings | None = None, *, force: bool = False,
-              progress: bool = True, say: Callable[[str], None] = _say) -> StudyResult:
-    """Run the study of ``scenario`` into ``out`` (the module docstring's stages, in order)."""
+              progress: bool = True, say: Callable[[str], None] = _say, estimate: bool = True) -> StudyResult:
+    """Run the study of ``scenario`` into ``out`` (the module docstring's stages, in order).
+
+    ``estimate``: first say how long it will take, from the speeds earlier runs measured on this machine and
+    training steps timed now (:mod:`harness.study_estimate`); every run keeps its stages' speeds for the next.
+    """
     settings = settings or StudySettings()
     # Every training config is read before anything runs, so a bad one fails in a second, not after simulating.
     train_configs = {f: load_train_config(settings.train_config, fusion=f, iterations=settings.iterations)
@@ -261,6 +332,10 @@ def run_study(scenario: Scenario, out: str | Path, settings: StudySettings | Non
     if force and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
+    record, reused = SpeedRecord.load(), _complete_before(out)
+    if estimate:
+        _say_estimate(scenario, settings, train_configs, out, record, reused, say)
+    iterations_before = {f: iterations_done(out / "runs" / f) for f in settings.variants}
     seconds: dict[str, float] = {}
     names = [f"simulate {scenario.name} ({scenario.duration_s:g} s, seed {scenario.seed})", "label",
              *(f"train and evaluate: {VARIANT_TITLES[f]}" for f in settings.variants), "report"]
@@ -274,16 +349,20 @@ def run_study(scenario: Scenario, out: str | Path, settings: StudySettings | Non
 
     drive_dir, dataset_dir = out / "drive", out / "dataset"
     timed("simulate", 0, lambda: simulate_stage(scenario, drive_dir, progress=progress, say=say))
-    dataset, table_i, quality_files = timed("label", 1, lambda: label_stage(drive_dir, dataset_dir, settings.split,
-                                                                            say))
+    dataset, table_i, quality_files, table_i_ci = timed("label", 1, lambda: label_stage(
+        drive_dir, dataset_dir, settings.split, say, settings))
     found = _Evaluations()
     for k, fusion in enumerate(settings.variants):
         timed(f"train+evaluate {fusion}", 2 + k, lambda f=fusion: train_evaluate_stage(
-            f, train_configs[f], dataset_dir, out / "runs" / f, settings.split, found, progress=progress))
+            f, train_configs[f], dataset_dir, out / "runs" / f, settings.split, found, progress=progress,
+            settings=settings))
+    intervals = {"table_i": table_i_ci, **found.intervals}
     report = timed("report", len(names) - 1,
-                   lambda: report_stage(scenario, settings, out, dataset, table_i, quality_files, found))
+                   lambda: report_stage(scenario, settings, out, dataset, table_i, quality_files, found, intervals))
+    _record_speeds(record, scenario, settings, train_configs, seconds, found, reused, iterations_before)
     return StudyResult(out=out, report=report, table_i=table_i, table_ii=found.table_ii, table_iii=found.table_iii,
-                       seconds=seconds, paired=found.paired)
+                       seconds=seconds, paired=found.paired, intervals=intervals,
+                       frames=dict(dataset.manifest["splits"]))
 
 
 def variants_from_text(text: str) -> Sequence[str]:
