@@ -50,11 +50,20 @@ def _fmt(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.3f}"
 
 
-def ap_markdown_table(rows: APTable, *, first_column: str = "") -> str:
-    """A Markdown table: one row per entry of ``rows``, columns all/small/medium/large."""
+def _cell(value: float | None, interval: Sequence[float] | None) -> str:
+    return _fmt(value) if interval is None or value is None else f"{value:.3f} [{interval[0]:.3f}, {interval[1]:.3f}]"
+
+
+def ap_markdown_table(rows: APTable, *, first_column: str = "",
+                      intervals: Mapping[str, Mapping[str, Sequence[float] | None]] | None = None) -> str:
+    """A Markdown table: one row per entry of ``rows``, columns all/small/medium/large.
+
+    ``intervals`` (row -> size -> [lo, hi]): each cell with its 95 % interval beside it, ``0.452 [0.381, 0.520]``.
+    """
     lines = [f"| {first_column} | " + " | ".join(SIZES) + " |", "|---|" + "---:|" * len(SIZES)]
     for name, aps in rows.items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(aps.get(s)) for s in SIZES) + " |")
+        ci = (intervals or {}).get(name, {})
+        lines.append(f"| {name} | " + " | ".join(_cell(aps.get(s), ci.get(s)) for s in SIZES) + " |")
     return "\n".join(lines)
 
 
@@ -199,30 +208,43 @@ def label_size_histogram(dataset: Dataset, splits: Sequence[str], path: Path, *,
 def write_report(path: Path, *, title: str, settings: Mapping[str, Any], table_i: APTable,
                  table_ii: Mapping[str, APTable], table_iii: Mapping[str, APTable],
                  figures: Mapping[str, Path], notes: Sequence[str] = (), paired: Mapping[str, Any] | None = None,
-                 paired_note: str = "") -> Path:
+                 paired_note: str = "",
+                 intervals: Mapping[str, Mapping[str, Mapping[str, Sequence[float] | None]]] | None = None) -> Path:
     """Write the Markdown report to ``path`` (atomically); figures are linked relative to it.
 
     ``table_i`` maps a comparison ("wide vs truth", ...) to AP by size; ``table_ii`` and
     ``table_iii`` map a fusion variant to {class name: AP by size}; ``figures`` maps a caption
     to a PNG path; ``paired`` (when given) the paired differences (:func:`paired_markdown`),
-    explained by ``paired_note``.
+    explained by ``paired_note``; ``intervals`` ("table_i" / "table_ii" / "table_iii" -> row or variant -> size
+    -> [lo, hi]: the vehicles' 95 % intervals) beside the values.
     """
+    ci = intervals or {}
+
     def rel(p: Path) -> str:
         return os.path.relpath(p, path.parent)
 
     def variant_rows(table: Mapping[str, APTable]) -> dict[str, Mapping[str, float | None]]:
         return {f"{variant} ({cls})": aps for variant, per_class in table.items() for cls, aps in per_class.items()}
 
+    def variant_intervals(key: str) -> dict[str, Mapping[str, Sequence[float] | None]]:
+        return {f"{variant} (vehicle)": by_size for variant, by_size in ci.get(key, {}).items()}
+
     parts = [f"# {title}", ""]
     parts += ["Every number below was computed by this run; the paper's figures are given for orientation only.", ""]
-    parts += ["## Table I: label quality (AP at IoU 0.5)", "", ap_markdown_table(table_i, first_column="comparison"),
+    if ci:
+        parts += ["Vehicles' AP is given with its 95 % interval (image-level bootstrap over the split's images, "
+                  "percentile interval; docs/evaluation.md).", ""]
+    parts += ["## Table I: label quality (AP at IoU 0.5)", "",
+              ap_markdown_table(table_i, first_column="comparison", intervals=ci.get("table_i")),
               "", "Paper (overall AP): " + ", ".join(f"{k} {v:.3f}" for k, v in PAPER_TABLE_I.items()), ""]
     parts += ["## Table II: trained variants against the automatic test labels", "",
-              ap_markdown_table(variant_rows(table_ii), first_column="fusion (class)"), "",
+              ap_markdown_table(variant_rows(table_ii), first_column="fusion (class)",
+                                intervals=variant_intervals("table_ii")), "",
               "Paper: " + "; ".join(f"{k}: " + ", ".join(f"{s} {v:.3f}" for s, v in aps.items())
                                     for k, aps in PAPER_TABLE_II.items()), ""]
     parts += ["## Table III: trained variants against the truth", "",
-              ap_markdown_table(variant_rows(table_iii), first_column="fusion (class)"), "",
+              ap_markdown_table(variant_rows(table_iii), first_column="fusion (class)",
+                                intervals=variant_intervals("table_iii")), "",
               "Paper (hand-labelled subset): " + "; ".join(f"{k}: " + ", ".join(f"{s} {v:.3f}" for s, v in aps.items())
                                                            for k, aps in PAPER_TABLE_III.items()), ""]
     if paired is not None:

@@ -17,7 +17,7 @@ from rvd.errors import UserError
 from rvd.locks import folder_lock
 from rvd.typed_config import FieldError
 
-DEFAULT_SCENARIO = "ci-tiny"
+DEFAULT_SCENARIO = "study-highway"
 DEFAULT_OUT = "out/study"
 
 
@@ -66,12 +66,16 @@ def run(args: argparse.Namespace) -> int:
             return _run_seeds(args, scenario, settings)
     with folder_lock(args.out, "run", sibling=True):
         result = run_study(scenario, args.out, settings, force=args.force, progress=not args.quiet)
-    print("\nTable I (label quality, vehicles):")
-    print(ap_markdown_table(result.table_i, first_column="comparison"))
-    for title, table in (("Table II (against the automatic labels)", result.table_ii),
-                         ("Table III (against the truth)", result.table_iii)):
+    n_frames = result.frames.get(settings.split)
+    print(f"\nAP at IoU 0.5, vehicles, on the {settings.split} split ({n_frames} frame{'' if n_frames == 1 else 's'}), "
+          "each with its 95 % interval (image-level bootstrap):")
+    print("\nTable I (label quality):")
+    print(ap_markdown_table(result.table_i, first_column="comparison", intervals=result.intervals.get("table_i")))
+    for key, title, table in (("table_ii", "Table II (against the automatic labels)", result.table_ii),
+                              ("table_iii", "Table III (against the truth)", result.table_iii)):
         print(f"\n{title}:")
-        print(ap_markdown_table({k: v.get("vehicle", {}) for k, v in table.items()}, first_column="variant"))
+        print(ap_markdown_table({k: v.get("vehicle", {}) for k, v in table.items()}, first_column="variant",
+                                intervals=result.intervals.get(key)))
     total = sum(result.seconds.values())
     print("\n" + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items()) + f"; total {total:.0f} s")
     print(f"report: {result.report}")

@@ -29,6 +29,8 @@ from rvd.atomic import read_json, write_json_atomic
 from rvd.dataset import SPLITS, Dataset
 from rvd.errors import DataError
 from rvd.evaluation.ap import SIZE_CATEGORIES, PRCurve, pr_curves_coco, size_category_masks
+from rvd.evaluation.bootstrap import DEFAULT_RESAMPLES, Estimate, bootstrap_coco
+from rvd.evaluation.coco import parse_results, parse_truth
 from rvd.evaluation.plots import save_figure_png
 
 #: (key, title, reference, detections) per row of Table I.
@@ -80,8 +82,9 @@ def _merge_coco(parts: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def label_quality(dataset: Dataset, split: str = "test") -> QualityResult:
-    """Table I on ``split`` (train, val, test, or "all" for the three together)."""
+def _references_and_detections(dataset: Dataset, split: str
+                               ) -> tuple[dict[str, dict[str, Any]], dict[str, list[dict[str, Any]]]]:
+    """Table I's references (COCO "truth" and "labels") and detections ("wide", "combined") on ``split``."""
     splits = list(SPLITS) if split == "all" else [split]
     if split != "all" and split not in SPLITS:
         raise DataError(f"{dataset.path}: split: must be one of {', '.join(SPLITS)} or all, got {split!r}")
@@ -90,6 +93,30 @@ def label_quality(dataset: Dataset, split: str = "test") -> QualityResult:
         "labels": _merge_coco([_load(dataset.labels_path(s)) for s in splits]),
     }
     dets = {k: [r for s in splits for r in _load(dataset.detections_path(s, k))] for k in ("wide", "combined")}
+    return refs, dets
+
+
+def label_quality_intervals(dataset: Dataset, split: str = "test", *, resamples: int = DEFAULT_RESAMPLES,
+                            seed: int = 0) -> dict[str, dict[str, dict[str, Estimate]]]:
+    """Table I's AP with its 95 % image-bootstrap interval: ``{row key: {class name: {size: Estimate}}}``.
+
+    Every row resamples the same images (``resamples``, ``seed``; :mod:`rvd.evaluation.bootstrap`). A row
+    with no reference boxes or no detections has no interval (left out).
+    """
+    refs, dets = _references_and_detections(dataset, split)
+    out: dict[str, dict[str, dict[str, Estimate]]] = {}
+    for key, _, ref, det in COMPARISONS:
+        if refs[ref]["annotations"] and dets[det]:
+            truth = parse_truth(refs[ref], source=f"{dataset.path} {split} {ref}")
+            results = parse_results(dets[det], source=f"{dataset.path} {split} {det}")
+            out[key] = bootstrap_coco(truth, results, resamples=resamples, seed=seed)
+    return out
+
+
+def label_quality(dataset: Dataset, split: str = "test") -> QualityResult:
+    """Table I on ``split`` (train, val, test, or "all" for the three together)."""
+    splits = list(SPLITS) if split == "all" else [split]
+    refs, dets = _references_and_detections(dataset, split)
     if not refs["truth"]["annotations"] and not refs["labels"]["annotations"]:
         raise DataError(f"{dataset.truth_path(splits[0])}: no truth and no labels in split {split}: nothing to "
                         "measure (label quality needs drives recorded with truth/)")

@@ -13,6 +13,7 @@ that, so the test fails when the pipeline breaks, not when a number moves a litt
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -56,6 +57,20 @@ def test_trained_radar_model_is_above_its_floor(study: tuple[Path, object]) -> N
     variant = "RGB + radar, concatenation"
     assert result.table_iii[variant]["vehicle"]["all"] >= FLOOR_AP_AGAINST_TRUTH
     assert result.table_ii[variant]["vehicle"]["all"] >= FLOOR_AP_AGAINST_AUTO_LABELS
+
+
+def test_every_table_gives_its_interval_as_computed_and_written(study: tuple[Path, object]) -> None:
+    out, result = study
+    variant = "RGB + radar, concatenation"
+    text = result.report.read_text()
+    for key, rows in (("table_i", result.table_i), ("table_ii", {variant: result.table_ii[variant]["vehicle"]}),
+                      ("table_iii", {variant: result.table_iii[variant]["vehicle"]})):
+        for row, aps in rows.items():
+            lo, hi = result.intervals[key][row]["all"]
+            assert 0.0 <= lo <= hi <= 1.0 and hi - lo < 0.5
+            assert f"{aps['all']:.3f} [{lo:.3f}, {hi:.3f}]" in text
+    written = json.loads(next((out / "runs" / "concat" / "eval").glob("*/test-truth/ci.json")).read_text())
+    assert written["vehicle"]["ci95"]["all"] == result.intervals["table_iii"][variant]["all"]
 
 
 def test_report_holds_the_tables_figures_and_settings(study: tuple[Path, object]) -> None:
