@@ -23,7 +23,7 @@ import sys
 from collections.abc import Sequence
 from importlib.metadata import entry_points
 
-from rvd import __version__
+from rvd import __version__, interrupts
 from rvd.errors import UserError
 from rvd.locks import set_running_command
 
@@ -78,13 +78,27 @@ def _os_error_line(exc: OSError) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        for line in args._missing:
-            print(f"unavailable: {line}", file=sys.stderr)
-        return 2
+    """Run one command; its exit status. Ctrl-C at any moment, the imports included, is 130 (rvd.interrupts)."""
+    with interrupts.handling():
+        try:  # the commands' imports take a second or more: a Ctrl-C meanwhile is an interrupt like any other
+            parser = build_parser()
+            args = parser.parse_args(argv)
+        except KeyboardInterrupt:
+            print("rvd: interrupted", file=sys.stderr)
+            return 130
+        if not getattr(args, "func", None):
+            parser.print_help()
+            for line in args._missing:
+                print(f"unavailable: {line}", file=sys.stderr)
+            return 2
+        code = _run(args)
+        if code != 130 and interrupts.received():  # one that a finaliser swallowed: the run went on to its end
+            print(f"rvd {args.command}: interrupted", file=sys.stderr)
+            return 130
+        return code
+
+
+def _run(args: argparse.Namespace) -> int:
     set_running_command(args.command)
     try:
         return int(args.func(args) or 0)

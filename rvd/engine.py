@@ -24,7 +24,9 @@ flight, and yields each unit's :class:`Outcome` as it finishes. A unit whose wor
 (killed, out of memory) is retried by Ray up to ``retries`` times; an exception raised by the unit
 itself is not retried (it would fail again) and comes back as the outcome's one-line ``error``. On
 Ctrl-C every unit still running is cancelled (its worker process is killed) before the interrupt
-goes on, so nothing is left running.
+goes on, so nothing is left running; a Ctrl-C while Ray starts or shuts down waits for it to finish
+(:func:`rvd.interrupts.deferred`), and one that a finaliser swallowed is raised again at the next unit
+(:func:`rvd.interrupts.check`).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+from rvd import interrupts
 from rvd.errors import UserError
 
 #: Attempts after the first for a unit whose worker process died.
@@ -137,30 +140,43 @@ class Engine:
             # Ray rewrites a loopback address to the machine's own (services.resolve_ip_for_localhost), where
             # a cluster bound to 127.0.0.1 does not listen; with this switch, off, it keeps the loopback one.
             os.environ.setdefault(_SINGLE_MACHINE_SWITCH, "0")
-        # Ray takes seconds to import and start; commands that never scale out never load it.
-        import ray
+        # Ray takes seconds to import and start; commands that never scale out never load it. A Ctrl-C while it
+        # imports waits for the import: raised inside it, Python drops it in a finaliser (rvd.interrupts).
+        with interrupts.deferred() as interrupted_import:
+            import ray
+        if interrupted_import():
+            raise KeyboardInterrupt
 
         self._ray = ray
         if ray.is_initialized():
             return
         common = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
-        if self.address is None:
-            # address="local": always a new instance, never one a `ray start` left running here.
-            with _single_machine_ray():
-                ray.init(address="local", num_cpus=self.requested_workers or os.cpu_count() or 1,
-                         _node_ip_address=LOOPBACK, **common)
-        else:
-            try:
-                ray.init(address=self.address, **common)
-            except (ConnectionError, RuntimeError, ValueError) as exc:
-                raise UserError(f"--address: cannot join the Ray cluster at {self.address!r}: "
-                                f"{_one_line(exc)}") from None
-        self._owned = True
+        with interrupts.deferred() as interrupted:  # Ctrl-C while Ray starts: it starts, then stops cleanly
+            if self.address is None:
+                # address="local": always a new instance, never one a `ray start` left running here.
+                with _single_machine_ray():
+                    ray.init(address="local", num_cpus=self.requested_workers or os.cpu_count() or 1,
+                             _node_ip_address=LOOPBACK, **common)
+            else:
+                try:
+                    ray.init(address=self.address, **common)
+                except (ConnectionError, RuntimeError, ValueError) as exc:
+                    raise UserError(f"--address: cannot join the Ray cluster at {self.address!r}: "
+                                    f"{_one_line(exc)}") from None
+            self._owned = True
+        if interrupted() or interrupts.received():  # one during the start, or one swallowed before it
+            self.close()
+            raise KeyboardInterrupt
 
     def close(self) -> None:
-        """Shut the local instance down (or leave the cluster); a shared instance is left running."""
+        """Shut the local instance down (or leave the cluster); a shared instance is left running.
+        A Ctrl-C meanwhile waits for the shutdown to finish, then goes on."""
         if self._owned and self._ray is not None:
-            self._ray.shutdown()
+            with interrupts.deferred() as interrupted:
+                self._ray.shutdown()
+            self._owned = False
+            if interrupted():
+                raise KeyboardInterrupt
         self._owned = False
 
     @property
@@ -191,6 +207,7 @@ class Engine:
                     key, args = queue.pop()
                     in_flight[remote.remote(*args)] = (key, time.perf_counter())
                 done, _ = ray.wait(list(in_flight), num_returns=1)
+                interrupts.check()  # a Ctrl-C that a finaliser swallowed (rvd.interrupts)
                 for ref in done:
                     key, t0 = in_flight.pop(ref)
                     yield self._outcome(ref, key, t0)
@@ -210,11 +227,13 @@ class Engine:
         it = iter(units)
         try:
             for key, args in it:
+                interrupts.check()
                 pending.append((remote.remote(*args), key, time.perf_counter()))
                 if len(pending) >= limit:
                     ref, k, t0 = pending.pop(0)
                     yield self._outcome(ref, k, t0)
             while pending:
+                interrupts.check()
                 ref, k, t0 = pending.pop(0)
                 yield self._outcome(ref, k, t0)
         except BaseException:

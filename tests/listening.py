@@ -1,5 +1,6 @@
-"""The TCP sockets a process tree listens on, from /proc (Linux): for the tests that rvd's own Ray instance
-listens on loopback only (docs/generation.md, "Security").
+"""The TCP sockets a process tree listens on, and the processes of a session, from /proc (Linux): for the tests
+that rvd's own Ray instance listens on loopback only (docs/generation.md, "Security") and that an interrupted
+command leaves no process behind.
 
 ``ss -ltnp`` shows the same; reading /proc needs no tool and gives the process of each socket directly.
 """
@@ -97,3 +98,20 @@ def listeners(root: int) -> list[Listener]:
                     address, port = inodes[inode]
                     found.append(Listener(pid, command, address, port))
     return sorted(set(found), key=lambda item: (item.command, item.port))
+
+
+def session_processes(sid: int) -> list[tuple[int, str]]:
+    """(pid, command) of every live process of session ``sid`` (a child started with ``start_new_session``
+    has its pid as its session's id, and so have all its descendants unless they start their own)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            command = (entry / "comm").read_text().strip()
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":  # a zombie is gone but for its exit status
+            found.append((int(entry.name), command))
+    return sorted(found)
