@@ -39,16 +39,16 @@ def _can_handle() -> bool:
 @contextmanager
 def handling() -> Iterator[None]:
     """Within the block SIGINT raises ``KeyboardInterrupt`` and is recorded (:func:`received`); the previous
-    handler is restored afterwards. Outside the main thread, or with SIGINT ignored, nothing changes."""
+    handler is restored afterwards and the record cleared (a later command in this process starts afresh).
+    Outside the main thread, or with SIGINT ignored, only the record is kept."""
     _received.clear()
-    if not _can_handle():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, _raise)
+    previous = signal.signal(signal.SIGINT, _raise) if _can_handle() else None
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+        _received.clear()
 
 
 def received() -> bool:
