@@ -23,6 +23,7 @@ from rvd.cli import main
 from rvd.dataset import SPLITS
 from rvd.errors import UserError
 from rvd.locks import folder_lock
+from tests.interrupting import START_MOMENTS, await_moment, interrupt_and_check, start
 from tests.listening import listeners
 
 SECONDS = 1.5
@@ -350,32 +351,9 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
     assert sorted(p.name for p in (out / "drives").iterdir()) == [f"ci-tiny-s{s}" for s in SEEDS]
 
 
-#: When the interrupt comes: once numpy's core is loaded (the commands' modules are importing), once Ray's core
-#: library is loaded (`import ray`), while Ray starts (its GCS is up; then its raylet, which starts Ray's agents
-#: while ray.init waits for it), once the first drive runs, and at two seeded delays (seconds from the start,
-#: drawn in [0.7, 12]: 2.1 s and 11.5 s).
-INTERRUPT_MOMENTS = ("imports", "import-ray", "gcs-up", "raylet-up", "first-drive", "seed-44", "seed-41")
-_LOADED = {"imports": "_multiarray_umath", "import-ray": "_raylet"}
-_STARTED = {"gcs-up": "gcs_server", "raylet-up": "raylet"}
-
-
-def _await_moment(proc: subprocess.Popen, out: Path, moment: str) -> None:
-    import numpy as np
-
-    from tests.listening import session_processes
-
-    if moment.startswith("seed-"):
-        time.sleep(float(np.random.default_rng(int(moment[5:])).uniform(0.7, 12.0)))
-        return
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if moment in _LOADED and _LOADED[moment] in Path(f"/proc/{proc.pid}/maps").read_text():
-            return
-        if moment in _STARTED and any(c == _STARTED[moment] for _, c in session_processes(proc.pid)):
-            return
-        if moment == "first-drive" and (out / "running").exists() and any((out / "running").iterdir()):
-            return
-        time.sleep(0.02)
+#: When the interrupt comes: the moments of Ray's start (tests/interrupting.py), once the first drive runs, and
+#: at two seeded delays (seconds from the start, drawn in [0.7, 12]: 2.1 s and 11.5 s).
+INTERRUPT_MOMENTS = (*START_MOMENTS, "first-drive", "seed-44", "seed-41")
 
 
 @pytest.mark.slow
@@ -385,32 +363,11 @@ def test_ctrl_c_at_any_moment_exits_130_and_leaves_nothing_running_or_half_made(
     (0 when the run had finished first), no crash, no process of the command's session left after 30 s, and
     every drive that looks complete is the drive `rvd simulate` makes (the rest are not readable as drives)."""
     from rvd.drive import is_complete_drive
-    from tests.listening import session_processes
 
     out = tmp_path / "gen"
-    cmd = [sys.executable, "-m", "rvd.cli", "generate", str(_tiny_spec(tmp_path)), "--out", str(out), "--workers",
-           "1", "--quiet"]
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # see the test above
-    try:
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                                start_new_session=True)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    _await_moment(proc, out, moment)
-    finished_first = proc.poll() is not None
-    if not finished_first:
-        os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=180)
-    assert proc.returncode == (0 if finished_first else 130), err[-2000:]
-    assert "Segmentation fault" not in err and "Traceback" not in err, err[-2000:]
-    deadline = time.monotonic() + 30
-    while session_processes(proc.pid) and time.monotonic() < deadline:
-        time.sleep(0.5)
-    left = session_processes(proc.pid)
-    for pid, _ in left:  # never leave them to the next test
-        os.kill(pid, signal.SIGKILL)
-    assert not left, f"processes outlived the interrupted command by 30 s: {left}"
+    proc = start(["generate", str(_tiny_spec(tmp_path)), "--out", str(out), "--workers", "1", "--quiet"])
+    await_moment(proc, moment, lambda: (out / "running").exists() and any((out / "running").iterdir()))
+    finished_first = interrupt_and_check(proc)
     made = sorted((out / "drives").iterdir()) if (out / "drives").exists() else []
     for drive in made:
         if is_complete_drive(drive):

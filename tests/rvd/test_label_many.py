@@ -15,6 +15,7 @@ from rvd.engine import Engine
 from rvd.errors import UserError
 from rvd.labelling.pipeline import label_drives
 from rvd.labelling.splits import drive_splits
+from tests.interrupting import START_MOMENTS
 from tests.rvd.test_label_pipeline import _write_drive
 
 
@@ -81,3 +82,26 @@ def test_a_ray_client_address_is_refused_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1 and "Ray Client addresses are not supported" in err
     assert not (tmp_path / "ds").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("moment", [*START_MOMENTS, "labelling", "seed-58", "seed-51"])
+def test_ctrl_c_while_labelling_on_the_engine_exits_130_and_leaves_no_dataset(drives, tmp_path, moment):
+    """`rvd label` of three drives on two Ray workers, SIGINT to its process group at a moment of Ray's start,
+    once the dataset's partial folder exists, or at seeded delays (4.2 s, 11.4 s): exit 130 (0 had it
+    finished), no process left, and the output is either no dataset at all or the dataset an uninterrupted
+    run writes."""
+    from rvd.errors import DataError
+    from tests.interrupting import await_moment, interrupt_and_check, start
+
+    out = tmp_path / "ds"
+    proc = start(["label", *map(str, drives), "--out", str(out), "--workers", "2", "--quiet"])
+    await_moment(proc, moment, lambda: out.with_name(out.name + ".partial").exists())
+    finished_first = interrupt_and_check(proc)
+    try:
+        open_dataset(out)  # complete: written whole before the signal came (or it had finished)
+    except DataError:
+        assert not finished_first
+        return
+    label_drives(drives, tmp_path / "reference")
+    assert (out / "manifest.json").read_bytes() == (tmp_path / "reference" / "manifest.json").read_bytes()
