@@ -114,7 +114,7 @@ def _mcap(args: argparse.Namespace) -> int:
     drive = open_drive(args.source)
     topics = [t.strip() for t in args.topics.split(",") if t.strip()] if args.topics else None
     summary = export_mcap(drive, args.out, overlays=overlays_for(drive, args), topics=topics, t_from_ns=t_from,
-                          t_to_ns=t_to, compression=args.compression)
+                          t_to_ns=t_to, compression=args.compression, progress=not args.quiet)
     if not args.quiet:
         size_mb = summary.path.stat().st_size / 1e6
         print(f"wrote {summary.path}: {summary.n_messages} messages on {len(summary.counts)} topics, "
@@ -129,7 +129,8 @@ def _kitti(args: argparse.Namespace) -> int:
     if mcap_only or args.compression != "zstd":
         raise UserError(f"{', '.join(mcap_only) or '--compression'}: only with --format mcap")
     dataset = open_dataset(args.source)
-    summary = export_kitti(dataset, args.out, labels=args.labels, drives_dir=args.drives, force=args.force)
+    summary = export_kitti(dataset, args.out, labels=args.labels, drives_dir=args.drives, force=args.force,
+                           progress=not args.quiet)
     if not args.quiet:
         print(f"wrote {summary.path}: " + ", ".join(f"{s} {n} frames / {summary.boxes[s]} boxes"
                                                    for s, n in summary.frames.items())

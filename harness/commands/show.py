@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"wrote {path}: frame {args.frame}", file=sys.stderr)
         return 0
     info = write_video(drive, args.out, overlays, t_from_ns=t_from, t_to_ns=t_to, fps=args.fps,
-                       max_width_px=args.max_width)
+                       max_width_px=args.max_width, progress=not args.quiet)
     if not args.quiet:
         print(f"wrote {info.path}: {info.n_frames} pictures of {info.width}x{info.height} at {info.fps:g} per second",
               file=sys.stderr)

@@ -71,6 +71,7 @@ from rvd.drive import Drive, RadarScans, npy_bytes, open_drive, png_bytes
 from rvd.errors import DataError, UserError
 from rvd.frame_selection import nearest_index
 from rvd.manifest import MANIFEST, FolderKind, FolderWriter, json_bytes
+from rvd.progress import progress as progress_bar
 
 KITTI_KIND = FolderKind("rvd-kitti", 1, "KITTI export", {1: "the first layout"},
                         fix_old="export the dataset again (rvd export DATASET --format kitti --force)",
@@ -231,8 +232,9 @@ def _crop(dataset: Dataset) -> tuple[float, float]:
 
 
 def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", drives_dir: str | Path | None = None,
-                 force: bool = False) -> KittiSummary:
-    """Write ``dataset`` in the KITTI object layout at ``out`` (the module docstring)."""
+                 force: bool = False, progress: bool = False) -> KittiSummary:
+    """Write ``dataset`` in the KITTI object layout at ``out`` (the module docstring); ``progress``: a bar over
+    the frames (a line every 30 s in a log, :mod:`rvd.progress`)."""
     if labels not in LABEL_SOURCES:
         raise UserError(f"--labels: must be one of {', '.join(LABEL_SOURCES)}, got {labels!r}")
     if labels == "truth" and not all(d.get("has_truth") for d in dataset.manifest.get("drives", [])):
@@ -251,6 +253,8 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
             if not dataset.manifest["splits"].get(split):
                 print(f"rvd export: {dataset.path}: split {split} is empty: ImageSets/{split}.txt will list no "
                       "frame", file=sys.stderr)
+        bar = progress_bar(total=sum(int(dataset.manifest["splits"].get(s) or 0) for s in SPLITS),
+                           desc=f"kitti {dataset.path.name}", unit="frame", enabled=progress)
         for split in SPLITS:
             sp = dataset.split(split)
             coco_path = dataset.truth_path(split) if labels == "truth" else dataset.labels_path(split)
@@ -275,6 +279,8 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
                 writer.put(f"{folder}/velodyne/{name}.bin", points.tobytes())
                 image_sets[split].append(name)
                 frames_out.append({"folder": folder, "index": name, "split": split, **record})
+                bar.update(1)
+        bar.close()
         for split, names in image_sets.items():
             writer.put(f"ImageSets/{split}.txt", "".join(f"{n}\n" for n in names).encode())
         writer.put("rvd_kitti.json", json_bytes({

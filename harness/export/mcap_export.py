@@ -81,6 +81,7 @@ from rvd.atomic import atomic_path
 from rvd.drive import RADAR_SOURCES, Drive
 from rvd.errors import UserError
 from rvd.labelling.radar_channels import compensate_range_rate
+from rvd.progress import progress as progress_bar
 
 COMPRESSIONS: dict[str, CompressionType] = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                                             "none": CompressionType.NONE}
@@ -458,8 +459,9 @@ class McapSummary:
 
 def export_mcap(drive: Drive, out: str | Path, *, overlays: Overlays | None = None,
                 topics: Sequence[str] | None = None, t_from_ns: int | None = None, t_to_ns: int | None = None,
-                compression: str = "zstd") -> McapSummary:
-    """Write ``drive`` as one MCAP file at ``out`` (the module docstring), atomically.
+                compression: str = "zstd", progress: bool = False) -> McapSummary:
+    """Write ``drive`` as one MCAP file at ``out`` (the module docstring), atomically; ``progress``: a bar over
+    the seconds of driving written (a line every 30 s in a log, :mod:`rvd.progress`).
 
     ``topics``: shell patterns choosing topics (None: all of :func:`topics_of`); ``t_from_ns`` / ``t_to_ns``: the
     time range kept, inclusive (None: the whole drive); ``compression``: of the MCAP's chunks, zstd, lz4 or none.
@@ -480,11 +482,15 @@ def export_mcap(drive: Drive, out: str | Path, *, overlays: Overlays | None = No
     with atomic_path(out) as tmp, open(tmp, "wb") as stream:
         writer = Writer(stream, compression=COMPRESSIONS[compression])
         writer.add_metadata("rvd", _metadata(drive))
-        for t, _, topic, message in sources.all():
-            writer.write_message(topic, message, log_time=t, publish_time=t)
-            counts[topic] += 1
-            first = t if first is None else first
-            last = t
+        driven_s = max(0, round((min(hi, int(drive.meta.get("duration_ns") or 0)) - lo) / 1e9))
+        with progress_bar(total=driven_s, desc=f"mcap {drive.path.name}, seconds of driving", unit="s",
+                          enabled=progress) as bar:
+            for t, _, topic, message in sources.all():
+                writer.write_message(topic, message, log_time=t, publish_time=t)
+                counts[topic] += 1
+                first = t if first is None else first
+                last = t
+                bar.update(max(0, min(driven_s, (t - lo) // 1_000_000_000) - bar.n))
         if first is None:  # raised inside the block: the temporary file is removed, nothing is left at out
             raise UserError(f"--from/--to: nothing of {drive.path} on the chosen topics in that time range")
         writer.finish()

@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -43,6 +44,7 @@ from rvd.drive import Drive, png_bytes
 from rvd.errors import DataError, OutputError, UserError
 from rvd.frame_selection import nearest_index
 from rvd.labelling.radar_channels import compensate_range_rate, project_targets
+from rvd.progress import progress as progress_bar
 
 #: Formats ``rvd show`` writes, by suffix.
 VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".gif")
@@ -258,10 +260,11 @@ def _check_suffix(out: Path) -> str:
 
 
 def write_video(drive: Drive, out: str | Path, overlays: Overlays | None = None, *, t_from_ns: int | None = None,
-                t_to_ns: int | None = None, fps: float | None = None, max_width_px: int | None = None
-                ) -> VideoInfo:
+                t_to_ns: int | None = None, fps: float | None = None, max_width_px: int | None = None,
+                progress: bool = False) -> VideoInfo:
     """The drive's pictures of A's rendered frames in ``[t_from_ns, t_to_ns]`` as a video at ``out`` (``.mp4``
-    or ``.gif``, by its suffix), at ``fps`` (default :func:`playback_fps`), at most ``max_width_px`` wide."""
+    or ``.gif``, by its suffix), at ``fps`` (default :func:`playback_fps`), at most ``max_width_px`` wide;
+    ``progress``: a bar (a line every 30 s in a log, :mod:`rvd.progress`) over the pictures drawn."""
     out = Path(out)
     suffix = _check_suffix(out)
     frames = frames_in_range(drive, t_from_ns, t_to_ns)
@@ -273,12 +276,13 @@ def write_video(drive: Drive, out: str | Path, overlays: Overlays | None = None,
     comp = composer(drive, overlays, max_width_px=max_width_px)
     rate = float(fps) if fps is not None else playback_fps(drive)
     width, height = comp.size
-    with atomic_path(out) as tmp:
-        n = (_write_gif if suffix == ".gif" else _write_mp4)(comp, frames, tmp, rate)
+    with atomic_path(out) as tmp, progress_bar(total=int(frames.size), desc=f"show {drive.path.name}",
+                                               unit="picture", enabled=progress) as bar:
+        n = (_write_gif if suffix == ".gif" else _write_mp4)(comp, frames, tmp, rate, bar)
     return VideoInfo(out, n, rate, width, height)
 
 
-def _write_mp4(comp: FrameComposer, frames: np.ndarray, tmp: Path, fps: float) -> int:
+def _write_mp4(comp: FrameComposer, frames: np.ndarray, tmp: Path, fps: float, bar: Any) -> int:
     writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, comp.size)
     if not writer.isOpened():
         raise OutputError(tmp, "cannot be written: OpenCV could not open an mp4v video there")
@@ -287,6 +291,7 @@ def _write_mp4(comp: FrameComposer, frames: np.ndarray, tmp: Path, fps: float) -
         for _, picture in comp.pictures(frames):
             writer.write(np.ascontiguousarray(picture[..., ::-1]))
             n += 1
+            bar.update(1)
     finally:
         writer.release()
     if not tmp.is_file() or tmp.stat().st_size == 0:
@@ -294,9 +299,12 @@ def _write_mp4(comp: FrameComposer, frames: np.ndarray, tmp: Path, fps: float) -
     return n
 
 
-def _write_gif(comp: FrameComposer, frames: np.ndarray, tmp: Path, fps: float) -> int:
+def _write_gif(comp: FrameComposer, frames: np.ndarray, tmp: Path, fps: float, bar: Any) -> int:
     animation = cv2.Animation()
-    pictures = [np.ascontiguousarray(p[..., ::-1]) for _, p in comp.pictures(frames)]
+    pictures = []
+    for _, p in comp.pictures(frames):
+        pictures.append(np.ascontiguousarray(p[..., ::-1]))
+        bar.update(1)
     animation.frames = pictures
     animation.durations = [max(20, round(1000 / fps))] * len(pictures)
     animation.loop_count = 0

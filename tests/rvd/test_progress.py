@@ -108,3 +108,13 @@ def test_a_piped_command_says_where_it_is(tmp_path):
     assert len(lines) >= 2, done.stderr
     assert all(LINE.match(line) for line in lines[:-1]), lines
     assert "done in" in lines[-1] and "/s" in lines[-1]
+    # the same drive shown as a video and exported to MCAP, piped: a line per interval from each
+    env["RVD_PROGRESS_INTERVAL"] = "0.05"
+    for args, prefix in ((["show", str(tmp_path / "drive"), "--out", str(tmp_path / "drive.mp4")], "show drive: "),
+                         (["export", str(tmp_path / "drive"), "--format", "mcap", "--out", str(tmp_path / "d.mcap")],
+                          "mcap drive, seconds of driving: ")):
+        run = subprocess.run([sys.executable, "-m", "rvd.cli", *args], capture_output=True, text=True, env=env,
+                             timeout=300, check=False)
+        assert run.returncode == 0, run.stderr[-2000:]
+        lines = [line for line in run.stderr.splitlines() if line.startswith(prefix)]
+        assert lines and "\r" not in run.stderr and "done in" in lines[-1], run.stderr
