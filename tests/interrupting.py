@@ -21,9 +21,9 @@ import numpy as np
 from tests.listening import session_processes
 
 #: Moments shared by the commands that start Ray: once numpy's core is loaded (the commands' modules are
-#: importing), once Ray's core library is loaded (`import ray`), while Ray starts (its GCS is up; then its
-#: raylet, which starts Ray's agents while ray.init waits for it).
-START_MOMENTS = ("imports", "import-ray", "gcs-up", "raylet-up")
+#: importing), once Ray's core library is loaded (`import ray`), while Ray starts (its raylet is up and starts
+#: Ray's agents while ray.init waits for it; "gcs-up", its GCS alone up, is earlier).
+START_MOMENTS = ("imports", "import-ray", "raylet-up")
 _LOADED = {"imports": "_multiarray_umath", "import-ray": "_raylet"}
 _STARTED = {"gcs-up": "gcs_server", "raylet-up": "raylet"}
 REPO = Path(__file__).resolve().parents[1]

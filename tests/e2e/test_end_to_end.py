@@ -38,8 +38,25 @@ def study(tmp_path_factory: pytest.TempPathFactory, rvd_drive) -> tuple[Path, ob
     # study finds it complete and of this scenario, and labels, trains and evaluates on it.
     shutil.copytree(rvd_drive("ci-tiny"), out / "drive")
     result = run_study(scenario, out, StudySettings(variants=("concat",), iterations=ITERATIONS), progress=False,
-                       say=lambda _m: None)
+                       say=SAID.append)
     return out, result
+
+
+#: What the study's first run said (its expected duration first, then its stages).
+SAID: list[str] = []
+
+
+def test_the_study_says_its_expected_duration_first_and_keeps_its_speeds(study: tuple[Path, object]) -> None:
+    from harness.study_estimate import SpeedRecord, stage_key
+
+    assert SAID[0].startswith("expected duration: "), SAID[:3]
+    assert "simulate: 0 s (already complete)" in SAID[1]  # the drive came from the cache
+    assert "train RGB + radar, concatenation" in SAID[3] and " s, " in SAID[3]
+    assert next(i for i, m in enumerate(SAID) if m.startswith("[1/")) > 3  # before the stages
+    speeds = SpeedRecord.load().speeds  # CACHE/speeds.json, shared by the suite: present, not compared
+    for key in ("label/ci-tiny", stage_key("train", config="cpu", fusion="concat"), "evaluate/ci-tiny",
+                "report/ci-tiny"):
+        assert speeds.get(key, 0) > 0, key
 
 
 def test_combined_labels_beat_wide_only_against_the_truth(study: tuple[Path, object]) -> None:

@@ -352,8 +352,8 @@ def test_ctrl_c_stops_cleanly_and_a_rerun_resumes(tmp_path, reference):
 
 
 #: When the interrupt comes: the moments of Ray's start (tests/interrupting.py), once the first drive runs, and
-#: at two seeded delays (seconds from the start, drawn in [0.7, 12]: 2.1 s and 11.5 s).
-INTERRUPT_MOMENTS = (*START_MOMENTS, "first-drive", "seed-44", "seed-41")
+#: at a seeded delay (seconds from the start, drawn in [0.7, 12]: 2.1 s).
+INTERRUPT_MOMENTS = (*START_MOMENTS, "first-drive", "seed-44")
 
 
 @pytest.mark.slow

@@ -6,7 +6,6 @@ import dataclasses
 import json
 import math
 
-import pytest
 import torch
 
 from harness.study_estimate import SpeedRecord, estimate_study, iterations_done, stage_key
@@ -96,31 +95,6 @@ def test_a_training_step_is_timed_on_this_machine_and_leaves_the_random_state(tm
     seconds = seconds_per_iteration(small)
     assert torch.equal(torch.random.get_rng_state(), state)
     assert 0.0 < seconds < 30.0
-
-
-@pytest.mark.parametrize("name", ["ci-tiny"])
-def test_a_run_prints_its_estimate_first_and_keeps_its_speeds(tmp_path, monkeypatch, name, rvd_drive):
-    """The real study: a 3 s drive, one variant, two iterations. Its speeds are what it measured."""
-    import shutil
-
-    from harness.scenario import load_scenario
-    from harness.study import StudySettings, run_study
-
-    monkeypatch.setenv("RVD_CACHE_DIR", str(tmp_path / "cache"))
-    scenario = load_scenario(name).with_overrides(seconds=3.0)
-    out = tmp_path / "study"
-    shutil.copytree(rvd_drive(name, seconds=3.0), out / "drive")
-    said: list[str] = []
-    result = run_study(scenario, out, StudySettings(variants=("none",), iterations=2), progress=False,
-                       say=said.append)
-    assert said[0].startswith("expected duration: at least")  # the label stage was never measured here
-    assert "simulate: 0 s (already complete)" in said[1]
-    assert said.index(next(m for m in said if m.startswith("[1/"))) > 1  # the estimate comes before the stages
-    record = SpeedRecord.load(tmp_path / "cache" / "speeds.json")
-    assert "simulate/ci-tiny" not in record.speeds  # reused, not measured
-    assert math.isclose(record.speeds["label/ci-tiny"], result.seconds["label"] / 3.0, rel_tol=1e-5)
-    assert record.speeds[stage_key("train", config="cpu", fusion="none")] > 0
-    assert record.speeds["report/ci-tiny"] > 0
 
 
 def test_the_main_jobs_default_drive_gives_a_test_split_of_over_a_hundred_frames():

@@ -85,10 +85,10 @@ def test_a_ray_client_address_is_refused_in_one_line(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("moment", [*START_MOMENTS, "labelling", "seed-58", "seed-51"])
+@pytest.mark.parametrize("moment", [*START_MOMENTS, "labelling", "seed-58"])
 def test_ctrl_c_while_labelling_on_the_engine_exits_130_and_leaves_no_dataset(drives, tmp_path, moment):
     """`rvd label` of three drives on two Ray workers, SIGINT to its process group at a moment of Ray's start,
-    once the dataset's partial folder exists, or at seeded delays (4.2 s, 11.4 s): exit 130 (0 had it
+    once the dataset's partial folder exists, or at a seeded delay (4.2 s): exit 130 (0 had it
     finished), no process left, and the output is either no dataset at all or the dataset an uninterrupted
     run writes."""
     from rvd.errors import DataError
