@@ -4,7 +4,7 @@ Each stage's time is its work times a speed measured here:
 
 - training, per variant: the iterations still to train times the seconds per iteration an earlier
   ``rvd run`` of the same training config and variant measured on this machine, else one warm-up and
-  two training steps timed now (:func:`rvd.training.step_timing.seconds_per_iteration`, about 2 s
+  two training steps timed now (:func:`rvd.training.step_timing.seconds_per_iteration`, about 5 s
   per variant on 2 cores; the step alone, without the loader beside it);
 - simulate, label, evaluate and report: the seconds per second of driving (per run for the report)
   that an earlier ``rvd run`` of the same scenario measured on this machine; a stage without such a
