@@ -2,9 +2,10 @@
 
 A frame set is one instant's images of every camera (A and B). Baselines, on the same drive:
 
-* for the MCAP: reading every rendered frame's PNG from the drive (file read and sha256 against the
-  manifest, no decode: :meth:`rvd.drive.Drive.frame_png`), which the export does for each image before it
-  writes it with everything else (annotations, radar, truth, transforms);
+* for the MCAP: every rendered frame read from the drive and encoded as PNG, one at a time
+  (:meth:`rvd.drive.Drive.frame_png`: file read, sha256 against the manifest, decode, PNG encode), which the
+  export does for each image (on threads, a few frames ahead) before it writes it with everything else
+  (annotations, radar, truth, transforms);
 * for the video: reading and decoding every frame of A and B (:meth:`rvd.drive.Drive.frames`, read ahead on
   threads), which drawing and encoding add to.
 
@@ -95,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         size_mb = (root / "drive.mcap").stat().st_size / 1e6
         decode = _best(args.repeat, lambda: _read_decode(drive))
         video = _best(args.repeat, lambda: write_video(drive, root / "drive.mp4", overlays))
-        print(f"read PNGs (bare)    {n / read:8.1f} frame sets/s")
+        print(f"read + PNG (bare)    {n / read:8.1f} frame sets/s")
         print(f"export mcap         {n / mcap:8.1f} frame sets/s   ratio {read / mcap:5.2f} of the bare read "
               f"({size_mb:.1f} MB, {size_mb / max(duration_ns / 1e9, 1e-9):.1f} MB per second of driving)")
         print(f"read + decode       {n / decode:8.1f} frame sets/s")

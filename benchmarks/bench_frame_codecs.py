@@ -2,8 +2,9 @@
 
     python benchmarks/bench_frame_codecs.py [--drive DRIVE] [--frames 20] [--repeat 3] [--threads 1]
 
-Labelling decodes every frame it keeps (``rvd.drive.png_rgb``: OpenCV's PNG at zlib level 1 today), and
-at 1280 x 960 that decode is most of its time (docs/dataset-format.md, ``bench_label.py``). This prints,
+Labelling decodes every frame it keeps, and with OpenCV's PNG at zlib level 1 (drive versions 1-3) that
+decode was most of its time at 1280 x 960; these figures chose drive version 4's codec (``rvd.frame_codec``,
+docs/labelling.md "The frame codec"), which this measures beside the others. This prints,
 per codec and setting that is installed, on real rendered frames: the decode time per frame in CPU
 milliseconds (the process's CPU time: what a core spends, whatever else runs), the encode time, the
 bytes per frame and per second of driving (both cameras at the drive's rendered frame rate), each
@@ -58,6 +59,9 @@ def _codecs(threads: int) -> list[tuple[str, Callable[[np.ndarray], bytes], Call
     out = [(f"opencv png level {lv}", cv_png(lv), cv_decode) for lv in (0, 1, 3, 6)]
     out.append(("opencv png level 1, huffman only", cv_png(1, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY), cv_decode))
     out.append(("opencv png level 1, rle", cv_png(1, cv2.IMWRITE_PNG_STRATEGY_RLE), cv_decode))
+    from rvd.frame_codec import frame_bytes, frame_rgb
+
+    out.append(("rvd.frame_codec (the drive's: zstandard level 1 of the .npy)", frame_bytes, frame_rgb))
     try:
         pyspng = importlib.import_module("pyspng")
         out.append(("pyspng decode (of opencv png level 1)", cv_png(1), pyspng.load))

@@ -8,14 +8,14 @@ labels it and prints:
 * frames labelled per second, end to end (open + plan + label + write), by the wall clock and per
   CPU-second (the process's CPU time, all threads: frames per second per core, which other jobs on
   the machine disturb far less than the wall clock);
-* the share of each stage: read (file read, sha256, PNG decode; with the drive's read-ahead, the wait
+* the share of each stage: read (file read, sha256, frame decode; with the drive's read-ahead, the wait
   for the frame), combine, radar (ego-motion subtraction is per drive; projection and circles per
   frame), crop (crop, downscale, box transform), write (arrays streamed and hashed + COCO);
 * the ratio to a bare baseline: reading the same frames from the drive and nothing else, one at a
   time (``Drive.frame``) and read ahead on threads (``Drive.frames``).
 
 Usage: ``python benchmarks/bench_label.py [--frames 40] [--boxes 12] [--targets 128] [--scale 1.0]
-[--repeat 2] [--png-compression 1]``
+[--repeat 2] [--frame-compression 1]``
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import numpy as np
 
 from rvd import drive as d
 from rvd.drive import open_drive
+from rvd.frame_codec import FRAME_SUFFIX, FRAME_ZSTD_LEVEL, frame_bytes
 from rvd.frame_selection import select_frames
 from rvd.labelling.pipeline import LabelSettings, Timings, label_drives
 from sensors.rig import RigConfig, build_rig
@@ -49,7 +50,7 @@ def _boxes(rng: np.random.Generator, n: int, w: int, h: int) -> np.ndarray:
 
 
 def write_drive(path: Path, n_rendered: int, boxes: int, targets: int, scale: float, seed: int = 0,
-                png_compression: int = d.PNG_COMPRESSION) -> Path:
+                frame_compression: int = FRAME_ZSTD_LEVEL) -> Path:
     rng = np.random.default_rng(seed)
     rig = build_rig(RigConfig(scale=scale))
     w, h = rig.camera_a.image_size.width_px, rig.camera_a.image_size.height_px
@@ -89,7 +90,7 @@ def write_drive(path: Path, n_rendered: int, boxes: int, targets: int, scale: fl
             wr.write_detections(cam, det())
         for i in rendered:
             rgb = base + rng.integers(0, 4, base.shape, dtype=np.uint8)
-            wr.write_frame_png("camera_a", int(i), d.png_bytes(rgb, png_compression))
+            wr.write_frame_file("camera_a", int(i), frame_bytes(rgb, frame_compression))
         wr.write_truth_camera("camera_a", truth)
         wr.write_radar(radar)
         wr.write_egomotion(ego)
@@ -103,17 +104,17 @@ def main() -> None:
     ap.add_argument("--targets", type=int, default=128, help="radar targets per scan (both beams)")
     ap.add_argument("--scale", type=float, default=1.0, help="rig scale (1.0: 1280x960 -> 640x256)")
     ap.add_argument("--repeat", type=int, default=2, help="label this many times, report the best")
-    ap.add_argument("--png-compression", type=int, default=d.PNG_COMPRESSION,
-                    help="zlib level of the drive's PNGs (the scenario's [recording] png_compression)")
+    ap.add_argument("--frame-compression", type=int, default=FRAME_ZSTD_LEVEL,
+                    help="Zstandard level of the drive's frame files (the scenario's [recording] frame_compression)")
     args = ap.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench_label_"))
     try:
         t0 = time.perf_counter()
         drive_path = write_drive(root / "drive", args.frames, args.boxes, args.targets, args.scale,
-                                 png_compression=args.png_compression)
-        size_mb = sum(f.stat().st_size for f in (drive_path / "cameras").rglob("*.png")) / 1e6 / args.frames
-        print(f"synthetic drive: {args.frames} frames ({size_mb:.2f} MB PNG each, zlib level "
-              f"{args.png_compression}), {args.boxes} boxes/camera/frame, {args.targets} targets/scan, "
+                                 frame_compression=args.frame_compression)
+        size_mb = sum(f.stat().st_size for f in (drive_path / "cameras").rglob("*" + FRAME_SUFFIX)) / 1e6 / args.frames
+        print(f"synthetic drive: {args.frames} frames ({size_mb:.2f} MB each, Zstandard level "
+              f"{args.frame_compression}), {args.boxes} boxes/camera/frame, {args.targets} targets/scan, "
               f"scale {args.scale} (written in {time.perf_counter() - t0:.1f} s)")
         # baselines: read every frame to be labelled from the drive, nothing else (one at a time; read ahead)
         base: dict[str, tuple[float, float]] = {}

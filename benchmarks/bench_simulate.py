@@ -46,12 +46,15 @@ def main(argv: list[str] | None = None) -> int:
         out = record_drive(scenario, Path(tmp) / "drive", times=times)
         wall = time.perf_counter() - start
         size_mb = sum(p.stat().st_size for p in out.rglob("*") if p.is_file()) / 1e6
+        frames_mb = sum(p.stat().st_size for p in (out / "cameras").rglob("*.npy.zst")) / 1e6
 
     n = max(times.frame_sets, 1)
     render_s = max(times.seconds["render"], 1e-9)
     print(f"scenario {scenario.name}  {args.seconds:g} s of driving  render_frames={args.render_frames}  "
           f"rig scale {scenario.rig.scale:g}")
     print(f"frame sets {times.frame_sets}  radar scans {times.radar_scans}  drive {size_mb:.1f} MB  wall {wall:.2f} s")
+    print(f"size per second of driving: {size_mb / args.seconds:.2f} MB, of which the frames "
+          f"{frames_mb / args.seconds:.2f} MB")
     print(f"end to end      {times.frame_sets / wall:8.2f} frame sets/s   "
           f"({args.seconds / wall:.3f} s of driving per second)")
     print(f"render only     {times.frame_sets / render_s:8.2f} frame sets/s (baseline)")

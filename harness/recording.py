@@ -13,7 +13,7 @@
    ``[recording] render_frames``: ``"all"``, or ``"selected"``: only the frames
    :func:`rvd.frame_selection.select_frames` keeps (paper III-E: within 10 ms of a radar scan, then
    every 5th), about 1 in 15, since rendering dominates the cost. Timestamps of every frame are
-   recorded either way and meta says which mode was used. PNG encoding runs in a worker thread while
+   recorded either way and meta says which mode was used. Frame encoding runs in a worker thread while
    the next frame set renders. ``render_setup`` (scene and meshes, once per drive; the GL contexts are
    pooled per process by ``default_cameras``, so a worker's following drives skip them) is timed apart.
 6. **detector** (:func:`emulate_detector`): the emulated labelling detector on the rendered frames of
@@ -49,6 +49,7 @@ from harness.drive_tables import (
 from harness.scenario import RecordingSettings, Scenario
 from rvd import drive as rd
 from rvd.calibration import Rig
+from rvd.frame_codec import frame_bytes
 from rvd.frame_selection import select_frames
 from rvd.host_memory import release_freed_memory
 from rvd.locks import folder_lock, running_command
@@ -164,21 +165,21 @@ def estimate_egomotion(scenario: Scenario, states: Sequence[WorldState]) -> rd.E
 def render_frames(cameras: CameraStage, names: tuple[str, ...], states: Sequence[WorldState], frames: np.ndarray,
                   writer: rd.DriveWriter, settings: RecordingSettings, times: StageTimes, *, show_progress: bool,
                   desc: str, on_frame: Callable[[int, int], None] | None) -> Rendered:
-    """Stage 5: render ``frames`` on every camera and write their PNGs; gather their truth.
+    """Stage 5: render ``frames`` on every camera and write their frame files; gather their truth.
 
-    PNG encoding (cv2 releases the GIL) runs in a worker thread while the next frame set renders; at
+    Frame encoding (Zstandard releases the GIL) runs in a worker thread while the next frame set renders; at
     most a few frame sets wait, so memory stays bounded. File bytes do not depend on write order.
     """
     out = Rendered(frames=frames, truth_rows={n: [] for n in names}, clutter_rows={n: [] for n in names},
                    conditions=cameras.conditions())
-    encoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="png")
+    encoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="frame-encode")
     pending: deque[tuple[str, int, Future[bytes]]] = deque()
     bar = progress_bar(total=len(frames), desc=desc, unit="frame set", enabled=show_progress)
 
     def drain(keep: int) -> None:
         while len(pending) > keep:
             name, index, future = pending.popleft()
-            writer.write_frame_png(name, index, future.result())
+            writer.write_frame_file(name, index, future.result())
 
     try:
         for done, i in enumerate(frames, start=1):
@@ -187,7 +188,7 @@ def render_frames(cameras: CameraStage, names: tuple[str, ...], states: Sequence
             with times.stage("write"):
                 for name in names:
                     shot = shots[name]
-                    pending.append((name, int(i), encoder.submit(rd.png_bytes, shot.rgb, settings.png_compression)))
+                    pending.append((name, int(i), encoder.submit(frame_bytes, shot.rgb, settings.frame_compression)))
                     n = len(np.asarray(shot.truth["actor_id"]))
                     out.truth_rows[name].append({"frame_index": np.full(n, i, np.int64), **shot.truth})
                     out.clutter_rows[name].append((int(i), shot.clutter_boxes_xyxy_px))

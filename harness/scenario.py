@@ -40,13 +40,14 @@ class RecordingSettings:
     :func:`rvd.frame_selection.select_frames` keeps against the radar timestamps with
     ``selection_max_offset_ms`` and ``selection_every`` (the values labelling will use; the paper's
     10 ms and 5). Unrendered frames keep their timestamps; meta records the mode.
-    ``png_compression``: zlib level of the lossless PNGs (0-9; 1 is fast and near the smallest).
+    ``frame_compression``: Zstandard level of the frame files (1-22, all lossless; 1 is the fastest,
+    :mod:`rvd.frame_codec`).
     """
 
     render_frames: Literal["all", "selected"] = "all"
     selection_max_offset_ms: float = bounded(10.0, ge=0.0, le=1000.0)
     selection_every: int = bounded(5, ge=1)
-    png_compression: int = bounded(1, ge=0, le=9)
+    frame_compression: int = bounded(1, ge=1, le=22)
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -8,7 +8,7 @@ A drive is one directory, documented field by field in docs/drive-format.md::
       calibration.json              rvd.calibration.rig_to_json(rig)
       cameras/<name>/timestamps_ns.npy   (F,) int64: every frame the camera took
       cameras/<name>/rendered.npy        (K,) int64: the frame indices that have an image, sorted
-      cameras/<name>/frames/<i:06d>.png  lossless RGB frame i
+      cameras/<name>/frames/<i:06d>.npy.zst  lossless RGB frame i (rvd.frame_codec: Zstandard of its .npy)
       radar/scans.npz               flat target table with a scan index (RadarScans)
       egomotion.npz                 EgoMotion: the ego's velocity and yaw rate as visual odometry estimates it
       detections/<name>.npz         Detections of a 2D detector on camera <name>
@@ -28,7 +28,7 @@ written with fixed zip timestamps (and no creation time anywhere), so the same c
 bytes: the same scenario and seed give an identical drive, file for file.
 
 Reading: :func:`open_drive` refuses a folder without a manifest (incomplete) and any file whose size
-does not match the manifest; every non-image file is hashed on open, each PNG when it is read (one
+does not match the manifest; every non-image file is hashed on open, each frame file when it is read (one
 read of the file: the bytes are hashed and decoded from the same buffer). A mismatch is a
 :class:`~rvd.errors.DataError` naming the file. Matching hashes are not enough: the invariants the format
 promises across files (timestamps strictly increasing, meta's counts equal to what is there, boxes inside
@@ -64,6 +64,7 @@ import numpy as np
 from rvd import __version__
 from rvd.calibration import Rig, rig_from_json, rig_to_json
 from rvd.errors import DataError
+from rvd.frame_codec import FRAME_SUFFIX, frame_bytes, frame_rgb
 from rvd.manifest import (
     MANIFEST,  # noqa: F401 - the drive's names of the shared mechanism, imported from here by others
     PARTIAL_SUFFIX,  # noqa: F401
@@ -76,7 +77,7 @@ from rvd.manifest import (
 )
 
 DRIVE_FORMAT = "rvd-drive"
-DRIVE_VERSION = 3
+DRIVE_VERSION = 4
 #: What changed in each version, for the message that refuses a drive of another version.
 VERSION_HISTORY: dict[int, str] = {
     1: "the first layout",
@@ -84,10 +85,12 @@ VERSION_HISTORY: dict[int, str] = {
        "and the cameras' contrast and perceivable flags",
     3: "truth/actors.npz and truth/ego_poses.npz carry tangent_mps, the velocities at the ticks' instants that "
        "the traffic's C1 (cubic Hermite) interpolation between ticks uses",
+    4: "camera frames are Zstandard-compressed .npy files (frames/<i>.npy.zst, rvd.frame_codec) instead of PNGs: "
+       "labelling decodes them about eight times faster",
 }
 #: The drive as a manifest-last folder (rvd.manifest): images are hashed when read, the rest on open.
 DRIVE_KIND = FolderKind(DRIVE_FORMAT, DRIVE_VERSION, "drive", VERSION_HISTORY,
-                        fix_old="record it again with this rvd (rvd simulate)", lazy_suffixes=(".png",),
+                        fix_old="record it again with this rvd (rvd simulate)", lazy_suffixes=(FRAME_SUFFIX,),
                         markers=("meta.json",))
 
 #: The two detection classes (the paper labels vehicles and pedestrians/cyclists).
@@ -112,7 +115,8 @@ NOT_MEASURED = -1.0
 # Zip entries get this date so that .npz bytes do not depend on when they were written.
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_]*$")
-#: zlib level of the PNGs rvd writes: lossless either way; level 1 is several times faster than the default 3.
+#: zlib level of the PNGs rvd writes (exports, plots, the renderer's files; drive frames are rvd.frame_codec's):
+#: lossless either way; level 1 is several times faster than the default 3.
 PNG_COMPRESSION = 1
 #: How many frames :meth:`Drive.prefetch` and :meth:`Drive.frames` read ahead of the one in use (each held
 #: decoded: 3.7 MB at 1280 x 960), on as many threads as that, at most one per usable core.
@@ -717,8 +721,11 @@ def npy_bytes(array: np.ndarray) -> bytes:
 def png_bytes(rgb: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
     """Lossless PNG of an (H, W, 3) uint8 RGB image (stored as RGB; OpenCV's BGR order is undone).
 
-    The one PNG encoder of the project: drive frames, the renderer's files, plots and figures.
-    ``compression`` is the zlib level (0-9); every level is lossless.
+    The one PNG encoder of the project: exports, the renderer's files, plots and figures.
+    ``compression`` is the zlib level (0-9); every level is lossless. Each row is filtered with PNG's Sub
+    filter (where OpenCV offers the choice, >= 4.11) and deflated with zlib's RLE strategy: on a rendered
+    1280 x 960 frame at level 1, 47 ms and 1.88 MB against 92 ms and 2.11 MB for OpenCV's default
+    (adaptive filters, default strategy; one core, 2026-12-22).
     """
     # OpenCV loads only when an image is encoded, decoded or drawn (a heavy import).
     import cv2
@@ -728,8 +735,10 @@ def png_bytes(rgb: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
         raise ValueError(f"rgb: expected (H, W, 3) uint8, got {img.shape} {img.dtype}")
     if not 0 <= int(compression) <= 9:
         raise ValueError(f"compression: must be a zlib level in [0, 9], got {compression}")
-    ok, enc = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]),
-                           [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    params = [cv2.IMWRITE_PNG_COMPRESSION, int(compression), cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER"):
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+    ok, enc = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]), params)
     if not ok:
         raise RuntimeError("cv2.imencode failed to encode a PNG")
     return enc.tobytes()
@@ -763,7 +772,7 @@ def png_rgb(data: bytes | bytearray | memoryview, *, source: str | Path = "<png>
 
 def frame_path(camera: str, index: int) -> str:
     """The drive-relative path of camera ``camera``'s frame ``index``."""
-    return f"cameras/{camera}/frames/{index:06d}.png"
+    return f"cameras/{camera}/frames/{index:06d}{FRAME_SUFFIX}"
 
 
 # --------------------------------------------------------------------------------------------------
@@ -847,7 +856,8 @@ class DriveWriter:
         self._put(f"cameras/{name}/timestamps_ns.npy", npy_bytes(t))
 
     def write_frame(self, name: str, index: int, rgb: np.ndarray) -> None:
-        """Frame ``index`` of camera ``name``: (H, W, 3) uint8 RGB, lossless PNG."""
+        """Frame ``index`` of camera ``name``: (H, W, 3) uint8 RGB, stored losslessly
+        (:func:`rvd.frame_codec.frame_bytes`)."""
         self._camera(name)
         img = np.asarray(rgb)
         if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
@@ -856,14 +866,15 @@ class DriveWriter:
             size = self._rig.camera(name).image_size
             if img.shape[:2] != (size.height_px, size.width_px):
                 raise ValueError(f"rgb: {name} images are {size.height_px}x{size.width_px}, got {img.shape[:2]}")
-        self.write_frame_png(name, index, png_bytes(img))
+        self.write_frame_file(name, index, frame_bytes(img))
 
-    def write_frame_png(self, name: str, index: int, png: bytes) -> None:
-        """Frame ``index`` of camera ``name`` as already-encoded PNG bytes (e.g. from a worker)."""
+    def write_frame_file(self, name: str, index: int, data: bytes) -> None:
+        """Frame ``index`` of camera ``name`` as an already-encoded frame file (:func:`rvd.frame_codec.frame_bytes`,
+        e.g. from an encoder thread)."""
         self._camera(name)
         if index < 0:
             raise ValueError(f"index: must be >= 0, got {index}")
-        self._put(frame_path(name, index), png)
+        self._put(frame_path(name, index), data)
         self._rendered.setdefault(name, []).append(int(index))
 
     def write_radar(self, scans: RadarScans) -> None:
@@ -974,10 +985,10 @@ def _check_count(meta: Mapping[str, Any], key: str, found: int, meta_file: Path,
 
 
 def check_camera_files(drive_path: Path, meta: Mapping[str, Any], camera: str, width_px: int, height_px: int,
-                       t_ns: np.ndarray, rendered: np.ndarray, pngs: np.ndarray) -> None:
+                       t_ns: np.ndarray, rendered: np.ndarray, images: np.ndarray) -> None:
     """The invariants of camera ``camera``'s files: ``t_ns`` (F,) int64 strictly increasing (its
-    timestamps_ns.npy); ``rendered`` (K,) int64 strictly increasing in [0, F), the same frames as the PNGs
-    the manifest lists (``pngs`` (P,) int64, sorted); meta's ``n_frames``, ``width_px``, ``height_px``,
+    timestamps_ns.npy); ``rendered`` (K,) int64 strictly increasing in [0, F), the same frames as the frame
+    files the manifest lists (``images`` (P,) int64, sorted); meta's ``n_frames``, ``width_px``, ``height_px``,
     ``rendering.n_rendered`` (and mode "all": every frame) equal to them. DataError naming file and field."""
     meta_file = drive_path / "meta.json"
     t_file = drive_path / "cameras" / camera / "timestamps_ns.npy"
@@ -993,12 +1004,12 @@ def check_camera_files(drive_path: Path, meta: Mapping[str, Any], camera: str, w
         bad = int(rendered[0] if rendered[0] < 0 else rendered[-1])
         raise DataError(f"{r_file}: rendered: frame {bad} is not in [0, {t_ns.size}) ({t_file.name} has "
                         f"{t_ns.size} frames)")
-    if not np.array_equal(rendered, pngs):
-        extra = np.setdiff1d(pngs, rendered)
+    if not np.array_equal(rendered, images):
+        extra = np.setdiff1d(images, rendered)
         if extra.size:
             raise DataError(f"{drive_path / frame_path(camera, int(extra[0]))}: frame {int(extra[0])} has an image "
                             f"but is not listed in {r_file.name}")
-        lost = int(np.setdiff1d(rendered, pngs)[0])
+        lost = int(np.setdiff1d(rendered, images)[0])
         raise DataError(f"{r_file}: rendered: frame {lost} is listed but {frame_path(camera, lost)} is not in "
                         "the manifest")
     _check_count(meta, "rendering.n_rendered", rendered.size, meta_file, f"cameras/{camera}/{r_file.name} lists")
@@ -1149,18 +1160,19 @@ class Drive:
 
     # -- invariants -------------------------------------------------------------------------------
     def _check_cameras(self) -> None:
-        """Each camera's timestamps, rendered list, PNGs and meta's counts (:func:`check_camera_files`)."""
-        pngs: dict[str, list[int]] = {}
+        """Each camera's timestamps, rendered list, frame files and meta's counts (:func:`check_camera_files`)."""
+        images: dict[str, list[int]] = {}
+        cut = len(FRAME_SUFFIX)
         for rel in self._files:
-            parts = rel.split("/")  # cameras/<camera>/frames/<i:06d>.png
-            if len(parts) == 4 and parts[0] == "cameras" and parts[2] == "frames" and rel.endswith(".png") \
-                    and parts[3][:-4].isdigit():
-                pngs.setdefault(parts[1], []).append(int(parts[3][:-4]))
+            parts = rel.split("/")  # cameras/<camera>/frames/<i:06d>.npy.zst
+            if len(parts) == 4 and parts[0] == "cameras" and parts[2] == "frames" and rel.endswith(FRAME_SUFFIX) \
+                    and parts[3][:-cut].isdigit():
+                images.setdefault(parts[1], []).append(int(parts[3][:-cut]))
         for name in self.camera_names:
             size = self.rig.camera(name).image_size
             t_ns, rendered = self._npy(f"cameras/{name}/timestamps_ns.npy"), self._npy(f"cameras/{name}/rendered.npy")
             check_camera_files(self.path, self.meta, name, size.width_px, size.height_px, t_ns, rendered,
-                               np.array(sorted(pngs.get(name, [])), dtype=np.int64))
+                               np.array(sorted(images.get(name, [])), dtype=np.int64))
 
     def _in_image(self, name: str, relpath: str) -> Callable[[Any], None]:
         """The check of a camera table (:class:`Detections`, :class:`CameraTruth`) against camera ``name``."""
@@ -1198,18 +1210,17 @@ class Drive:
         if rel not in self._files:
             raise DataError(f"{self.path}: camera {name} has no image for frame {i} "
                             f"(rendering: {self.meta.get('rendering', {}).get('mode', '?')})")
-        return png_rgb(self._read(rel), source=self.path / rel)
+        size = self.rig.camera(name).image_size
+        return frame_rgb(self._read(rel), source=self.path / rel, shape=(size.height_px, size.width_px))
 
-    def frame_png(self, name: str, i: int) -> bytes:
-        """Frame ``i`` of camera ``name`` as its PNG bytes, as recorded (hashed against the manifest, not decoded):
-        for writers that pass the image on as it is (``rvd export --format mcap``). Errors as :meth:`frame`'s."""
+    def frame_png(self, name: str, i: int, compression: int = PNG_COMPRESSION) -> bytes:
+        """Frame ``i`` of camera ``name`` as PNG bytes (:func:`png_bytes` of :meth:`frame`, zlib level
+        ``compression``): for writers that hand images on as PNG (``rvd export --format mcap``). The drive
+        stores frames in its own codec (:mod:`rvd.frame_codec`), so this encodes: about 0.1 s a 1280 x 960
+        frame at level 1. Errors as :meth:`frame`'s. It reads the frame itself (not through a :meth:`prefetch`
+        plan), so several threads may call it at once."""
         self._check_camera(name)
-        i = int(i)
-        rel = frame_path(name, i)
-        if rel not in self._files:
-            raise DataError(f"{self.path}: camera {name} has no image for frame {i} "
-                            f"(rendering: {self.meta.get('rendering', {}).get('mode', '?')})")
-        return self._read(rel)
+        return png_bytes(self._load_frame(name, int(i)), compression)
 
     def frame(self, name: str, i: int) -> np.ndarray:
         """Frame ``i`` of camera ``name``: (H, W, 3) uint8 RGB.
@@ -1232,7 +1243,7 @@ class Drive:
     def prefetch(self, name: str, indices: Iterable[int], *, depth: int = FRAME_READ_AHEAD) -> None:
         """Read camera ``name``'s frames ``indices`` ahead, in that order, for the :meth:`frame` calls to come.
 
-        Up to ``depth`` frames are read (file read, sha256 check, PNG decode: all of which release the
+        Up to ``depth`` frames are read (file read, sha256 check, frame decode: all of which release the
         GIL) on worker threads while the caller works on the current one; :meth:`frame` hands each over
         when it is asked for. Asking in another order only costs the read-ahead: a frame not planned, or
         planned but already dropped, is read then. Asking for a planned frame drops the planned frames

@@ -24,7 +24,7 @@ key                                              what                           
                                                  each frame drawn with their range at their
                                                  pixel (pairing, projection, encoding)
 ``timing/label_ratio``                           labelling's seconds per frame over a bare     lower
-                                                 PNG decode of the same frames
+                                                 read (and decode) of the same frames
 ===============================================  ===========================================  =========
 
 BIN is ``all``, ``depth_m`` or ``height_px`` (each bin of the binning a metric of its own); CLASS is a
@@ -263,7 +263,7 @@ def values(spec: MetricSpec, row: str, ev: CaseEvidence, weights: NDArray[np.int
         return float(point), (rec_b if spec.family == "recall" else ap_b)
     if spec.family == "timing":
         t = ev.meta.get("timings", {})
-        label_s, bare_s = t.get("label_s_per_frame"), t.get("png_decode_s_per_frame")
+        label_s, bare_s = t.get("label_s_per_frame"), t.get("frame_read_s_per_frame")
         return (float(label_s / bare_s) if label_s and bare_s else None), None
     v, unit, stat = _samples(spec, ev)
     point = weighted_stat(v, unit, ones, stat)[0]

@@ -78,8 +78,6 @@ class CheckResult:
 
 
 def _label(case: Case, drives: list[Path], out: Path, say: Callable[[str], None]) -> tuple[Path, dict[str, float]]:
-    import cv2
-
     from rvd.drive import open_drive
     from rvd.labelling.pipeline import label_drives
 
@@ -89,19 +87,15 @@ def _label(case: Case, drives: list[Path], out: Path, say: Callable[[str], None]
     label_s = time.perf_counter() - t0
     ds = open_dataset(dataset)
     opened = {x["name"]: open_drive(drives[k]) for k, x in enumerate(ds.manifest["drives"])}
-    pngs = []
-    for split in SPLITS:
-        if ds.manifest["splits"].get(split):
-            for f in ds.split(split).frames:
-                d = opened[f["drive"]]
-                pngs.append(d.frame_png(d.rig.camera_a.name, int(f["frame_index"])))
-    n = len(pngs)
+    wanted = [(opened[f["drive"]], int(f["frame_index"])) for split in SPLITS if ds.manifest["splits"].get(split)
+              for f in ds.split(split).frames]
+    n = len(wanted)
     t0 = time.perf_counter()
-    for data in pngs:
-        cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    decode_s = time.perf_counter() - t0
+    for d, i in wanted:  # the bare baseline: read, hash and decode the same frames, nothing else
+        d.frame(d.rig.camera_a.name, i)
+    read_s = time.perf_counter() - t0
     say(f"check: {case.name}: labelled {n} frames in {label_s:.1f} s")
-    return dataset, {"label_s_per_frame": label_s / max(n, 1), "png_decode_s_per_frame": decode_s / max(n, 1)}
+    return dataset, {"label_s_per_frame": label_s / max(n, 1), "frame_read_s_per_frame": read_s / max(n, 1)}
 
 
 def _system(s: SuiteSystem, runs: Mapping[str, Path], suite_dir: Path) -> System:

@@ -42,7 +42,9 @@ from __future__ import annotations
 
 import fnmatch
 import heapq
-from collections.abc import Iterator, Sequence
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -113,6 +115,24 @@ CLASS_RGBA: dict[str, tuple[float, float, float, float]] = {
 # image's time when the image arrives).
 _ORDER_TRUTH, _ORDER_SENSOR, _ORDER_IMAGE = 0, 1, 2
 WORLD, EGO = "world", "ego"
+
+
+#: How many frames the MCAP export encodes as PNG ahead of the one it writes, each on its own thread.
+PNG_AHEAD = 2
+
+
+def _ahead(fn: Callable[[int], bytes], items: Sequence[int], depth: int = PNG_AHEAD) -> Iterator[bytes]:
+    """``fn(item)`` of each item, in order, computed ``depth`` items ahead on threads (the PNG encode and the
+    frame decode release the GIL). An error is raised at its item's turn; closing the iterator early
+    waits for the work in flight and drops it."""
+    with ThreadPoolExecutor(max_workers=max(depth, 1), thread_name_prefix="mcap-png") as pool:
+        pending: deque[Future[bytes]] = deque()
+        for item in items:
+            pending.append(pool.submit(fn, item))
+            if len(pending) > depth:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 def _ts(t_ns: int) -> Timestamp:
@@ -314,11 +334,12 @@ class _Sources:
         t_all = self.drive.camera_timestamps_ns(cam)
         frames = frames[self._in_range(t_all[frames])]
         c = self.drive.rig.camera(cam)
+        pngs = _ahead(lambda i: self.drive.frame_png(cam, i), frames.tolist() if image in self.topics else [])
         for i in frames.tolist():
             t = int(t_all[i])
             if image in self.topics:
                 yield t, _ORDER_IMAGE, image, CompressedImage(timestamp=_ts(t), frame_id=cam,
-                                                              data=self.drive.frame_png(cam, i), format="png")
+                                                              data=next(pngs), format="png")
             if calib in self.topics:
                 yield t, _ORDER_IMAGE, calib, _calibration(c, t)
             for kind in kinds:

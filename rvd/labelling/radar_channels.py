@@ -142,8 +142,12 @@ def draw_circles(uv_px: ArrayLike, range_m: ArrayLike, values: ArrayLike, width_
     circle when its centre (col + 0.5, row + 0.5) is within ``radius_px`` of the target.
     """
     bg = np.asarray(background, dtype=np.uint8).reshape(-1)
+    # One row, then the rows: numpy broadcasts a (C,) value over (H, W, C) a pixel at a time (1.1 ms at
+    # 640 x 256 x 2), a (W, C) row over H as whole rows (0.01 ms).
+    row = np.empty((width_px, bg.size), dtype=np.uint8)
+    row[...] = bg
     img = np.empty((height_px, width_px, bg.size), dtype=np.uint8)
-    img[...] = bg
+    img[...] = row
     uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
     vals = np.asarray(values, dtype=np.uint8).reshape(uv.shape[0], bg.size)
     rng = np.asarray(range_m, dtype=np.float64).reshape(-1)

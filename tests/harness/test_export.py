@@ -429,7 +429,7 @@ def test_a_missing_or_corrupt_drive_or_an_unwritable_output_is_one_line_and_exit
     # A drive whose last frame of camera A is corrupt: the export fails at that frame, and leaves nothing.
     bad = root / "corrupt"
     shutil.copytree(work["drive"], bad)
-    png = sorted((bad / "cameras" / "camera_a" / "frames").glob("*.png"))[-1]
+    png = sorted((bad / "cameras" / "camera_a" / "frames").glob("*.npy.zst"))[-1]
     data = bytearray(png.read_bytes())
     data[len(data) // 2] ^= 0xFF
     png.write_bytes(bytes(data))

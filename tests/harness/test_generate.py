@@ -105,7 +105,7 @@ def test_rerun_skips_complete_drives_and_remakes_a_damaged_one(tmp_path, ray_ses
     saved = json.loads((out / "summary.json").read_text())  # the first run's figures are kept, in "runs"
     assert saved["runs"][0]["made"] == first["made"] == 3 and saved["runs"][0]["wall_s"] == first["wall_s"]
     assert saved["made"] == 0 and saved["workers"] == 0 and saved["requested_workers"] == 2  # no engine started
-    frame = next((out / "drives" / "ci-tiny-s2" / "cameras" / "camera_a" / "frames").glob("*.png"))
+    frame = next((out / "drives" / "ci-tiny-s2" / "cameras" / "camera_a" / "frames").glob("*.npy.zst"))
     frame.write_bytes(frame.read_bytes()[:-10])  # truncated: no longer verifies
     third = generate(spec, out, workers=2)
     assert (third.made, third.reused) == (1, 2)

@@ -206,9 +206,9 @@ def test_corrupt_image_is_refused_when_read(tmp_path: Path, written: tuple[Path,
     f.write_bytes(bytes(data))
     drive = d.open_drive(path)  # images are hashed lazily
     drive.frame("camera_b", 0)
-    with pytest.raises(DataError, match=r"camera_b/frames/000005\.png: sha256"):
+    with pytest.raises(DataError, match=r"camera_b/frames/000005\.npy\.zst: sha256"):
         drive.frame("camera_b", 5)
-    with pytest.raises(DataError, match=r"000005\.png"):
+    with pytest.raises(DataError, match=r"000005\.npy\.zst"):
         drive.verify()
 
 

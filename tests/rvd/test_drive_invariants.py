@@ -169,10 +169,10 @@ def test_meta_that_disagrees_with_the_files_is_refused(good: Path, tmp_path: Pat
 def test_rendered_list_and_images_must_agree(good: Path, tmp_path: Path) -> None:
     path = _copy(good, tmp_path)
     _rehash(path, "cameras/camera_a/rendered.npy", d.npy_bytes(np.array([0, 5, 7, 10])))
-    assert "rendered.npy: rendered: frame 7 is listed but cameras/camera_a/frames/000007.png is not in" in \
+    assert "rendered.npy: rendered: frame 7 is listed but cameras/camera_a/frames/000007.npy.zst is not in" in \
         _refused(path)
     _rehash(path, "cameras/camera_a/rendered.npy", d.npy_bytes(np.array([0, 10])))
-    assert "cameras/camera_a/frames/000005.png: frame 5 has an image but is not listed in rendered.npy" in \
+    assert "cameras/camera_a/frames/000005.npy.zst: frame 5 has an image but is not listed in rendered.npy" in \
         _refused(path)
     _rehash(path, "cameras/camera_a/rendered.npy", d.npy_bytes(np.array([0, 10, 5])))
     assert "rendered: must be strictly increasing, but entry 2 (5) follows 10" in _refused(path)
