@@ -125,23 +125,33 @@ def make_drive(scenario: Scenario, path: str, running_dir: str, force: bool) -> 
 
 
 def _drive_frames(path: Path) -> int:
-    meta = json.loads((path / "meta.json").read_text())
-    return int(sum(c["n_frames"] for c in meta["sensors"]["cameras"].values()))
+    return _meta_frames(json.loads((path / "meta.json").read_text()))
 
 
 # --------------------------------------------------------------------------------------------------
 # The run
 # --------------------------------------------------------------------------------------------------
 
-def _triage(plan: GenerationPlan, drives_dir: Path, force: bool, summary: GenerationSummary
-            ) -> list[DriveUnit]:
-    """The units still to make; complete ones are counted as reused."""
+#: Where else a complete drive may be (``rvd generate --out URL``: on the store): for a unit, ("complete",
+#: its meta), ("other", None) for a drive of another scenario there, or ("absent", None).
+Elsewhere = Callable[[DriveUnit], tuple[str, dict[str, Any] | None]]
+
+
+def _meta_frames(meta: dict[str, Any]) -> int:
+    return int(sum(c["n_frames"] for c in meta["sensors"]["cameras"].values()))
+
+
+def _triage(plan: GenerationPlan, drives_dir: Path, force: bool, summary: GenerationSummary,
+            elsewhere: Elsewhere | None = None) -> list[DriveUnit]:
+    """The units still to make; complete ones (here, or ``elsewhere``) are counted as reused."""
     todo: list[DriveUnit] = []
     for unit in plan.units:
-        state = drive_state(drives_dir / unit.name, unit.scenario)
+        state, meta = drive_state(drives_dir / unit.name, unit.scenario), None
+        if state == "absent" and elsewhere is not None and not force:
+            state, meta = elsewhere(unit)
         if state == "complete" and not force:
             summary.reused += 1
-            summary.frames += _drive_frames(drives_dir / unit.name)
+            summary.frames += _meta_frames(meta) if meta is not None else _drive_frames(drives_dir / unit.name)
             summary.simulated_s += unit.scenario.duration_s
         elif state == "other" and not force:
             raise UserError(f"{drives_dir / unit.name}: holds a drive of another scenario, seed or override "
@@ -152,12 +162,13 @@ def _triage(plan: GenerationPlan, drives_dir: Path, force: bool, summary: Genera
 
 
 def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = None, address: str | None = None,
-             force: bool = False, on_outcome: Callable[[Outcome, int, int], None] | None = None
-             ) -> GenerationSummary:
+             force: bool = False, on_outcome: Callable[[Outcome, int, int], None] | None = None,
+             elsewhere: Elsewhere | None = None) -> GenerationSummary:
     """Make every drive of ``plan`` under ``out/drives/`` (module docstring); returns the summary.
 
     ``workers`` / ``address``: the engine's (:class:`rvd.engine.Engine`; with neither, a local Ray
     instance with a worker per core). ``on_outcome(outcome, done, total)`` is called per drive made.
+    ``elsewhere``: where else a complete drive counts as made (:data:`Elsewhere`).
     """
     out = Path(out)
     t0 = time.perf_counter()
@@ -170,7 +181,7 @@ def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = Non
         write_json_atomic(out / "plan.json", {"spec": Path(plan.source).name, "retries": plan.retries,
                                               "drives": [u.describe() for u in plan.units]}, indent=1)
         summary = GenerationSummary(drives=len(plan.units), requested_workers=workers)
-        todo = _triage(plan, drives_dir, force, summary)
+        todo = _triage(plan, drives_dir, force, summary, elsewhere)
         by_name = {u.name: u for u in todo}
         units = [(u.name, (u.scenario, str(drives_dir / u.name), str(running), True)) for u in todo]
         engine = Engine(workers=workers, address=address, retries=plan.retries) if todo else None

@@ -9,13 +9,17 @@ drives exits 1 after the others are made.
 from __future__ import annotations
 
 import argparse
+import json
+import shutil
 import sys
 from pathlib import Path
 
 from harness.generation import format_summary, generate
 from harness.generation_spec import load_spec
 from rvd.engine import Outcome, parse_workers
+from rvd.errors import UserError
 from rvd.progress import progress
+from rvd.storage import is_url, path_or_url
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,7 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "into DIR/drives/<name>/. Without --address a local Ray instance runs on this machine "
                     "(127.0.0.1, one worker per core). Rerunning resumes: complete drives are kept.")
     p.add_argument("spec", type=Path, metavar="SPEC", help="the generation SPEC (TOML)")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="the output folder")
+    p.add_argument("--out", required=True, type=path_or_url, metavar="DIR",
+                   help="the output folder, or an s3:// (any fsspec) URL (docs/storage.md)")
     p.add_argument("--workers", help="drives made at once (default: the machine's or the cluster's CPUs)")
     p.add_argument("--address", metavar="ADDR",
                    help="join a running Ray cluster: 'auto' or HOST:PORT (default: start one here)")
@@ -46,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
         if not outcome.ok:
             print(f"rvd generate: {outcome.key}: failed: {outcome.error}", file=sys.stderr)
 
+    if is_url(args.out):
+        return _generate_to_url(args, plan, workers, on_outcome, bar)
     try:
         summary = generate(plan, args.out, workers=workers, address=args.address, force=args.force,
                            on_outcome=on_outcome)
@@ -56,4 +63,62 @@ def run(args: argparse.Namespace) -> int:
         from harness.generation import label_generated  # loads the labelling only when asked
 
         label_generated(args.out, workers=workers, address=args.address, quiet=args.quiet)
+    return 1 if summary.failed else 0
+
+
+def _generate_to_url(args: argparse.Namespace, plan, workers, on_outcome, bar) -> int:
+    """``--out URL`` (docs/storage.md): the drives are made in a local staging folder that a stopped run resumes
+    from, under the lock ``URL.lock``; then every complete drive (and the dataset) is published manifest-last,
+    then plan.json, failures.json and summary.json (which keeps the figures of the runs before)."""
+    from rvd.drive import DRIVE_KIND
+    from rvd.storage import (
+        fetch_bytes,
+        fetch_file,
+        fetch_folder,
+        publish_tree,
+        remote_complete,
+        remote_lock,
+        tree_staging_dir,
+    )
+
+    url = str(args.out)
+    if args.address is not None:
+        bar.close()
+        raise UserError(f"--out: {url}: with --address, each machine's workers would write on their own disks; "
+                        "generate into a shared folder, or on one machine (no --address)")
+    local = tree_staging_dir(url)
+    with remote_lock(url, "generate"):
+        local.mkdir(parents=True, exist_ok=True)
+        if not (local / "summary.json").is_file():
+            fetch_file(url + "/summary.json", local / "summary.json")  # the earlier runs' figures
+
+        def on_the_store(unit) -> tuple[str, dict | None]:
+            """A drive complete on the store counts as made (its meta's scenario the SPEC's); labelling needs
+            it here, so with --label it is fetched."""
+            drive_url = f"{url}/drives/{unit.name}"
+            if not remote_complete(drive_url):
+                return "absent", None
+            meta = json.loads(fetch_bytes(drive_url + "/meta.json"))
+            if meta.get("scenario") != json.loads(json.dumps(unit.scenario.to_dict())):
+                return "other", None
+            if args.label:
+                fetch_folder(drive_url, local / "drives" / unit.name, DRIVE_KIND)
+            return "complete", meta
+
+        try:
+            summary = generate(plan, local, workers=workers, force=args.force, on_outcome=on_outcome,
+                               elsewhere=on_the_store)
+        finally:
+            bar.close()
+        print(format_summary(summary, url).replace(str(local), url))
+        folders = [f"drives/{u.name}" for u in plan.units]
+        if args.label:
+            from harness.generation import label_generated  # loads the labelling only when asked
+
+            label_generated(local, workers=workers, quiet=args.quiet)
+            folders.append("dataset")
+        publish_tree(local, url, folders, ["plan.json", "failures.json", "summary.json"], force=args.force,
+                     say=None if args.quiet else lambda m: print(m, file=sys.stderr))
+    if not summary.failed:
+        shutil.rmtree(local, ignore_errors=True)
     return 1 if summary.failed else 0

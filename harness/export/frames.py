@@ -23,6 +23,7 @@ from rvd.atomic import read_json
 from rvd.dataset import SPLITS, Dataset
 from rvd.errors import UserError
 from rvd.manifest import MANIFEST
+from rvd.storage import shown
 
 LABEL_SOURCES: tuple[str, ...] = ("truth", "auto")
 
@@ -67,7 +68,7 @@ def warn_empty_splits(dataset: Dataset, what: str) -> list[str]:
     """One line on stderr per empty split (``what``: where it shows in the export); the empty splits."""
     empty = [s for s in SPLITS if not dataset.manifest["splits"].get(s)]
     for split in empty:
-        print(f"rvd export: {dataset.path}: split {split} is empty: {what.format(split=split)}", file=sys.stderr)
+        print(f"rvd export: {shown(dataset.path)}: split {split} is empty: {what.format(split=split)}", file=sys.stderr)
     return empty
 
 

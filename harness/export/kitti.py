@@ -72,6 +72,7 @@ from rvd.errors import DataError, UserError
 from rvd.frame_selection import nearest_index
 from rvd.manifest import MANIFEST, FolderKind, FolderWriter, json_bytes
 from rvd.progress import progress as progress_bar
+from rvd.storage import shown
 
 KITTI_KIND = FolderKind("rvd-kitti", 1, "KITTI export", {1: "the first layout"},
                         fix_old="export the dataset again (rvd export DATASET --format kitti --force)",
@@ -251,7 +252,7 @@ def export_kitti(dataset: Dataset, out: str | Path, *, labels: str = "truth", dr
     with FolderWriter(out, KITTI_KIND, force=force) as writer:  # the output is checked first, then the warnings
         for split in SPLITS:
             if not dataset.manifest["splits"].get(split):
-                print(f"rvd export: {dataset.path}: split {split} is empty: ImageSets/{split}.txt will list no "
+                print(f"rvd export: {shown(dataset.path)}: split {split} is empty: ImageSets/{split}.txt will list no "
                       "frame", file=sys.stderr)
         bar = progress_bar(total=sum(int(dataset.manifest["splits"].get(s) or 0) for s in SPLITS),
                            desc=f"kitti {dataset.path.name}", unit="frame", enabled=progress)

@@ -6,9 +6,12 @@ See docs/labelling.md for the rules and docs/dataset-format.md for what is writt
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from typing import Any
 
+from rvd.dataset import DATASET_KIND
+from rvd.drive import DRIVE_KIND
 from rvd.engine import Engine, parse_workers
 from rvd.errors import UserError
 from rvd.labelling.combine import CombineSettings
@@ -16,7 +19,12 @@ from rvd.labelling.crop import CropSettings
 from rvd.labelling.pipeline import STAGES, LabelSettings, format_manifest_statistics, label_drives
 from rvd.labelling.radar_channels import RadarChannelSettings
 from rvd.progress import progress
+from rvd.storage import Staging
 from rvd.timing import StageTimer
+
+
+def _say(message: str) -> None:
+    print(message, file=sys.stderr)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -77,16 +85,20 @@ def run(args: argparse.Namespace) -> int:
     engine = None
     if args.address is not None or (workers or (1 if len(args.drives) == 1 else 0)) != 1:
         engine = Engine(workers=workers, address=args.address)
-    try:
-        if engine is not None:
-            engine.start()
-        manifest = label_drives(args.drives, args.out, settings, force=args.force, timings=timings,
-                                progress=on_frame, engine=engine)
-    finally:
-        for bar in bars.values():
-            bar.close()
-        if engine is not None:
-            engine.close()
+    # Drives and the dataset may be on object storage (s3://..., any fsspec URL): staged (rvd.storage).
+    with Staging("label", say=None if args.quiet else _say) as staging:
+        out = staging.output(args.out, DATASET_KIND, force=args.force)
+        drives = [staging.input(x, DRIVE_KIND) for x in args.drives]
+        try:
+            if engine is not None:
+                engine.start()
+            manifest = label_drives(drives, out, settings, force=args.force, timings=timings,
+                                    progress=on_frame, engine=engine)
+        finally:
+            for bar in bars.values():
+                bar.close()
+            if engine is not None:
+                engine.close()
     if not args.quiet:
         n = sum(manifest["splits"].values())
         dt = time.perf_counter() - t0
