@@ -36,8 +36,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "order (several drives: whole traffic, i.e. drives of one scenario traffic and seed, to each "
                     "split) and write a dataset (docs/dataset-format.md). "
                     "Several drives are labelled in parallel on Ray (docs/generation.md).")
-    p.add_argument("drives", nargs="+", metavar="DRIVE", help="drive folders (written by `rvd simulate` or a car)")
-    p.add_argument("--out", required=True, metavar="DATASET", help="the dataset folder to write")
+    p.add_argument("drives", nargs="+", metavar="DRIVE",
+                   help="drive folders (written by `rvd simulate` or a car), or s3:// (any fsspec) URLs")
+    p.add_argument("--out", required=True, metavar="DATASET",
+                   help="the dataset folder to write, or an s3:// (any fsspec) URL (docs/storage.md)")
     p.add_argument("--force", action="store_true", help="replace an existing dataset at --out")
     p.add_argument("--tau", type=float, default=d.combine.tau,
                    help="overlap above which A's boxes at the joint region's border are discarded (paper eq. 4)")
