@@ -101,14 +101,25 @@ def drive_state(path: Path, scenario: Scenario) -> str:
     return "complete" if same else "other"
 
 
-def make_drive(scenario: Scenario, path: str, running_dir: str, force: bool) -> dict[str, Any]:
+def render_threads(workers: int, address: str | None) -> int:
+    """llvmpipe rasteriser threads per drive unit: the cores of this machine shared among the workers of a
+    local instance (one worker on 2 cores renders on both, as a plain loop of ``record_drive`` does); 1 on a
+    cluster, whose nodes' cores this process cannot see."""
+    if address is not None:
+        return 1
+    return max(1, (os.cpu_count() or 1) // max(workers, 1))
+
+
+def make_drive(scenario: Scenario, path: str, running_dir: str, force: bool, threads: int = 1) -> dict[str, Any]:
     """Record one drive at ``path`` (a worker's unit of work); returns its figures.
 
     While it runs, ``running_dir/<name>.json`` names the worker (host, pid); it is removed at the end.
+    ``threads``: Mesa llvmpipe's rasteriser threads (:func:`render_threads`), set before the worker's
+    first render (a worker keeps the number its first drive set).
     """
-    # One CPU per unit: Mesa's llvmpipe would otherwise start a rasteriser thread per core of the node in
-    # every worker (a 4 s ci-tiny drive renders as fast on one thread: 7.3 / 7.6 / 7.8 s with 0 / 1 / 2).
-    os.environ.setdefault("LP_NUM_THREADS", "1")
+    # The worker's share of the cores: llvmpipe would otherwise start a rasteriser thread per core of the
+    # node in every worker, and two workers on 2 cores would each run two.
+    os.environ.setdefault("LP_NUM_THREADS", str(max(1, int(threads))))
     out = Path(path)
     marker = Path(running_dir) / f"{out.name}.json"
     write_json_atomic(marker, {"drive": out.name, "host": socket.gethostname(), "pid": os.getpid(),
@@ -183,12 +194,14 @@ def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = Non
         summary = GenerationSummary(drives=len(plan.units), requested_workers=workers)
         todo = _triage(plan, drives_dir, force, summary, elsewhere)
         by_name = {u.name: u for u in todo}
-        units = [(u.name, (u.scenario, str(drives_dir / u.name), str(running), True)) for u in todo]
         engine = Engine(workers=workers, address=address, retries=plan.retries) if todo else None
+        units: list[tuple[str, tuple[Any, ...]]] = []
         try:
             if engine is not None:
                 engine.start()
                 summary.workers = engine.workers
+                threads = render_threads(engine.workers, address)
+                units = [(u.name, (u.scenario, str(drives_dir / u.name), str(running), True, threads)) for u in todo]
             outcomes = engine.map_unordered(make_drive, units) if engine is not None else iter(())
             for done, outcome in enumerate(outcomes, start=1):
                 unit = by_name[outcome.key]

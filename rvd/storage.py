@@ -164,11 +164,11 @@ def publish_folder(local: Path, url: str, *, force: bool) -> int | None:
     fs, root = filesystem(url)
     manifest = (local / MANIFEST).read_bytes()
     names = sorted(json.loads(manifest)["files"])
-    if remote_manifest(url) == manifest:
-        return None
     partial = root + PARTIAL_SUFFIX
     sent = 0
     try:
+        if remote_manifest(url) == manifest:
+            return None
         if fs.exists(partial):
             fs.rm(partial, recursive=True)
         for rel in names:
@@ -275,6 +275,19 @@ def remote_lock(url: str, command: str) -> Iterator[str]:
 # --------------------------------------------------------------------------------------------------
 # Staging: what a command uses
 # --------------------------------------------------------------------------------------------------
+
+def renamed(exc: UserError, replacements: dict[str, str]) -> UserError:
+    """``exc`` (a copy, of the same class) with each key of ``replacements`` in its message replaced by its value,
+    longest first; ``exc`` itself when none occurs."""
+    text = changed = str(exc)
+    for old, new in sorted(replacements.items(), key=lambda kv: -len(kv[0])):
+        changed = changed.replace(old, new)
+    if changed == text:
+        return exc
+    out = copy.copy(exc)
+    out.args = (changed,)
+    return out
+
 
 #: Staged local paths -> their URLs, for messages that name a path (:func:`shown`).
 _SHOWN: dict[str, str] = {}
@@ -389,26 +402,19 @@ class Staging:
 
     def rename(self, exc: UserError) -> UserError:
         """``exc`` with every staged path in its message replaced by its URL."""
-        text = str(exc)
-        changed = text
-        for local, url in sorted(self._names.items(), key=lambda kv: -len(kv[0])):
-            changed = changed.replace(local + PARTIAL_SUFFIX, url).replace(local, url)
+        names = {**{local + PARTIAL_SUFFIX: url for local, url in self._names.items()}, **self._names}
         if self.root is not None:
-            changed = changed.replace(str(self.root) + "/", "")
-        if changed == text:
-            return exc
-        renamed = copy.copy(exc)
-        renamed.args = (changed,)
-        return renamed
+            names[str(self.root) + "/"] = ""
+        return renamed(exc, names)
 
     def __exit__(self, kind, exc, tb) -> bool:
         try:
             if exc is None:
                 self.publish()
         except UserError as e:
-            self._stack.close()
             raise self.rename(e) from None
-        self._stack.close()
+        finally:
+            self._stack.close()  # the locks released, the staging folder removed, whatever happened
         if isinstance(exc, UserError):
             renamed = self.rename(exc)
             if renamed is not exc:

@@ -78,6 +78,7 @@ def _generate_to_url(args: argparse.Namespace, plan, workers, on_outcome, bar) -
         publish_tree,
         remote_complete,
         remote_lock,
+        renamed,
         tree_staging_dir,
     )
 
@@ -108,6 +109,8 @@ def _generate_to_url(args: argparse.Namespace, plan, workers, on_outcome, bar) -
         try:
             summary = generate(plan, local, workers=workers, force=args.force, on_outcome=on_outcome,
                                elsewhere=on_the_store)
+        except UserError as exc:  # named by its place on the store, not the staging folder's
+            raise renamed(exc, {str(local): url}) from None
         finally:
             bar.close()
         print(format_summary(summary, url).replace(str(local), url))

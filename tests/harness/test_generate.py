@@ -415,3 +415,15 @@ def test_every_spec_matrix_keeps_each_seeds_traffic_on_one_side(tmp_path_factory
     for i, s in zip(ids, splits, strict=True):
         side.setdefault(i, set()).add(s)
     assert all(len(v) == 1 for v in side.values())
+
+
+def test_each_drive_unit_renders_on_its_share_of_the_cores(monkeypatch):
+    """llvmpipe's threads per unit: the machine's cores among the local workers (a lone worker uses them all,
+    as a plain loop does), never fewer than one; one on a cluster, whose nodes' cores are not known here."""
+    from harness.generation import render_threads
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    assert [render_threads(w, None) for w in (1, 2, 3, 8, 16)] == [8, 4, 2, 1, 1]
+    assert render_threads(1, "auto") == render_threads(4, "127.0.0.1:6379") == 1
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
+    assert render_threads(1, None) == 1
