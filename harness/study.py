@@ -254,7 +254,8 @@ def report_stage(scenario: Scenario, settings: StudySettings, out: Path, dataset
         drive, report_dir / "drive_preview.gif", overlays=Overlays(drive, dataset=dataset)).path
     splits = dataset.manifest["splits"]
     run_settings = {
-        "scenario": scenario.to_dict(), "scenario_file": scenario.source, "seed": scenario.seed,
+        "scenario": scenario.to_dict(), "scenario_file": Path(scenario.source).name if scenario.source else None,
+        "seed": scenario.seed,
         "study": dataclasses.asdict(settings), "train_configs": found.configs,
         "dataset": {"splits": splits, "statistics": dataset.statistics, "settings": dataset.settings},
         "drive_meta": {k: v for k, v in drive.meta.items() if k != "scenario"},
@@ -264,10 +265,11 @@ def report_stage(scenario: Scenario, settings: StudySettings, out: Path, dataset
              "large >= 2.5 % of the image.",
              "The truth is the tight box of each actor's visible pixels from the renderer's instance pass, "
              "cropped and scaled like the images: the simulation's counterpart of the paper's hand labels.",
-             f"To look at the whole drive: `rvd show {out / 'drive'} --out drive.mp4` writes the video; "
-             f"`rvd export {out / 'drive'} --format mcap --out drive.mcap --dataset {out / 'dataset'}` writes an "
-             "MCAP file that Foxglove opens as it is (Open local file, or drop it on the window): the 3-D panel "
-             "shows the cars, radar points and cameras together, the Image panel each camera with its boxes "
+             "To look at the whole drive, from the study's folder (the report's parent): `rvd show drive --out "
+             "drive.mp4` writes the video; `rvd export drive --format mcap --out drive.mcap --dataset dataset` "
+             "writes an MCAP file that Foxglove opens as it is (Open local file, or drop it on the window): "
+             "the 3-D panel shows the cars, radar points and cameras together, the Image panel each camera with "
+             "its boxes "
              "(docs/export.md)."]
     found.paired = paired_differences(dataset, settings.split, found.detections, found.category_ids,
                                       resamples=settings.ci_resamples, seed=settings.ci_seed)

@@ -66,6 +66,8 @@ class RunDetector:
         if drives is not None:
             return [{"scenario": d.get("scenario"), "seed": d.get("seed")} for d in drives]
         path = self.info.dataset.get("path")
+        if path and not Path(path).is_absolute():  # relative to the run (older runs recorded it absolute)
+            path = str(self.run_dir / path)
         if path and (Path(path) / "manifest.json").is_file():
             from rvd.dataset import open_dataset
 

@@ -39,6 +39,7 @@ import contextlib
 import hashlib
 import inspect
 import json
+import os
 import shutil
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -591,7 +592,9 @@ def train(dataset_path: str | Path, run_dir: str | Path, config: TrainConfig, *,
     ds = open_dataset(dataset_path)
     cats = class_category_ids(ds, config.model.classes, str(dataset_path))
     source = FrameSource.from_split(ds.split("train"), cats)
-    info = {"path": str(Path(dataset_path).resolve()), "image_size": ds.manifest.get("image_size"),
+    # The dataset relative to the run (outputs hold no absolute path), as a dataset names its drives.
+    info = {"path": os.path.relpath(Path(dataset_path).resolve(), Path(run_dir).resolve()),
+            "image_size": ds.manifest.get("image_size"),
             "splits": ds.manifest.get("splits"), "seed": ds.manifest.get("seed"),
             "manifest_sha256": dataset_identity(ds), "classes": ds.manifest.get("classes"),
             "radar_encoding": radar_encoding(ds.settings),

@@ -102,6 +102,12 @@ def test_report_holds_the_tables_figures_and_settings(study: tuple[Path, object]
             figure = (result.report.parent / line.split("](")[1].rstrip(")")).resolve()
             assert figure.is_file() and figure.stat().st_size > 1000, figure
     assert (out / "runs" / "concat" / "model.pt").is_file()
+    # Portable outputs: no text the study wrote names the folder it ran in (the report, run.json, manifests...).
+    where = [str(out), str(out.resolve())]
+    for f in out.rglob("*"):
+        if f.is_file() and f.suffix in (".json", ".md", ".jsonl", ".txt", ".toml"):
+            text = f.read_text(errors="replace")
+            assert not any(w in text for w in where), f"{f.relative_to(out)} holds an absolute path"
 
 
 def test_rerun_resumes_every_stage_and_gives_the_same_numbers(study: tuple[Path, object]) -> None:
