@@ -282,9 +282,19 @@ def _check_resumable(info: RunInfo, config: TrainConfig, run_json: Path, dataset
         raise UserError(f"{run_json}: config.{key}: differs from the run being resumed; use a new --out")
     old, new = info.dataset.get("manifest_sha256"), (dataset_info or {}).get("manifest_sha256")
     if old and new and old != new:  # a run of before this key, or trained on bare frames, is not checked
-        raise UserError(f"{run_json}: dataset.manifest_sha256: the run was trained on {info.dataset.get('path')} "
-                        f"(manifest sha256 {old[:16]}), this is {dataset_info.get('path')} ({new[:16]}); "  # type: ignore[union-attr]
+        was, now = (_dataset_place(d.get("path"), run_json.parent) for d in (info.dataset, dataset_info or {}))
+        raise UserError(f"{run_json}: dataset.manifest_sha256: the run was trained on {was} "
+                        f"(manifest sha256 {old[:16]}), this is {now} ({new[:16]}); "
                         "resume on the same dataset or use a new --out")
+
+
+def _dataset_place(path: Any, run_dir: Path) -> str:
+    """Where a run's recorded dataset is, for a message: its path resolved against the run (run.json records
+    it relative to the run; older runs, absolute)."""
+    if not path:
+        return "?"
+    p = Path(str(path))
+    return str(p if p.is_absolute() else (run_dir / p).resolve())
 
 
 def _start_run(run: Path, source: FrameSource, config: TrainConfig, category_ids: Sequence[int],
