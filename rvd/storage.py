@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rvd.atomic import write_bytes_atomic
 from rvd.errors import DataError, LockedError, OutputError, UserError
 from rvd.manifest import MANIFEST, PARTIAL_SUFFIX, FolderKind
 
@@ -447,18 +448,14 @@ def fetch_bytes(url: str) -> bytes:
 
 
 def fetch_file(url: str, local: Path) -> bool:
-    """Download one object to ``local`` (atomically); False when there is none."""
-    fs, key = filesystem(url)
+    """Download one object to ``local`` (atomically, :func:`rvd.atomic.write_bytes_atomic`); False when there
+    is none."""
     try:
-        data = fs.cat_file(key)
-    except FileNotFoundError:
+        data = fetch_bytes(url)
+    except DataError:
         return False
-    except Exception as e:
-        raise _fs_error(url, "download", e) from None
     local.parent.mkdir(parents=True, exist_ok=True)
-    tmp = local.with_name(local.name + PARTIAL_SUFFIX)
-    tmp.write_bytes(data)
-    tmp.replace(local)
+    write_bytes_atomic(local, data)
     return True
 
 
