@@ -20,6 +20,12 @@ shaders live in the contexts). Medians; the ratios following / first and pooled 
     python benchmarks/bench_render.py                       # ci-tiny traffic at 1280x960
     python benchmarks/bench_render.py --scenario highway-env --frames 20 --save /tmp/render
     python benchmarks/bench_render.py --scale 0.5 --frames 0 --setup-drives 4   # setup only, ci-tiny's rig
+    python benchmarks/bench_render.py --looks plain,varied,randomised --setup-drives 0   # per look (issue 29)
+
+Per look (``--looks``, issue 29): frame sets per second with each ``[look] preset`` on the same states,
+the ratio to ``plain`` (aim: ``varied`` at most 1.5x the time of ``plain``), and where the extra time goes:
+the milliseconds per frame set spent in each of the look's steps (shadows, gains, JPEG; the rest of a
+frame is the plain renderer's work).
 """
 
 from __future__ import annotations
@@ -109,6 +115,81 @@ def _print_table(names: list[str], per_camera: dict[str, list[float]], bare: dic
           f"(median of {len(set_times)})")
 
 
+_LOOK_STEPS = {"shadows": ("renderer", "_cast_shadows"), "metering": ("effects", "metered_luma"),
+               "gains": ("effects", "apply_gains"), "jpeg": ("effects", "jpeg_round_trip")}
+
+
+def _one_look(rig: Any, run: Any, settings: Any, seed: int, preset: str, times_ns: list[int],
+              offsets_ns: dict[str, int], spent: dict[str, float]) -> list[float]:
+    """Seconds per frame set with ``preset``; ``spent`` holds the seconds in each look step after it."""
+    from sensors.render.look import LookSettings
+    from sensors.render.renderer import CameraRenderer
+
+    names = [c.name for c in rig.cameras]
+    set_times = []
+    with CameraRenderer(rig, run.static_world, settings, seed=seed, actor_ids=run.actor_ids,
+                        actor_classes=run.classes, actor_sizes_m=run.size_m, look=LookSettings(preset=preset)) as r:
+        for name in names:  # warm up: uploads and compiles
+            r.render(name, run.state_at(times_ns[0]))
+        spent.update(dict.fromkeys(spent, 0.0))
+        for t in times_ns:
+            t0 = time.perf_counter()
+            for name in names:
+                r.render(name, run.state_at(min(t + offsets_ns[name], run.duration_ns)))
+            set_times.append(time.perf_counter() - t0)
+    return set_times
+
+
+def _time_looks(rig: Any, run: Any, settings: Any, seed: int, presets: list[str], times_ns: list[int],
+                offsets_ns: dict[str, int]) -> None:
+    """Frame sets per second with each look preset, its ratio to plain, and the time in each look step."""
+    from sensors.render import effects
+    from sensors.render import renderer as renderer_module
+    from sensors.render.renderer import CameraRenderer
+
+    spent: dict[str, float] = dict.fromkeys(_LOOK_STEPS, 0.0)
+    owners = {"renderer": CameraRenderer, "effects": effects}
+    originals = {step: getattr(owners[owner], name) for step, (owner, name) in _LOOK_STEPS.items()}
+
+    def timed(step: str, fn: Any) -> Any:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[step] += time.perf_counter() - t0
+        return wrapper
+
+    set_times: dict[str, list[float]] = {p: [] for p in presets}
+    step_s: dict[str, dict[str, float]] = {p: dict.fromkeys(_LOOK_STEPS, 0.0) for p in presets}
+    try:
+        for step, (owner, name) in _LOOK_STEPS.items():
+            setattr(owners[owner], name, timed(step, originals[step]))
+        assert renderer_module.effects is effects
+        # Two rounds over the presets, in turn, so that a drift of the machine hits them alike; before them,
+        # one uncounted pass of the first preset (the process's first look renderer pays for warming up).
+        _one_look(rig, run, settings, seed, presets[0], times_ns, offsets_ns, spent)
+        for _ in range(2):
+            for preset in presets:
+                set_times[preset] += _one_look(rig, run, settings, seed, preset, times_ns, offsets_ns, spent)
+                for k, v in spent.items():
+                    step_s[preset][k] += v / (2 * len(times_ns))
+    finally:
+        for step, (owner, name) in _LOOK_STEPS.items():
+            setattr(owners[owner], name, originals[step])
+    rows = [(p, float(np.median(set_times[p])), step_s[p]) for p in presets]
+    base = next((r[1] for r in rows if r[0] == "plain"), rows[0][1])
+    print(f"per look ({2 * len(times_ns)} frame sets each over two rounds, medians; ms per frame set in each look "
+          "step):")
+    print(f"  {'preset':<12}{'sets/s':>8}{'ms/set':>9}{'vs plain':>10}" + "".join(f"{k:>10}" for k in _LOOK_STEPS))
+    for preset, seconds, steps in rows:
+        print(f"  {preset:<12}{1.0 / seconds:8.2f}{1e3 * seconds:9.1f}{seconds / base:9.2f}x"
+              + "".join(f"{1e3 * steps[k]:10.1f}" for k in _LOOK_STEPS))
+    if any(r[0] == "varied" for r in rows):
+        varied = next(r[1] for r in rows if r[0] == "varied")
+        print(f"  varied / plain: {varied / base:.2f}x the time (aim <= 1.5x)")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="ci-tiny", help="shipped scenario name or TOML path")
@@ -117,9 +198,17 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=6.0, help="seconds of traffic to simulate")
     parser.add_argument("--stereo", action="store_true", help="also render the right camera")
     parser.add_argument("--save", type=Path, default=None, help="write the last frame set's PNGs and quick-looks here")
+    parser.add_argument("--looks", default="",
+                        help="comma-separated [look] presets to time on the same states (plain,varied,randomised)")
     parser.add_argument("--setup-drives", type=int, default=2,
                         help="following drives whose render_setup is timed without and with pooled contexts (0: none)")
     args = parser.parse_args()
+    from sensors.render.look import PRESETS
+
+    looks = list(dict.fromkeys(p.strip() for p in args.looks.split(",") if p.strip()))
+    unknown = [p for p in looks if p not in PRESETS]
+    if unknown:
+        parser.error(f"--looks: unknown preset {unknown[0]!r} (known: {', '.join(PRESETS)})")
 
     from harness.scenario import load_scenario
     from sensors.rig import build_rig
@@ -157,6 +246,8 @@ def main() -> int:
 
     per_camera, bare, boxes, set_times, frames = _time_frame_sets(renderer, run, names, times_ns, offsets_ns)
     _print_table(names, per_camera, bare, boxes, set_times, len(times_ns))
+    if looks:
+        _time_looks(rig, run, scenario.cameras, scenario.seed, looks, times_ns, offsets_ns)
     if args.save is not None:
         args.save.mkdir(parents=True, exist_ok=True)
         for name, frame in frames.items():

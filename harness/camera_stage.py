@@ -4,7 +4,8 @@ for objects).
 
 :class:`PyrenderCameras` is the stage on the pyrender renderer (:mod:`sensors.render`); tests pass a
 cheap stand-in with the same :class:`CameraStage` protocol. A camera factory takes the rig, the
-traffic run, the ``[cameras]`` settings and the seed, never the whole scenario.
+traffic run, the ``[cameras]`` settings and the seed, never the whole scenario, and ``look=`` (the
+``[look]`` table) when the scenario has one.
 
 :func:`default_cameras` (what ``record_drive`` uses) reuses the renderer's GL contexts between the
 drives of one process (:mod:`sensors.render.contexts`): a worker recording many drives of one rig
@@ -28,6 +29,7 @@ from rvd import geometry
 from rvd.calibration import Rig
 from sensors.render.config import CameraSettings
 from sensors.render.contexts import release_cached_renderers
+from sensors.render.look import LookSettings
 from sensors.render.truth import box_corners_world, projected_rects
 from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS, TrafficRun, WorldState
 
@@ -81,14 +83,15 @@ class PyrenderCameras:
     """
 
     def __init__(self, rig: Rig, traffic: TrafficRun, settings: CameraSettings, seed: int, *,
-                 reuse_contexts: bool = False) -> None:
+                 reuse_contexts: bool = False, look: LookSettings | None = None) -> None:
         # pyrender and its EGL context load only when a drive is rendered (tests use stand-in cameras).
         from sensors.render.renderer import CameraRenderer
 
         self.rig = rig
         self._renderer = CameraRenderer(rig, traffic.static_world, settings, seed=seed, actor_ids=traffic.actor_ids,
                                         actor_classes=traffic.classes, actor_sizes_m=traffic.size_m,
-                                        reuse_contexts=reuse_contexts)
+                                        reuse_contexts=reuse_contexts, look=look)
+        self._look_given = look is not None
         sw = traffic.static_world
         kinds = np.asarray(sw.object_kinds, dtype=np.int64).reshape(-1)
         keep = np.isin(kinds, [ROADSIDE_KINDS.index(k) for k in CLUTTER_KINDS])
@@ -98,7 +101,10 @@ class PyrenderCameras:
         self._clutter_centre_world = pose[:, :3] + np.column_stack([np.zeros((len(pose), 2)), size[:, 2] / 2])
 
     def conditions(self) -> dict[str, Any]:
-        return dataclasses.asdict(self._renderer.conditions)
+        drawn = dataclasses.asdict(self._renderer.conditions)
+        if self._look_given:  # a scenario with a [look] table records its draw; one without stays as it was
+            drawn["look"] = self._renderer.look.to_dict()
+        return drawn
 
     def close(self) -> None:
         """Release the drive's renderer: its scene and meshes go; its GL contexts are destroyed, or
@@ -147,10 +153,11 @@ class PyrenderCameras:
         return boxes[ok]
 
 
-def default_cameras(rig: Rig, traffic: TrafficRun, settings: CameraSettings, seed: int) -> CameraStage:
+def default_cameras(rig: Rig, traffic: TrafficRun, settings: CameraSettings, seed: int, *,
+                    look: LookSettings | None = None) -> CameraStage:
     """The pyrender camera stage (:class:`PyrenderCameras`) for this run, on GL contexts reused between
-    the drives of this process (``reuse_contexts=True``)."""
-    return PyrenderCameras(rig, traffic, settings, seed, reuse_contexts=True)
+    the drives of this process (``reuse_contexts=True``), with the scenario's ``[look]``."""
+    return PyrenderCameras(rig, traffic, settings, seed, reuse_contexts=True, look=look)
 
 
 __all__ = ["CLUTTER_KINDS", "CameraFactory", "CameraStage", "PyrenderCameras", "Shot", "default_cameras",

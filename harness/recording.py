@@ -234,7 +234,8 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
     ``progress`` shows a bar over the frames rendered (on a terminal). ``times`` collects per-stage
     wall-clock times. ``on_frame(done, total)`` is called after each rendered frame set (tests use it
     to interrupt a run). ``camera_factory(rig, traffic,
-    camera_settings, seed)`` builds the camera stage (default: the pyrender renderer).
+    camera_settings, seed)`` builds the camera stage (default: the pyrender renderer); it also gets
+    ``look=`` (a ``LookSettings``) when the scenario has a ``[look]`` table.
     """
     times = times if times is not None else StageTimes()
     rig = build_rig(scenario.rig)
@@ -260,7 +261,9 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
             egomotion = estimate_egomotion(scenario, states)
         frames = frames_to_render(clock.camera_t_ns, clock.radar_t_ns, scenario.recording)
         with times.stage("render_setup"):  # scene and meshes per drive; GL contexts pooled per process
-            cameras = (camera_factory or default_cameras)(rig, traffic, scenario.cameras, scenario.seed)
+            # A factory is called as (rig, traffic, cameras, seed) and gets look= only when the scenario has a [look].
+            look = {} if scenario.look is None else {"look": scenario.look}
+            cameras = (camera_factory or default_cameras)(rig, traffic, scenario.cameras, scenario.seed, **look)
         try:
             rendered = render_frames(cameras, names, states, frames, writer, scenario.recording, times,
                                      show_progress=progress, desc=f"simulate {scenario.name}", on_frame=on_frame)

@@ -28,6 +28,7 @@ from sensors.detector_emulation import DetectorSettings
 from sensors.egomotion import EgoMotionSettings
 from sensors.radar_config import RadarSettings
 from sensors.render.config import CameraSettings
+from sensors.render.look import LookSettings
 from sensors.rig import RigConfig
 from sim.config import EgoConfig, TrafficConfig, WorldConfig
 
@@ -73,6 +74,8 @@ class Scenario:
     world: WorldConfig = field(default_factory=WorldConfig)
     rig: RigConfig = field(default_factory=RigConfig)
     cameras: CameraSettings = field(default_factory=CameraSettings)
+    #: ``[look]`` (sensors.render.look): None, the table absent, renders the plain look.
+    look: LookSettings | None = None
     radar: RadarSettings = field(default_factory=RadarSettings)
     egomotion: EgoMotionSettings = field(default_factory=EgoMotionSettings)
     clocks: ClockSettings = field(default_factory=ClockSettings)

@@ -49,6 +49,8 @@ class Stream(IntEnum):
     RENDER_ROADSIDE_MESH = _code("RRSM")
     #: sensors.render: an actor's mesh (shape and colour), keyed by actor id.
     RENDER_ACTOR_MESH = _code("RACT")
+    #: sensors.render.look: a drive's look (key 0), an actor's random paint (key 1, actor id).
+    RENDER_LOOK = _code("RLOK")
     #: sensors.render: a camera's sensor-noise bank, keyed by camera number.
     RENDER_NOISE = _code("RNOI")
     #: sensors.render: where a frame's noise is cut from its camera's bank, keyed by camera and time.

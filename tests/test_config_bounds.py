@@ -85,6 +85,14 @@ def _numeric(tp: Any) -> tuple[type, str] | None:
     return None
 
 
+def _field_type(case: Case) -> Any:
+    """The field's tuple type, unwrapped from ``| None``."""
+    tp = get_type_hints(case.cls)[case.name]
+    options = [t for t in get_args(tp) if t is not type(None)] if get_origin(tp) in (typing.Union,
+                                                                                     types.UnionType) else [tp]
+    return options[0]
+
+
 def _cases(root: type) -> list[Case]:
     cases = []
     for path, cls in _tables(root):
@@ -133,8 +141,12 @@ def _with_value(case: Case, value: Any, *, every_item: bool = False) -> tuple[di
     if case.shape == "one":
         table[case.name] = value
     elif case.shape == "items":
-        items = list(table.get(case.name) or [0])
-        items = [value] * len(items) if every_item else [value, *items[1:]]
+        present = table.get(case.name)
+        if present:
+            items = [value] * len(present) if every_item else [value, *present[1:]]
+        else:  # an optional pair the scenario leaves out (a [look] key): both ends at the value
+            n = len([a for a in get_args(_field_type(case)) if a is not Ellipsis]) or 1
+            items = [value] * n
         table[case.name] = items
         key += "[0]"
     else:
@@ -219,7 +231,7 @@ def test_bounded_fields_refuse_values_past_either_end(case: Case) -> None:
 def test_bounded_fields_load_at_their_default_and_their_ends(case: Case) -> None:
     default = next(f for f in dataclasses.fields(case.cls) if f.name == case.name).default
     values = _inside(case)
-    if default is not dataclasses.MISSING:
+    if default is not dataclasses.MISSING and default is not None:
         values.append(default[0] if case.shape == "items" else default)
     own = [f"must be {end}, got" for _, end in _outside(case)] + ["must be a finite number"]
     for value in values:
@@ -251,14 +263,15 @@ IN_CODE = [c for c in BOUNDED + [c for c in FLOATS if c.bounds is None and typed
 @pytest.mark.parametrize("case", IN_CODE, ids=Case.id)
 def test_objects_built_in_code_are_checked_the_same_way(case: Case) -> None:
     obj = _instance(case)
-    if obj is None:
-        pytest.skip(f"{case.path} is not set in the shipped configs")
+    if obj is None:  # an optional table no shipped config sets ([look]): its defaults
+        obj = case.cls()
     bad = [math.nan, math.inf] if case.number is float else [True]
     bad += [v for v, _ in _outside(case)] if case.bounds is not None else []
     for value in bad:
         current = getattr(obj, case.name)
         if case.shape == "items":
-            new, field = (value, *current[1:]), f"{case.name}[0]"
+            rest = current[1:] if current is not None else (value,) * (len(get_args(_field_type(case))) - 1)
+            new, field = (value, *rest), f"{case.name}[0]"
         elif case.shape == "values":
             first = next(iter(current))
             new, field = {**current, first: value}, f"{case.name}.{first}"

@@ -57,6 +57,7 @@ is; the tests check projected points land where ``rvd.geometry.project_points`` 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -75,8 +76,16 @@ from rvd import geometry
 from rvd.atomic import write_bytes_atomic
 from rvd.calibration import CameraCalibration, Rig
 from rvd.drive import PNG_COMPRESSION, png_bytes, png_rgb
+from sensors.render import effects
 from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
 from sensors.render.contexts import POOL
+from sensors.render.look import (
+    AUTO_EXPOSURE_GAIN_RANGE,
+    AUTO_EXPOSURE_TARGET,
+    LookConditions,
+    LookSettings,
+    draw_look,
+)
 from sensors.render.meshes import actor_mesh, static_world_meshes
 from sensors.render.truth import (
     CameraTruth,
@@ -110,28 +119,45 @@ class CameraFrame:
 
 
 def _pyrender_mesh(mesh: trimesh.Trimesh, metallic: float, roughness: float,
-                   baked: CameraConditions | None = None) -> pyrender.Mesh:
+                   baked: CameraConditions | None = None, sun_rgb: tuple[float, float, float] = _SUN_RGB,
+                   recolour: np.ndarray | None = None) -> pyrender.Mesh:
     """Flat-shaded, opaque pyrender mesh with the trimesh's face colours as vertex colours.
 
-    With ``baked``, the sun and ambient light of those conditions are baked into the colours
-    (the mesh must not move: its normals are world normals) and the mesh is meant for
-    pyrender's unlit FLAT shader, see :func:`_install_baked_shading`."""
+    With ``baked``, the sun (of colour ``sun_rgb``) and ambient light of those conditions are baked
+    into the colours (the mesh must not move: its normals are world normals) and the mesh is meant for
+    pyrender's unlit FLAT shader, see :func:`_install_baked_shading`. ``recolour`` (3, 3) transforms the
+    sRGB face colours first (a randomised look's colour matrix)."""
     positions = mesh.vertices[mesh.faces].reshape(-1, 3).astype(np.float32)
     normals = np.repeat(mesh.face_normals, 3, axis=0).astype(np.float32)
     colours = np.repeat(mesh.visual.face_colors[:, :4].astype(np.float32) / 255.0, 3, axis=0)
+    if recolour is not None:
+        colours[:, :3] = np.clip(colours[:, :3] @ np.asarray(recolour, dtype=np.float32).T, 0.0, 1.0)
     # Mesh colours are sRGB; pyrender shades vertex colours as linear and gamma-encodes the output.
     colours[:, :3] **= 2.2
     if baked is not None:
         # pyrender's lit shader for a rough dielectric: ambient + (1 - F)(1 - 0.04) I cos / pi, F ~ 0.04.
         sun = np.asarray(baked.sun_direction_world, dtype=np.float32)
         cos = np.clip(normals @ sun, 0.0, None)[:, None]
-        light = baked.ambient + 0.92 * baked.sun_intensity * cos / np.pi * np.array(_SUN_RGB, dtype=np.float32)
+        light = baked.ambient + 0.92 * baked.sun_intensity * cos / np.pi * np.array(sun_rgb, dtype=np.float32)
         colours[:, :3] = np.clip(colours[:, :3] * light, 0.0, 1.0) ** (1.0 / 2.2)
     colours[:, 3] = 1.0  # opaque: pyrender would sort and blend anything with alpha < 1
     material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0], metallicFactor=metallic,
                                                   roughnessFactor=roughness, alphaMode="OPAQUE")
     return pyrender.Mesh([pyrender.Primitive(positions=positions, normals=normals, color_0=colours,
                                              material=material, mode=pyrender.constants.GLTF.TRIANGLES)])
+
+
+def _random_paint(mesh: trimesh.Trimesh, rng: np.random.Generator) -> trimesh.Trimesh:
+    """The mesh with each of its distinct face colours replaced by a uniformly random sRGB colour
+    (domain randomisation's random object colours); the shape is untouched."""
+    colours = np.asarray(mesh.visual.face_colors)
+    unique, inverse = np.unique(colours[:, :3], axis=0, return_inverse=True)
+    new = np.round(rng.uniform(0.0, 255.0, (len(unique), 3))).astype(np.uint8)
+    faces = colours.copy()
+    faces[:, :3] = new[inverse.reshape(-1)]
+    out = mesh.copy()
+    out.visual.face_colors = faces
+    return out
 
 
 def _install_baked_shading(renderer: pyrender.OffscreenRenderer) -> None:
@@ -301,6 +327,7 @@ class _CameraView:
     sky_rgb: np.ndarray  # (H, W, 3) uint8
     ray_len: np.ndarray  # (H, W) float32: range / depth per pixel
     noise: np.ndarray  # (H + pad, W + pad, 3) int16 noise bank
+    gains: np.ndarray | None = None  # (H, W, 3) float32: the look's fixed gains on 8-bit values, or None
 
 
 @dataclass(frozen=True)
@@ -337,7 +364,8 @@ class CameraRenderer:
 
     def __init__(self, rig: Rig, static_world: StaticWorld, settings: CameraSettings | None = None, *, seed: int,
                  actor_ids: np.ndarray | None = None, actor_classes: np.ndarray | None = None,
-                 actor_sizes_m: np.ndarray | None = None, reuse_contexts: bool = False) -> None:
+                 actor_sizes_m: np.ndarray | None = None, reuse_contexts: bool = False,
+                 look: LookSettings | None = None) -> None:
         if actor_ids is not None and (actor_classes is None or actor_sizes_m is None):
             raise ValueError("actor_classes: give actor_ids, actor_classes and actor_sizes_m together")
         self.rig = rig
@@ -345,12 +373,13 @@ class CameraRenderer:
         self.seed = int(seed)
         self.conditions: CameraConditions = draw_conditions(self.settings,
                                                             stream_rng(self.seed, Stream.RENDER_CONDITIONS))
+        self._draw_look(look)
         s, c = self.settings, self.conditions
 
         self._scene = pyrender.Scene(bg_color=[*c.sky_horizon_rgb, 1.0], ambient_light=[c.ambient] * 3)
         ground, self._tiles = static_world_meshes(static_world, stream_rng(self.seed, Stream.RENDER_STATIC_MESHES),
                                                   self.seed, far_m=s.zfar_m)
-        baked = [_pyrender_mesh(ground, 0.0, 1.0, baked=c)]
+        baked = [_pyrender_mesh(ground, 0.0, 1.0, baked=c, sun_rgb=self._sun_rgb, recolour=self._recolour)]
         del ground
         self._ground_node = self._scene.add(baked[0], name="ground")
         self._tile_nodes: dict[int, pyrender.Node] = {}  # the roadside tiles in the scene (_show_tiles)
@@ -360,7 +389,7 @@ class CameraRenderer:
         z = sun / np.linalg.norm(sun)
         x = np.cross([0.0, 0.0, 1.0], z) if abs(z[2]) < 0.999 else np.array([1.0, 0.0, 0.0])
         x /= np.linalg.norm(x)
-        self._scene.add(pyrender.DirectionalLight(color=list(_SUN_RGB), intensity=c.sun_intensity),
+        self._scene.add(pyrender.DirectionalLight(color=list(self._sun_rgb), intensity=c.sun_intensity),
                         pose=geometry.make_transform(np.column_stack([x, np.cross(z, x), z]), [0, 0, 0]))
 
         # The GL contexts and the cameras' ray geometry: lent by the process's pool, or this renderer's own.
@@ -374,7 +403,8 @@ class CameraRenderer:
                                                              zfar=s.zfar_m), name=cam.name)
             ray_len, sky_t = self._contexts.rays[cam.name]
             h, w = cam.image_size.height_px, cam.image_size.width_px
-            self._views[cam.name] = _CameraView(cam, node, i, self._sky(sky_t), ray_len, self._noise_bank(i, h, w))
+            self._views[cam.name] = _CameraView(cam, node, i, self._sky(sky_t), ray_len, self._noise_bank(i, h, w),
+                                                self._gains(cam))
         self._contexts.bake(baked)
         self._renderer = self._contexts.main
 
@@ -403,6 +433,20 @@ class CameraRenderer:
             for aid, cls, size in zip(np.asarray(actor_ids), np.asarray(actor_classes),
                                       np.asarray(actor_sizes_m, dtype=np.float64).reshape(-1, 3), strict=True):
                 self._node(int(aid), int(cls), size)
+
+    def _draw_look(self, look: LookSettings | None) -> None:
+        """The drive's look (:mod:`sensors.render.look`, plain unless ``look`` says otherwise): ``self.look``,
+        and what it changes before the scene is built (sky and sun colours, the static world's colours)."""
+        self.look: LookConditions = draw_look(look or LookSettings(), stream_rng(self.seed, Stream.RENDER_LOOK, 0))
+        if self.look.sky_zenith_rgb is not None and self.look.sky_horizon_rgb is not None:
+            self.conditions = dataclasses.replace(self.conditions, sky_zenith_rgb=self.look.sky_zenith_rgb,
+                                                  sky_horizon_rgb=self.look.sky_horizon_rgb)
+        self._sun_rgb = self.look.sun_rgb or _SUN_RGB
+        self._recolour = None if self.look.colour_matrix is None else np.asarray(self.look.colour_matrix)
+        c = self.conditions
+        self._shadow_points: dict[int, np.ndarray] = {}  # actor id -> its convex hull's vertices, body frame
+        self._shadow_factor = effects.shadow_darkening(c.ambient, c.sun_intensity, self._sun_rgb,
+                                                       c.sun_direction_world[2])
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -442,6 +486,14 @@ class CameraRenderer:
         sky = horizon + sky_t * (zenith - horizon)
         return np.round(np.clip(sky, 0, 1) * 255).astype(np.uint8)
 
+    def _gains(self, cam: CameraCalibration) -> np.ndarray | None:
+        """The look's fixed gains on a camera's 8-bit values (H, W, 3), or None when it has none."""
+        if not self.look.has_gains:
+            return None
+        w, h = cam.image_size.width_px, cam.image_size.height_px
+        return effects.gain_map(cam.K, w, h, self.look.exposure_ev, self.look.white_balance_gains,
+                                self.look.vignetting)
+
     def _noise_bank(self, camera_index: int, h: int, w: int) -> np.ndarray:
         """Gaussian noise (H + 256, W + 256, 3) int16 with the run's sigma, drawn once per camera;
         each frame adds the window at a seeded offset (drawing fresh noise for every pixel of
@@ -472,6 +524,8 @@ class CameraRenderer:
         if node is None:
             rng = stream_rng(self.seed, Stream.RENDER_ACTOR_MESH, actor_id & _U64)
             mesh = actor_mesh(class_index, size, rng)
+            if self.look.paint == "random":
+                mesh = _random_paint(mesh, stream_rng(self.seed, Stream.RENDER_LOOK, 1, actor_id & _U64))
             self._trimeshes[actor_id] = mesh
             self._keys[actor_id] = (class_index, size.copy())
             pm = _pyrender_mesh(mesh, 0.3, 0.55)
@@ -524,9 +578,11 @@ class CameraRenderer:
 
         drawn = self._show_actors(sel, ids, classes, sizes, poses)
         colour, seg, depth = self._render_passes(view, T_world_from_cam, drawn)
-        rgb = self._finish(view, colour, depth, state.t_ns)
         slots = seg[..., 0].astype(np.int32) | (seg[..., 1].astype(np.int32) << 8) | (
             seg[..., 2].astype(np.int32) << 16)
+        if self.look.shadows:
+            colour = self._cast_shadows(view, colour, slots, T_cam_from_world, ids[sel], poses[sel])
+        rgb = self._finish(view, colour, depth, state.t_ns)
         actors = _FrameActors(ids=ids, classes=classes, sizes=sizes, poses=poses, corners_c=corners_c, rects=rects,
                               sel=sel)
         truth = self._truth(view, T_cam_from_world, ego[3], actors, slots, depth, rgb)
@@ -569,7 +625,8 @@ class CameraRenderer:
                 self._scene.remove_node(node)
         new = [int(t) for t in wanted if int(t) not in self._tile_nodes]
         if new:
-            meshes = [_pyrender_mesh(self._tiles.mesh(t), 0.0, 1.0, baked=self.conditions) for t in new]
+            meshes = [_pyrender_mesh(self._tiles.mesh(t), 0.0, 1.0, baked=self.conditions, sun_rgb=self._sun_rgb,
+                                     recolour=self._recolour) for t in new]
             for t, mesh in zip(new, meshes, strict=True):
                 self._tile_nodes[t] = self._scene.add(mesh, name=f"tile {t}")
             self._contexts.bake(meshes)
@@ -610,6 +667,12 @@ class CameraRenderer:
         trans = cv2.exp(rng_len)
         trans *= depth > 0  # sky pixels: all sky
         out = cv2.blendLinear(np.ascontiguousarray(colour), view.sky_rgb, trans, 1.0 - trans)
+        if view.gains is not None:  # the look's exposure, white balance and vignetting (optics, then sensor)
+            metered = 1.0
+            if self.look.auto_exposure:
+                metered = effects.auto_exposure_gain(effects.metered_luma(out), AUTO_EXPOSURE_TARGET,
+                                                     AUTO_EXPOSURE_GAIN_RANGE)
+            out = effects.apply_gains(out, view.gains, metered)
         if c.blur_sigma_px > 0:
             out = cv2.GaussianBlur(out, (0, 0), c.blur_sigma_px)
         if c.noise_sigma > 0:
@@ -617,7 +680,32 @@ class CameraRenderer:
             offsets = stream_rng(self.seed, Stream.RENDER_NOISE_OFFSET, view.index, int(t_ns) & _U64)
             dy, dx = (int(v) for v in offsets.integers(0, _NOISE_PAD, 2))
             out = cv2.add(out, view.noise[dy:dy + h, dx:dx + w], dtype=cv2.CV_8U)  # saturating
+        if self.look.jpeg_quality > 0:
+            out = effects.jpeg_round_trip(out, self.look.jpeg_quality)
         return out
+
+    def _cast_shadows(self, view: _CameraView, colour: np.ndarray, slots: np.ndarray, T_cam_from_world: np.ndarray,
+                      ids: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """The raw colour render with the drawn actors' sun shadows on the ground's pixels: each actor's
+        convex hull cast along the sun's rays onto the flat ground under it (:mod:`sensors.render.effects`);
+        where the ground shows inside it, the sun's share of the ground's baked light is taken out."""
+        sun = np.asarray(self.conditions.sun_direction_world, dtype=np.float64)
+        outlines = []
+        for aid, pose in zip(ids, poses, strict=True):
+            points = self._shadow_points.get(int(aid))
+            if points is None:
+                points = np.asarray(self._trimeshes[int(aid)].convex_hull.vertices, dtype=np.float64)
+                self._shadow_points[int(aid)] = points
+            outline = effects.shadow_outline_world(points, pose, sun)
+            if outline is not None:
+                outlines.append(outline)
+        if not outlines:
+            return colour
+        cam = view.calib
+        mask = effects.shadow_mask(outlines, T_cam_from_world, cam.K, cam.image_size.width_px,
+                                   cam.image_size.height_px, self.settings.znear_m)
+        ground = mask & (slots == len(ids) + 1)
+        return effects.darken(colour, ground, self._shadow_factor) if ground.any() else colour
 
     def _truth(self, view: _CameraView, T_cam_from_world: np.ndarray, ego_yaw: float, actors: _FrameActors,
                slots: np.ndarray, depth: np.ndarray, rgb: np.ndarray) -> CameraTruth:

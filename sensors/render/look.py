@@ -1,0 +1,219 @@
+"""The ``[look]`` table of a scenario: how varied a drive looks, beyond ``[cameras]``' light and haze.
+
+A look is a preset with keys that override it (docs/cameras.md, "The look"):
+
+* ``plain`` is the renderer as it was before looks existed: no shadows, no camera effects, the fleet's
+  paints and the world's own colours. A scenario without a ``[look]`` table renders exactly this, and
+  so does ``preset = "plain"`` (byte for byte: the effects below are skipped, not applied at unity).
+* ``varied`` draws each effect from a realistic range: sun shadows, an exposure error about a metered
+  (auto) exposure, a white-balance error, natural vignetting, JPEG compression.
+* ``randomised`` draws in the manner of domain randomisation (Tremblay et al., CVPR workshops 2018):
+  random colours for every part of every actor, a random colour transform of the static world, a
+  random sky and sun colour, wide exposure, white-balance and compression ranges.
+
+:class:`LookSettings` is the validated table; :class:`LookConditions` is one drive's draw (through the
+stream registry, ``Stream.RENDER_LOOK``), recorded in the drive's meta (``rendering.conditions.look``).
+The image operations live in :mod:`sensors.render.effects`; truth boxes never depend on them (they come
+from the instance render), while ``contrast`` and ``perceivable`` are measured on the final image.
+
+Importing this module does not import pyrender (the scenario loader imports it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from rvd.typed_config import FieldError, bounded, check_fields
+
+Preset = Literal["plain", "varied", "randomised"]
+PRESETS: tuple[str, ...] = ("plain", "varied", "randomised")
+
+#: Colour temperature (K) the renderer's sun and sky are white at; a camera white-balanced for it is neutral.
+NEUTRAL_WHITE_K = 6500.0
+
+#: Each preset's value of every key (ranges are ``(lo, hi)``, one value per drive drawn from each).
+PRESET_VALUES: dict[str, dict[str, Any]] = {
+    "plain": {"shadows": False, "exposure_ev": (0.0, 0.0), "auto_exposure": False,
+              "white_balance_k": (NEUTRAL_WHITE_K, NEUTRAL_WHITE_K), "vignetting": (0.0, 0.0),
+              "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural"},
+    "varied": {"shadows": True, "exposure_ev": (-0.7, 0.7), "auto_exposure": True,
+               "white_balance_k": (4500.0, 8500.0), "vignetting": (0.5, 1.5),
+               "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural"},
+    "randomised": {"shadows": True, "exposure_ev": (-1.5, 1.0), "auto_exposure": True,
+                   "white_balance_k": (2500.0, 15000.0), "vignetting": (0.0, 3.0),
+                   "jpeg_quality": (40, 95), "paint": "random", "colours": "random"},
+}
+
+#: Auto-exposure: the metered mean of the frame's linear luma is brought to this (a plain day's frames
+#: meter about this already, so a plain-lit frame keeps its brightness), within the gain limits below.
+AUTO_EXPOSURE_TARGET = 0.24
+#: Auto-exposure's gain limits (a camera's range of exposure time and gain), as linear factors.
+AUTO_EXPOSURE_GAIN_RANGE = (0.25, 4.0)
+
+
+@dataclass(frozen=True)
+class LookSettings:
+    """``[look]``: the preset and the keys that override it (None: the preset's value).
+
+    ``preset``: ``"plain"`` | ``"varied"`` | ``"randomised"`` (module docstring).
+    ``shadows``: the actors cast the sun's shadows on the ground.
+    ``exposure_ev``: exposure error in stops (EV) against the metered exposure, [lo, hi] in [-4, 4].
+    ``auto_exposure``: meter every frame (its mean linear luma to :data:`AUTO_EXPOSURE_TARGET`, gain within
+    :data:`AUTO_EXPOSURE_GAIN_RANGE`); off: the exposure is fixed for the drive.
+    ``white_balance_k``: the colour temperature (K) the camera balances for, [lo, hi] in [2000, 15000];
+    6500 is neutral, lower gives a bluer image, higher a warmer one.
+    ``vignetting``: the exponent ``k`` of the radial falloff ``cos(theta)^(4 k)`` (theta: a pixel's
+    angle off the optical axis), [lo, hi] in [0, 4]: 0 none, 1 the natural cos^4 law of a thin lens,
+    more an optical vignetting on top.
+    ``jpeg_quality``: JPEG quality of the recorded image, [lo, hi] in [0, 100] (0: not compressed).
+    ``paint``: ``"fleet"`` (the fleet's paint distribution, docs/cameras.md) or ``"random"`` (every part
+    of every actor a uniformly random colour). ``colours``: ``"natural"`` or ``"random"`` (a random hue
+    rotation, saturation and brightness of the static world; random sky and sun colours).
+    """
+
+    preset: Preset = "plain"
+    shadows: bool | None = None
+    exposure_ev: tuple[float, float] | None = bounded(None, ge=-4.0, le=4.0)
+    auto_exposure: bool | None = None
+    white_balance_k: tuple[float, float] | None = bounded(None, ge=2000.0, le=15000.0)
+    vignetting: tuple[float, float] | None = bounded(None, ge=0.0, le=4.0)
+    jpeg_quality: tuple[int, int] | None = bounded(None, ge=0, le=100)
+    paint: Literal["fleet", "random"] | None = None
+    colours: Literal["natural", "random"] | None = None
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        for name in ("exposure_ev", "white_balance_k", "vignetting", "jpeg_quality"):
+            pair = getattr(self, name)
+            if pair is not None and pair[0] > pair[1]:
+                raise FieldError(name, f"lower end {pair[0]} is above the upper end {pair[1]}")
+        q = self.jpeg_quality
+        if q is not None and q[0] == 0 and q[1] > 0:
+            raise FieldError("jpeg_quality", f"0 (no compression) cannot be the end of a range of qualities: {list(q)}")
+
+    def value(self, name: str) -> Any:
+        """The key's value: the table's own, else the preset's."""
+        own = getattr(self, name)
+        return PRESET_VALUES[self.preset][name] if own is None else own
+
+
+@dataclass(frozen=True)
+class LookConditions:
+    """One drive's look, drawn from :class:`LookSettings` (``Stream.RENDER_LOOK``).
+
+    ``exposure_ev`` stops; ``white_balance_k`` kelvin and its ``white_balance_gains`` (R, G, B linear
+    factors, luma-neutral); ``vignetting`` the falloff exponent k; ``jpeg_quality`` 0 (none) to 100;
+    ``colour_matrix`` (3 x 3, applied to the static world's sRGB colours) or None; ``sky_zenith_rgb``,
+    ``sky_horizon_rgb``, ``sun_rgb`` the random colours of ``colours = "random"``, else None.
+    """
+
+    preset: str
+    shadows: bool
+    exposure_ev: float
+    auto_exposure: bool
+    white_balance_k: float
+    white_balance_gains: tuple[float, float, float]
+    vignetting: float
+    jpeg_quality: int
+    paint: str
+    colours: str
+    colour_matrix: tuple[tuple[float, float, float], ...] | None
+    sky_zenith_rgb: tuple[float, float, float] | None
+    sky_horizon_rgb: tuple[float, float, float] | None
+    sun_rgb: tuple[float, float, float] | None
+
+    @property
+    def is_plain(self) -> bool:
+        """Nothing to do: the image is the plain renderer's, byte for byte."""
+        return (not self.shadows and self.exposure_ev == 0.0 and not self.auto_exposure
+                and self.white_balance_k == NEUTRAL_WHITE_K and self.vignetting == 0.0 and self.jpeg_quality == 0
+                and self.paint == "fleet" and self.colours == "natural")
+
+    @property
+    def has_gains(self) -> bool:
+        """Whether exposure, white balance or vignetting change the image."""
+        return (self.exposure_ev != 0.0 or self.auto_exposure or self.white_balance_k != NEUTRAL_WHITE_K
+                or self.vignetting != 0.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for the drive's meta (None entries dropped)."""
+        data = dataclasses.asdict(self)
+        return {k: ([list(r) for r in v] if k == "colour_matrix" and v is not None
+                    else list(v) if isinstance(v, tuple) else v) for k, v in data.items() if v is not None}
+
+
+def blackbody_rgb(kelvin: float) -> np.ndarray:
+    """Linear RGB (3,) of a black body at ``kelvin`` (1000-40000 K), normalised to its largest channel.
+
+    Tanner Helland's fit to the CIE 1964 blackbody colours (sRGB primaries); good to a few per cent in
+    1500-15000 K, which is all white balance needs."""
+    t = float(np.clip(kelvin, 1000.0, 40000.0)) / 100.0
+    r = 255.0 if t <= 66 else 329.698727446 * (t - 60) ** -0.1332047592
+    g = 99.4708025861 * np.log(t) - 161.1195681661 if t <= 66 else 288.1221695283 * (t - 60) ** -0.0755148492
+    b = 255.0 if t >= 66 else (0.0 if t <= 19 else 138.5177312231 * np.log(t - 10) - 305.0447927307)
+    srgb = np.clip(np.array([r, g, b]) / 255.0, 1e-3, 1.0)
+    linear = srgb ** 2.2
+    return linear / linear.max()
+
+
+def white_balance_gains(kelvin: float) -> tuple[float, float, float]:
+    """Linear per-channel gains of a camera balanced for ``kelvin`` under the renderer's 6500 K light:
+    ``rgb(6500) / rgb(kelvin)``, scaled to leave Rec. 709 luma unchanged. Below 6500 K the image turns
+    blue (the camera expects warmer light and removes red), above it warm."""
+    g = blackbody_rgb(NEUTRAL_WHITE_K) / blackbody_rgb(kelvin)
+    g /= float(np.dot([0.2126, 0.7152, 0.0722], g))
+    return (float(g[0]), float(g[1]), float(g[2]))
+
+
+def random_colour_matrix(rng: np.random.Generator) -> np.ndarray:
+    """A random colour transform (3, 3) for sRGB colours: a hue rotation about the grey axis (any
+    angle), a saturation scale in [0.3, 2] and a brightness scale in [0.6, 1.4]."""
+    angle = rng.uniform(0.0, 2 * np.pi)
+    saturation = rng.uniform(0.3, 2.0)
+    brightness = rng.uniform(0.6, 1.4)
+    axis = np.ones(3) / np.sqrt(3.0)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    rotation = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)  # Rodrigues
+    grey = np.full((3, 3), 1.0 / 3.0)
+    saturate = saturation * np.eye(3) + (1.0 - saturation) * grey
+    return brightness * saturate @ rotation
+
+
+def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookConditions:
+    """One drive's look: every range drawn uniformly, in a fixed order whatever the preset."""
+    v = settings.value
+
+    def u(pair: tuple[float, float]) -> float:
+        return float(rng.uniform(pair[0], pair[1]))
+
+    exposure = u(v("exposure_ev"))
+    kelvin = u(v("white_balance_k"))
+    vignetting = u(v("vignetting"))
+    q_lo, q_hi = v("jpeg_quality")
+    quality = int(rng.integers(q_lo, q_hi + 1))
+    matrix = random_colour_matrix(rng)
+    zenith, horizon = rng.uniform(0.1, 1.0, 3), rng.uniform(0.1, 1.0, 3)
+    sun = rng.uniform(0.6, 1.0, 3)
+    random_colours = v("colours") == "random"
+
+    def rgb(a: np.ndarray) -> tuple[float, float, float]:
+        return (float(a[0]), float(a[1]), float(a[2]))
+
+    return LookConditions(
+        preset=settings.preset, shadows=bool(v("shadows")), exposure_ev=exposure,
+        auto_exposure=bool(v("auto_exposure")),
+        white_balance_k=kelvin, white_balance_gains=white_balance_gains(kelvin), vignetting=vignetting,
+        jpeg_quality=quality, paint=str(v("paint")), colours=str(v("colours")),
+        colour_matrix=tuple(rgb(r) for r in matrix) if random_colours else None,  # type: ignore[arg-type]
+        sky_zenith_rgb=rgb(zenith) if random_colours else None,
+        sky_horizon_rgb=rgb(horizon) if random_colours else None,
+        sun_rgb=rgb(sun / sun.max()) if random_colours else None)
+
+
+__all__ = ["AUTO_EXPOSURE_GAIN_RANGE", "AUTO_EXPOSURE_TARGET", "NEUTRAL_WHITE_K", "PRESETS", "PRESET_VALUES",
+           "LookConditions", "LookSettings", "blackbody_rgb", "draw_look", "random_colour_matrix",
+           "white_balance_gains"]

@@ -1,0 +1,247 @@
+"""The look (issue 29): presets, their draws, the camera effects' closed forms, sun shadows, and truth that
+no look moves. Effects are checked on arrays (no GL); the renderer on the small synthetic road of
+test_render.py (rig scale 0.25)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rvd import geometry
+from rvd.errors import ConfigError
+from rvd.typed_config import from_dict
+from sensors.render import effects
+from sensors.render.config import CameraSettings
+from sensors.render.look import (
+    NEUTRAL_WHITE_K,
+    PRESETS,
+    LookSettings,
+    draw_look,
+    white_balance_gains,
+)
+from sensors.rig import RigConfig, build_rig
+from sim.state import CLASS_INDEX
+from tests.sensors.test_render import CAR, CAR_SIZE, road_world, state_of
+
+# --------------------------------------------------------------------------- settings and draws
+
+
+def test_plain_is_the_default_and_draws_nothing():
+    look = draw_look(LookSettings(), np.random.default_rng(0))
+    assert look.is_plain and not look.has_gains
+    assert look.colour_matrix is None and look.sun_rgb is None
+    assert draw_look(LookSettings(preset="plain"), np.random.default_rng(7)).is_plain
+
+
+def test_presets_draw_within_their_ranges_and_keys_override_them():
+    for preset in PRESETS:
+        settings = LookSettings(preset=preset)
+        for seed in range(20):
+            look = draw_look(settings, np.random.default_rng(seed))
+            lo, hi = settings.value("exposure_ev")
+            assert lo <= look.exposure_ev <= hi
+            lo, hi = settings.value("jpeg_quality")
+            assert lo <= look.jpeg_quality <= hi
+            assert (look.colour_matrix is not None) == (preset == "randomised")
+        assert draw_look(settings, np.random.default_rng(3)) == draw_look(settings, np.random.default_rng(3))
+    varied = draw_look(LookSettings(preset="varied", shadows=False, jpeg_quality=(0, 0)), np.random.default_rng(1))
+    assert not varied.shadows and varied.jpeg_quality == 0 and varied.auto_exposure
+    assert not draw_look(LookSettings(preset="varied"), np.random.default_rng(1)).is_plain
+
+
+def test_bad_look_keys_are_refused_naming_the_key():
+    with pytest.raises(ConfigError, match=r"s\.toml: look\.preset: must be one of"):
+        from_dict(_Holder, {"look": {"preset": "noir"}}, file="s.toml")
+    with pytest.raises(ConfigError, match=r"look\.exposure_ev.*above the upper end"):
+        from_dict(_Holder, {"look": {"exposure_ev": [1.0, -1.0]}}, file="s.toml")
+    with pytest.raises(ConfigError, match=r"look\.vignetting"):
+        from_dict(_Holder, {"look": {"vignetting": [0.0, 9.0]}}, file="s.toml")
+    with pytest.raises(ConfigError, match=r"look\.jpeg_quality"):
+        from_dict(_Holder, {"look": {"jpeg_quality": [0, 90]}}, file="s.toml")
+
+
+@__import__("dataclasses").dataclass(frozen=True)
+class _Holder:
+    look: LookSettings | None = None
+
+
+def test_a_scenario_takes_a_look_table_and_overrides_of_it(tmp_path):
+    from harness.scenario import load_scenario
+
+    assert load_scenario("ci-tiny").look is None
+    sc = load_scenario("ci-tiny", {"look.preset": "randomised", "look.jpeg_quality": [90, 90]})
+    assert sc.look == LookSettings(preset="randomised", jpeg_quality=(90, 90))
+    assert sc.to_dict()["look"] == {"preset": "randomised", "jpeg_quality": [90, 90]}
+
+
+# --------------------------------------------------------------------------- effects, closed forms
+
+
+def test_white_balance_is_neutral_at_6500_k_luma_neutral_and_blue_below():
+    np.testing.assert_allclose(white_balance_gains(NEUTRAL_WHITE_K), 1.0, atol=1e-12)
+    for kelvin in (3000.0, 5000.0, 9000.0, 14000.0):
+        g = np.array(white_balance_gains(kelvin))
+        assert np.dot([0.2126, 0.7152, 0.0722], g) == pytest.approx(1.0)
+        assert (g[2] > g[0]) == (kelvin < NEUTRAL_WHITE_K)
+
+
+def test_vignetting_follows_the_cos4_law_of_the_field_angle():
+    K = np.array([[400.0, 0, 320], [0, 400.0, 240], [0, 0, 1]])
+    for k in (0.0, 1.0, 2.5):
+        g = effects.vignetting_gain(K, 640, 480, k)
+        for u, v in ((320, 240), (0, 0), (639, 100), (50, 470)):
+            theta = np.arctan(np.hypot((u + 0.5 - 320) / 400.0, (v + 0.5 - 240) / 400.0))
+            assert g[v, u] == pytest.approx(np.cos(theta) ** (4 * k), rel=1e-5)
+    # On an image, in the 8-bit domain: the linearised ratio corner / centre is the same law.
+    flat = np.full((480, 640, 3), 200, np.uint8)
+    out = effects.apply_gains(flat, effects.gain_map(K, 640, 480, 0.0, (1.0, 1.0, 1.0), 1.0))
+    theta = np.arctan(np.hypot(319.5 / 400.0, 239.5 / 400.0))
+    measured = (out[0, 0, 1] / 200.0) ** effects.GAMMA
+    assert measured == pytest.approx(np.cos(theta) ** 4, abs=0.01)
+    assert out[240, 320, 1] == 200
+
+
+def test_exposure_is_a_power_of_two_in_linear_light():
+    flat = np.full((8, 8, 3), 100, np.uint8)
+    gains = effects.gain_map(np.diag([1e6, 1e6, 1.0]), 8, 8, 1.0, (1.0, 1.0, 1.0), 0.0)
+    out = effects.apply_gains(flat, gains)
+    assert ((out[0, 0, 0] / 255.0) ** 2.2) / ((100 / 255.0) ** 2.2) == pytest.approx(2.0, rel=0.02)
+    assert effects.auto_exposure_gain(0.06, 0.24, (0.25, 4.0)) == pytest.approx(4.0)
+    assert effects.auto_exposure_gain(0.48, 0.24, (0.25, 4.0)) == pytest.approx(0.5)
+    assert effects.auto_exposure_gain(0.0, 0.24, (0.25, 4.0)) == pytest.approx(4.0)
+
+
+def test_jpeg_round_trip_is_lossy_and_near_lossless_at_100():
+    # A colour gradient with grey noise (4:2:0 chroma would blur independent per-channel noise at any quality).
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:64, 0:96]
+    base = np.stack([60 + xx, 80 + yy, 140 - xx / 2], axis=-1)
+    img = np.clip(base + rng.normal(0, 12, (64, 96, 1)), 0, 255).astype(np.uint8)
+    low, high = effects.jpeg_round_trip(img, 30), effects.jpeg_round_trip(img, 100)
+    err_low = np.abs(low.astype(int) - img).mean()
+    err_high = np.abs(high.astype(int) - img).mean()
+    assert err_high < err_low and err_high < 3.0 and err_low > 5.0
+
+
+def test_a_shadow_falls_away_from_the_sun_as_long_as_the_sun_is_low():
+    h, length, width = 1.5, 4.0, 2.0
+    corners = np.array([[x, y, z] for x in (-length / 2, length / 2) for y in (-width / 2, width / 2) for z in (0, h)])
+    for elevation_deg, azimuth_deg in ((30.0, 90.0), (50.0, 200.0), (15.0, -30.0)):
+        e, a = np.deg2rad(elevation_deg), np.deg2rad(azimuth_deg)
+        sun = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+        outline = effects.shadow_outline_world(corners, np.array([10.0, 5.0, 0.2, 0.3]), sun)
+        assert np.allclose(outline[:, 2], 0.2)
+        rel = outline[:, :2] - [10.0, 5.0]
+        towards_sun = rel @ sun[:2] / np.linalg.norm(sun[:2])
+        # The far edge lies h / tan(e) beyond the footprint's, on the side away from the sun.
+        c, s = np.cos(0.3), np.sin(0.3)
+        foot = np.array([[c * x - s * y, s * x + c * y] for x in (-length / 2, length / 2) for y in (-width / 2,
+                                                                                                      width / 2)])
+        foot_far = (foot @ sun[:2] / np.linalg.norm(sun[:2])).min()
+        assert towards_sun.min() == pytest.approx(foot_far - h / np.tan(e), abs=1e-4)
+        assert towards_sun.max() == pytest.approx((foot @ sun[:2] / np.linalg.norm(sun[:2])).max(), abs=1e-4)
+    assert effects.shadow_outline_world(corners, np.zeros(4), np.array([1.0, 0.0, 0.01])) is None
+
+
+def test_the_shadow_mask_is_the_projected_outline():
+    K = np.array([[200.0, 0, 160], [0, 200.0, 120], [0, 0, 1]])
+    T = np.eye(4)  # camera = world here; a square 10 m ahead, facing the camera
+    square = np.array([[-1.0, -1.0, 10.0], [1.0, -1.0, 10.0], [1.0, 1.0, 10.0], [-1.0, 1.0, 10.0]])
+    mask = effects.shadow_mask([square], T, K, 320, 240, 0.5)
+    # 2 m at 10 m and f = 200 px: 40 x 40 px from (140, 100) to (180, 140).
+    assert mask.sum() == pytest.approx(1600, rel=0.06)
+    ys, xs = np.nonzero(mask)
+    assert (xs.min(), xs.max(), ys.min(), ys.max()) == (140, 179, 100, 139)
+    behind = square * [1, 1, -1]
+    assert effects.shadow_mask([behind], T, K, 320, 240, 0.5).sum() == 0
+    straddling = np.array([[-1.0, 1.0, -5.0], [1.0, 1.0, -5.0], [1.0, 1.0, 20.0], [-1.0, 1.0, 20.0]])
+    part = effects.shadow_mask([straddling], T, K, 320, 240, 0.5)
+    assert part.sum() > 0 and np.nonzero(part)[0].min() >= 120 + 200 * 1.0 / 20.0 - 1
+
+
+# --------------------------------------------------------------------------- the renderer under a look
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return build_rig(RigConfig(scale=0.25))
+
+
+SUNNY = CameraSettings(sun_elevation_deg=(30.0, 30.0), sun_azimuth_deg=(90.0, 90.0), haze_visibility_m=(3000.0, 3000.0))
+SCENE = state_of([(1, CAR, (20.0, 0.0, 0.0), CAR_SIZE), (2, CLASS_INDEX["truck"], (45.0, 3.6, 0.0), (12.0, 2.5, 3.8)),
+                  (3, CAR, (80.0, -3.6, 0.1), CAR_SIZE), (4, CLASS_INDEX["pedestrian"], (30.0, 7.0, 1.0),
+                                                          (0.3, 0.5, 1.75))])
+
+
+def _render(rig, look, settings=SUNNY, seed=5, camera="camera_a", state=SCENE):
+    from sensors.render.renderer import CameraRenderer
+
+    with CameraRenderer(rig, road_world(), settings, seed=seed, look=look) as r:
+        return r.render(camera, state), r
+
+
+def test_plain_look_renders_exactly_what_no_look_does(rig):
+    none, _ = _render(rig, None)
+    plain, plain_renderer = _render(rig, LookSettings(preset="plain"))
+    assert plain_renderer.look.is_plain
+    assert np.array_equal(none.rgb, plain.rgb)
+    assert np.array_equal(none.truth.contrast, plain.truth.contrast)
+
+
+@pytest.mark.parametrize("preset", ["varied", "randomised"])
+def test_no_look_moves_a_truth_box_and_each_box_lies_in_its_projected_3d_box(rig, preset):
+    plain, _ = _render(rig, None)
+    frame, _ = _render(rig, LookSettings(preset=preset))
+    assert not np.array_equal(frame.rgb, plain.rgb)
+    a, b = plain.truth, frame.truth
+    assert np.array_equal(a.actor_ids, b.actor_ids) and len(a.actor_ids) >= 3
+    assert np.array_equal(a.boxes_xyxy_px, b.boxes_xyxy_px)
+    assert np.array_equal(a.visible_px, b.visible_px) and np.array_equal(a.visibility, b.visibility)
+    K = rig.camera("camera_a").K
+    for box, corners in zip(b.boxes_xyxy_px, b.box3d_corners_cam_m, strict=True):
+        uv, _ = geometry.project_points(K, corners)
+        assert box[0] >= uv[:, 0].min() - 1 and box[2] <= uv[:, 0].max() + 1
+        assert box[1] >= uv[:, 1].min() - 1 and box[3] <= uv[:, 1].max() + 1
+    # The same look, seed and state: the same bytes.
+    again, _ = _render(rig, LookSettings(preset=preset))
+    assert np.array_equal(again.rgb, frame.rgb)
+
+
+def test_a_rendered_car_sits_on_its_shadow_on_the_side_away_from_the_sun(rig):
+    # Sun from world +y (azimuth 90 deg), 30 deg up: a car 20 m ahead of the camera casts its shadow
+    # towards -y, about h / tan(30 deg) = 2.6 m beyond its right side.
+    state = state_of([(1, CAR, (20.0, 0.0, 0.0), CAR_SIZE)])
+    lit, _ = _render(rig, LookSettings(shadows=True), settings=CLEAN_SUNNY, state=state)
+    flat, r = _render(rig, None, settings=CLEAN_SUNNY, state=state)
+    darker = (lit.rgb.astype(int) - flat.rgb).sum(axis=2) < 0
+    assert darker.sum() > 20
+    assert np.array_equal(lit.truth.boxes_xyxy_px, flat.truth.boxes_xyxy_px)
+    # Back-project the darkened pixels onto the ground (z = 0).
+    cam = rig.camera("camera_a")
+    T_world_from_cam = cam.T_ego_from_sensor_array
+    v, u = np.nonzero(darker)
+    rays = np.linalg.solve(cam.K, np.stack([u + 0.5, v + 0.5, np.ones_like(u, dtype=float)]))
+    rays_w = T_world_from_cam[:3, :3] @ rays
+    origin = T_world_from_cam[:3, 3]
+    t = -origin[2] / rays_w[2]
+    ground = origin[:, None] + t * rays_w
+    half_w = CAR_SIZE[1] / 2
+    assert ground[1].max() < half_w + 0.05  # never on the sun's side of the car
+    assert ground[1].min() == pytest.approx(-half_w - CAR_SIZE[2] / np.tan(np.deg2rad(30.0)), abs=0.35)
+    assert 20.0 - CAR_SIZE[0] / 2 - 0.3 < ground[0].min() and ground[0].max() < 20.0 + CAR_SIZE[0] / 2 + 0.3
+    # In shadow the ground keeps only its ambient light.
+    factor = effects.shadow_darkening(r.conditions.ambient, r.conditions.sun_intensity, (1.0, 0.98, 0.94), 0.5)
+    ratio = lit.rgb[darker].astype(float) / np.maximum(flat.rgb[darker], 1)
+    np.testing.assert_allclose(np.median(ratio, axis=0), factor, atol=0.03)
+
+
+CLEAN_SUNNY = CameraSettings(sun_elevation_deg=(30.0, 30.0), sun_azimuth_deg=(90.0, 90.0), noise_sigma=(0.0, 0.0),
+                             blur_sigma_px=0.0, haze_visibility_m=(1e6, 1e6))
+
+
+def test_random_paint_changes_colours_not_shapes(rig):
+    _, fleet = _render(rig, None)
+    _, random = _render(rig, LookSettings(paint="random"))
+    a, b = fleet.actor_trimesh(1), random.actor_trimesh(1)
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    assert not np.array_equal(a.visual.face_colors, b.visual.face_colors)
