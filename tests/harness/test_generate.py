@@ -13,6 +13,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -427,3 +428,28 @@ def test_each_drive_unit_renders_on_its_share_of_the_cores(monkeypatch):
     assert render_threads(1, "auto") == render_threads(4, "127.0.0.1:6379") == 1
     monkeypatch.setattr(os, "cpu_count", lambda: None)
     assert render_threads(1, None) == 1
+
+
+def test_the_looks_spec_changes_images_and_contrast_never_a_truth_box(shipped):
+    """ci-looks: one traffic under plain, varied and randomised (issue 29). The drives' truth boxes, ids and
+    visible pixel counts are the same arrays; the frames and the contrast measured on them are not; each
+    drive's meta says the look it drew."""
+    from rvd.drive import open_drive
+
+    spec = Path(__file__).resolve().parents[2] / "specs" / "ci-looks.toml"
+    _, out = shipped(spec)
+    drives = {p: open_drive(out / "drives" / f"ci-looks-m{m}-s4") for m, p in enumerate(("plain", "varied",
+                                                                                       "randomised"))}
+    plain = drives["plain"]
+    for preset, d in drives.items():
+        meta = json.loads((out / "drives" / f"ci-looks-m{list(drives).index(preset)}-s4" / "meta.json").read_text())
+        assert meta["rendering"]["conditions"]["look"]["preset"] == preset
+        for cam in ("camera_a", "camera_b"):
+            a, b = plain.truth_camera(cam), d.truth_camera(cam)
+            assert len(a.actor_id) > 0
+            for column in ("frame_index", "actor_id", "boxes_xyxy_px", "visible_px", "visibility", "truncation"):
+                assert np.array_equal(getattr(a, column), getattr(b, column)), (preset, cam, column)
+            if preset != "plain":
+                assert not np.array_equal(a.contrast, b.contrast)
+                i = int(plain.rendered_frames(cam)[0])
+                assert not np.array_equal(plain.frame(cam, i), d.frame(cam, i))

@@ -245,3 +245,71 @@ def test_random_paint_changes_colours_not_shapes(rig):
     a, b = fleet.actor_trimesh(1), random.actor_trimesh(1)
     assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
     assert not np.array_equal(a.visual.face_colors, b.visual.face_colors)
+
+
+# --------------------------------------------------------------------------- the contrast estimator on small objects
+
+
+def test_small_objects_contrast_is_unbiased_under_noise_and_within_koschmieders_bound(rig):
+    """Issue 29 item 6: a car 4-16 px in camera B against the sky, 40 frames of noise (sigma 3.5) against the
+    noise-free frame: the mean estimate within 10 % of the noise-free value; and the noise-free value never
+    above what Koschmieder's law leaves of the near car's contrast (blur and partly covered pixels only lower
+    a small object's contrast)."""
+    from sensors.render.renderer import CameraRenderer
+
+    base = {"blur_sigma_px": 0.5, "haze_visibility_m": (2000.0, 2000.0), "sun_elevation_deg": (40.0, 40.0),
+            "sun_azimuth_deg": (200.0, 200.0)}
+    world = road_world(2000.0, with_objects=False)
+    clean = CameraRenderer(rig, world, CameraSettings(noise_sigma=(0.0, 0.0), **base), seed=3)
+    noisy = CameraRenderer(rig, world, CameraSettings(noise_sigma=(3.5, 3.5), **base), seed=3)
+    try:
+        def car_at(x: float, t_ns: int = 0):
+            return state_of([(1, CAR, (x, 0.0, 0.0), CAR_SIZE)], t_ns=t_ns)
+
+        near = clean.render("camera_b", car_at(150.0)).truth
+        c0 = near.contrast[0] / np.exp(-3.912 * 150.0 / 2000.0)  # the car's contrast with no haze
+        sizes = []
+        for x in (250.0, 300.0, 400.0):
+            truth = clean.render("camera_b", car_at(x)).truth
+            px, c_clean = int(truth.visible_px[0]), float(truth.contrast[0])
+            sizes.append(px)
+            estimates = [noisy.render("camera_b", car_at(x, k * 33_000_000)).truth.contrast[0] for k in range(40)]
+            assert np.mean(estimates) == pytest.approx(c_clean, rel=0.10), (x, px)
+            assert c_clean <= 1.02 * c0 * np.exp(-3.912 * x / 2000.0), (x, px)
+        assert min(sizes) >= 4 and max(sizes) <= 16
+    finally:
+        clean.close()
+        noisy.close()
+
+
+def test_the_contrast_estimator_on_synthetic_small_objects():
+    """object_contrast on a uniform object of 4-16 px on a uniform background, blurred, noise of 1.5-3.5 DN:
+    the mean over 200 noise draws is within 10 % of the noise-free value wherever the signal is at least
+    1.5 sigma_L (the perceivability rule's noise limit for 4 px); below it, sqrt and the clamp at 0 bias it low
+    (measured: -16 % at 4 px, contrast 0.05 on luma 0.3, sigma 3.5)."""
+    import cv2
+
+    from sensors.render.truth import luma_noise_sigma, object_contrast
+
+    rng = np.random.default_rng(0)
+    for side in ((2, 2), (2, 4), (3, 3), (4, 4)):
+        for contrast in (0.1, 0.2, 0.5, -0.3):
+            for sigma in (1.5, 2.5, 3.5):
+                bg = 0.3 * 255
+                img = np.full((48, 48, 3), bg, np.float32)
+                img[20:20 + side[0], 20:20 + side[1]] = bg * (1 + contrast)
+                slots = np.full((48, 48), 2, np.int32)
+                slots[20:20 + side[0], 20:20 + side[1]] = 1
+                img = np.clip(np.round(cv2.GaussianBlur(img, (0, 0), 0.5)), 0, 255)
+                box = np.array([[20, 20, 20 + side[1], 20 + side[0]]])
+
+                def estimate(noise: np.ndarray, s: float) -> float:
+                    frame = np.clip(img + noise, 0, 255).astype(np.uint8)
+                    return float(object_contrast(frame, slots, np.array([1]), box, 1, 0.5, s)[0][0])
+
+                free = estimate(np.zeros_like(img), 0.0)
+                signal = abs(free * 0.3)
+                if signal < 1.5 * luma_noise_sigma(sigma):
+                    continue
+                noisy = [estimate(np.round(sigma * rng.standard_normal(img.shape)), sigma) for _ in range(200)]
+                assert np.mean(noisy) == pytest.approx(free, rel=0.10), (side, contrast, sigma)
