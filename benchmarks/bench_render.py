@@ -20,7 +20,7 @@ shaders live in the contexts). Medians; the ratios following / first and pooled 
     python benchmarks/bench_render.py                       # ci-tiny traffic at 1280x960
     python benchmarks/bench_render.py --scenario highway-env --frames 20 --save /tmp/render
     python benchmarks/bench_render.py --scale 0.5 --frames 0 --setup-drives 4   # setup only, ci-tiny's rig
-    python benchmarks/bench_render.py --looks plain,varied,randomised --setup-drives 0   # per look (issue 29)
+    python benchmarks/bench_render.py --looks plain,varied,randomised,dusk,night --setup-drives 0   # per look
 
 Per look (``--looks``, issue 29): frame sets per second with each ``[look] preset`` on the same states,
 the ratio to ``plain`` (aim: ``varied`` at most 1.5x the time of ``plain``), and where the extra time goes:
@@ -116,19 +116,33 @@ def _print_table(names: list[str], per_camera: dict[str, list[float]], bare: dic
 
 
 _LOOK_STEPS = {"shadows": ("renderer", "_cast_shadows"), "metering": ("effects", "metered_luma"),
-               "gains": ("effects", "apply_gains"), "jpeg": ("effects", "jpeg_round_trip")}
+               "gains": ("effects", "apply_gains"), "jpeg": ("effects", "jpeg_round_trip"),
+               "to-linear": ("effects", "linear"), "to-8bit": ("effects", "to_srgb8"),
+               "lamplight": ("lighting", "lamp_light"), "glare": ("lighting", "veiling_glare"),
+               "glows": ("lighting", "add_glows")}
+
+
+#: Looks the benchmark knows beside the presets: the plain look at dusk and at night (lamps, auto-exposure).
+_CONDITIONS = {"dusk": {"solar_elevation_deg": (3.0, 3.0)}, "night": {"solar_elevation_deg": (-12.0, -12.0)}}
+
+
+def _look(name: str) -> Any:
+    from sensors.render.look import LookSettings
+
+    if name in _CONDITIONS:
+        return LookSettings(lamps=True, auto_exposure=True, **_CONDITIONS[name])
+    return LookSettings(preset=name)
 
 
 def _one_look(rig: Any, run: Any, settings: Any, seed: int, preset: str, times_ns: list[int],
               offsets_ns: dict[str, int], spent: dict[str, float]) -> list[float]:
     """Seconds per frame set with ``preset``; ``spent`` holds the seconds in each look step after it."""
-    from sensors.render.look import LookSettings
     from sensors.render.renderer import CameraRenderer
 
     names = [c.name for c in rig.cameras]
     set_times = []
     with CameraRenderer(rig, run.static_world, settings, seed=seed, actor_ids=run.actor_ids,
-                        actor_classes=run.classes, actor_sizes_m=run.size_m, look=LookSettings(preset=preset)) as r:
+                        actor_classes=run.classes, actor_sizes_m=run.size_m, look=_look(preset)) as r:
         for name in names:  # warm up: uploads and compiles
             r.render(name, run.state_at(times_ns[0]))
         spent.update(dict.fromkeys(spent, 0.0))
@@ -143,12 +157,12 @@ def _one_look(rig: Any, run: Any, settings: Any, seed: int, preset: str, times_n
 def _time_looks(rig: Any, run: Any, settings: Any, seed: int, presets: list[str], times_ns: list[int],
                 offsets_ns: dict[str, int]) -> None:
     """Frame sets per second with each look preset, its ratio to plain, and the time in each look step."""
-    from sensors.render import effects
+    from sensors.render import effects, lighting
     from sensors.render import renderer as renderer_module
     from sensors.render.renderer import CameraRenderer
 
     spent: dict[str, float] = dict.fromkeys(_LOOK_STEPS, 0.0)
-    owners = {"renderer": CameraRenderer, "effects": effects}
+    owners = {"renderer": CameraRenderer, "effects": effects, "lighting": lighting}
     originals = {step: getattr(owners[owner], name) for step, (owner, name) in _LOOK_STEPS.items()}
 
     def timed(step: str, fn: Any) -> Any:
@@ -165,7 +179,7 @@ def _time_looks(rig: Any, run: Any, settings: Any, seed: int, presets: list[str]
     try:
         for step, (owner, name) in _LOOK_STEPS.items():
             setattr(owners[owner], name, timed(step, originals[step]))
-        assert renderer_module.effects is effects
+        assert renderer_module.effects is effects and renderer_module.lighting is lighting
         # Two rounds over the presets, in turn, so that a drift of the machine hits them alike; before them,
         # one uncounted pass of the first preset (the process's first look renderer pays for warming up).
         _one_look(rig, run, settings, seed, presets[0], times_ns, offsets_ns, spent)
@@ -206,9 +220,9 @@ def main() -> int:
     from sensors.render.look import PRESETS
 
     looks = list(dict.fromkeys(p.strip() for p in args.looks.split(",") if p.strip()))
-    unknown = [p for p in looks if p not in PRESETS]
+    unknown = [p for p in looks if p not in PRESETS and p not in _CONDITIONS]
     if unknown:
-        parser.error(f"--looks: unknown preset {unknown[0]!r} (known: {', '.join(PRESETS)})")
+        parser.error(f"--looks: unknown look {unknown[0]!r} (known: {', '.join([*PRESETS, *_CONDITIONS])})")
 
     from harness.scenario import load_scenario
     from sensors.rig import build_rig

@@ -92,6 +92,8 @@ class PyrenderCameras:
                                         actor_classes=traffic.classes, actor_sizes_m=traffic.size_m,
                                         reuse_contexts=reuse_contexts, look=look)
         self._look_given = look is not None
+        self._traffic = traffic
+        self._signals = look is not None and self._renderer.look.lamps
         sw = traffic.static_world
         kinds = np.asarray(sw.object_kinds, dtype=np.int64).reshape(-1)
         keep = np.isin(kinds, [ROADSIDE_KINDS.index(k) for k in CLUTTER_KINDS])
@@ -118,9 +120,10 @@ class PyrenderCameras:
         label = np.array([rd.LABEL_CLASS_OF_ACTOR[c] for c in ACTOR_CLASSES], dtype=np.int64)
         T_world_from_ego = geometry.pose_2d(world.ego_pose[0], world.ego_pose[1], world.ego_pose[3],
                                             world.ego_pose[2])[0]
+        signals = self._vehicle_signals(world) if self._signals else None
         shots = {}
         for cam in self.rig.cameras:
-            frame = self._renderer.render(cam.name, world)
+            frame = self._renderer.render(cam.name, world, signals)
             t = frame.truth
             truth = {"actor_id": t.actor_ids, "actor_class": t.classes, "class_id": label[t.classes],
                      "boxes_xyxy_px": t.boxes_xyxy_px, "visibility": t.visibility, "visible_px": t.visible_px,
@@ -134,6 +137,19 @@ class PyrenderCameras:
             shots[cam.name] = Shot(rgb=frame.rgb, truth=truth,
                                    clutter_boxes_xyxy_px=self._clutter_boxes(cam, T_cam_from_world, world))
         return shots
+
+    def _vehicle_signals(self, world: WorldState) -> np.ndarray:
+        """Brake and indicator flags of the world's actors (sensors.render.lighting.vehicle_signals), from the
+        traffic's velocities now and a quarter of a second before."""
+        from sensors.render.lighting import vehicle_signals
+
+        dt_ns = 250_000_000
+        before = self._traffic.state_at(max(0, int(world.t_ns) - dt_ns))
+        dt_s = (int(world.t_ns) - int(before.t_ns)) / 1e9
+        if dt_s <= 0:
+            return np.zeros(len(world.actor_ids), np.int64)
+        return vehicle_signals(world.actor_ids, world.pose, world.velocity_mps, before.actor_ids,
+                               before.velocity_mps, dt_s, int(world.t_ns))
 
     def _clutter_boxes(self, cam: Any, T_cam_from_world: np.ndarray, world: WorldState) -> np.ndarray:
         if not len(self._clutter_corners_world):

@@ -52,6 +52,23 @@ def metered_luma(rgb: np.ndarray, step: int = 4) -> float:
     return float(np.tensordot(_LINEAR_LUT[sub], _LUMA.astype(np.float32), axes=([2], [0])).mean())
 
 
+def metered_linear(linear: np.ndarray, step: int = 4) -> float:
+    """As :func:`metered_luma`, on a linear float image (H, W, 3)."""
+    sub = linear[::step, ::step]
+    return float(np.tensordot(sub, _LUMA.astype(np.float32), axes=([2], [0])).mean())
+
+
+def linear(rgb: np.ndarray) -> np.ndarray:
+    """The linear light (H, W, 3) float32 of 8-bit values (a lookup)."""
+    return _LINEAR_LUT[rgb]
+
+
+def to_srgb8(linear_rgb: np.ndarray) -> np.ndarray:
+    """8-bit values (H, W, 3) uint8 of linear light, saturated at 1: ``round(255 min(x, 1) ** (1 / 2.2))``."""
+    x = np.clip(linear_rgb, 0.0, 1.0, out=linear_rgb)
+    return cv2.convertScaleAbs(cv2.pow(x, 1.0 / GAMMA), alpha=255.0)
+
+
 def auto_exposure_gain(metered: float, target: float, gain_range: tuple[float, float]) -> float:
     """Linear gain that brings a frame metered at ``metered`` to ``target``, within ``gain_range``."""
     return float(np.clip(target / max(metered, 1e-6), gain_range[0], gain_range[1]))

@@ -37,13 +37,16 @@ NEUTRAL_WHITE_K = 6500.0
 
 #: Each preset's value of every key (ranges are ``(lo, hi)``, one value per drive drawn from each).
 PRESET_VALUES: dict[str, dict[str, Any]] = {
-    "plain": {"shadows": False, "exposure_ev": (0.0, 0.0), "auto_exposure": False,
+    "plain": {"solar_elevation_deg": None, "lamps": False, "shadows": False, "exposure_ev": (0.0, 0.0),
+              "auto_exposure": False,
               "white_balance_k": (NEUTRAL_WHITE_K, NEUTRAL_WHITE_K), "vignetting": (0.0, 0.0),
               "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural"},
-    "varied": {"shadows": True, "exposure_ev": (-0.7, 0.7), "auto_exposure": True,
+    "varied": {"solar_elevation_deg": (3.0, 65.0), "lamps": True, "shadows": True, "exposure_ev": (-0.7, 0.7),
+               "auto_exposure": True,
                "white_balance_k": (4500.0, 8500.0), "vignetting": (0.5, 1.5),
                "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural"},
-    "randomised": {"shadows": True, "exposure_ev": (-1.5, 1.0), "auto_exposure": True,
+    "randomised": {"solar_elevation_deg": (3.0, 90.0), "lamps": True, "shadows": True,
+                   "exposure_ev": (-1.5, 1.0), "auto_exposure": True,
                    "white_balance_k": (2500.0, 15000.0), "vignetting": (0.0, 3.0),
                    "jpeg_quality": (40, 95), "paint": "random", "colours": "random"},
 }
@@ -51,8 +54,12 @@ PRESET_VALUES: dict[str, dict[str, Any]] = {
 #: Auto-exposure: the metered mean of the frame's linear luma is brought to this (a plain day's frames
 #: meter about this already, so a plain-lit frame keeps its brightness), within the gain limits below.
 AUTO_EXPOSURE_TARGET = 0.24
-#: Auto-exposure's gain limits (a camera's range of exposure time and gain), as linear factors.
-AUTO_EXPOSURE_GAIN_RANGE = (0.25, 4.0)
+#: Auto-exposure's gain limits (a camera's range of exposure time and gain against a day's), linear factors:
+#: a night frame can take 512x a day's light (30 ms instead of 1 ms, and 16x the sensor's gain).
+AUTO_EXPOSURE_GAIN_RANGE = (0.25, 512.0)
+#: The share of the auto-exposure gain that longer exposure gives; beyond it the sensor's analog gain
+#: amplifies the noise too (its sigma grows as the square root of that excess gain).
+NOISE_FREE_GAIN = 8.0
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,13 @@ class LookSettings:
     """``[look]``: the preset and the keys that override it (None: the preset's value).
 
     ``preset``: ``"plain"`` | ``"varied"`` | ``"randomised"`` (module docstring).
+    ``solar_elevation_deg``: the sun's elevation, [lo, hi] in [-18, 90], replacing ``[cameras]
+    sun_elevation_deg`` (which stops at 1 deg): below 10 deg the light dims and reddens and the sky turns to
+    dusk, below 0 there is no direct sun, twilight fades to moonlight by -12 deg (docs/cameras.md, "Dusk
+    and night"). None: ``[cameras]``' value, the day as before.
+    ``lamps``: vehicles' brake lamps and indicators light from the traffic (braking, moving sideways), and
+    below 2 deg of solar elevation their head and tail lamps, the street lamps on the poles and the ego's
+    low beams.
     ``shadows``: the actors cast the sun's shadows on the ground.
     ``exposure_ev``: exposure error in stops (EV) against the metered exposure, [lo, hi] in [-4, 4].
     ``auto_exposure``: meter every frame (its mean linear luma to :data:`AUTO_EXPOSURE_TARGET`, gain within
@@ -76,6 +90,8 @@ class LookSettings:
     """
 
     preset: Preset = "plain"
+    solar_elevation_deg: tuple[float, float] | None = bounded(None, ge=-18.0, le=90.0)
+    lamps: bool | None = None
     shadows: bool | None = None
     exposure_ev: tuple[float, float] | None = bounded(None, ge=-4.0, le=4.0)
     auto_exposure: bool | None = None
@@ -87,7 +103,7 @@ class LookSettings:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        for name in ("exposure_ev", "white_balance_k", "vignetting", "jpeg_quality"):
+        for name in ("solar_elevation_deg", "exposure_ev", "white_balance_k", "vignetting", "jpeg_quality"):
             pair = getattr(self, name)
             if pair is not None and pair[0] > pair[1]:
                 raise FieldError(name, f"lower end {pair[0]} is above the upper end {pair[1]}")
@@ -112,6 +128,8 @@ class LookConditions:
     """
 
     preset: str
+    solar_elevation_deg: float | None
+    lamps: bool
     shadows: bool
     exposure_ev: float
     auto_exposure: bool
@@ -129,7 +147,8 @@ class LookConditions:
     @property
     def is_plain(self) -> bool:
         """Nothing to do: the image is the plain renderer's, byte for byte."""
-        return (not self.shadows and self.exposure_ev == 0.0 and not self.auto_exposure
+        return (self.solar_elevation_deg is None and not self.lamps and not self.shadows and self.exposure_ev == 0.0
+                and not self.auto_exposure
                 and self.white_balance_k == NEUTRAL_WHITE_K and self.vignetting == 0.0 and self.jpeg_quality == 0
                 and self.paint == "fleet" and self.colours == "natural")
 
@@ -190,6 +209,9 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
     def u(pair: tuple[float, float]) -> float:
         return float(rng.uniform(pair[0], pair[1]))
 
+    elevation = v("solar_elevation_deg")
+    solar_draw = u(elevation if elevation is not None else (0.0, 0.0))  # drawn always: a fixed order
+    solar = solar_draw if elevation is not None else None
     exposure = u(v("exposure_ev"))
     kelvin = u(v("white_balance_k"))
     vignetting = u(v("vignetting"))
@@ -204,7 +226,8 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
         return (float(a[0]), float(a[1]), float(a[2]))
 
     return LookConditions(
-        preset=settings.preset, shadows=bool(v("shadows")), exposure_ev=exposure,
+        preset=settings.preset, solar_elevation_deg=solar, lamps=bool(v("lamps")), shadows=bool(v("shadows")),
+        exposure_ev=exposure,
         auto_exposure=bool(v("auto_exposure")),
         white_balance_k=kelvin, white_balance_gains=white_balance_gains(kelvin), vignetting=vignetting,
         jpeg_quality=quality, paint=str(v("paint")), colours=str(v("colours")),
@@ -214,6 +237,7 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
         sun_rgb=rgb(sun / sun.max()) if random_colours else None)
 
 
-__all__ = ["AUTO_EXPOSURE_GAIN_RANGE", "AUTO_EXPOSURE_TARGET", "NEUTRAL_WHITE_K", "PRESETS", "PRESET_VALUES",
+__all__ = ["AUTO_EXPOSURE_GAIN_RANGE", "AUTO_EXPOSURE_TARGET", "NEUTRAL_WHITE_K", "NOISE_FREE_GAIN", "PRESETS",
+           "PRESET_VALUES",
            "LookConditions", "LookSettings", "blackbody_rgb", "draw_look", "random_colour_matrix",
            "white_balance_gains"]

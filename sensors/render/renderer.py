@@ -76,12 +76,13 @@ from rvd import geometry
 from rvd.atomic import write_bytes_atomic
 from rvd.calibration import CameraCalibration, Rig
 from rvd.drive import PNG_COMPRESSION, png_bytes, png_rgb
-from sensors.render import effects
+from sensors.render import effects, lighting
 from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
 from sensors.render.contexts import POOL
 from sensors.render.look import (
     AUTO_EXPOSURE_GAIN_RANGE,
     AUTO_EXPOSURE_TARGET,
+    NOISE_FREE_GAIN,
     LookConditions,
     LookSettings,
     draw_look,
@@ -328,6 +329,23 @@ class _CameraView:
     ray_len: np.ndarray  # (H, W) float32: range / depth per pixel
     noise: np.ndarray  # (H + pad, W + pad, 3) int16 noise bank
     gains: np.ndarray | None = None  # (H, W, 3) float32: the look's fixed gains on 8-bit values, or None
+    gains_linear: np.ndarray | None = None  # the same as linear factors (the lit path)
+    sky_linear: np.ndarray | None = None  # (H, W, 3) float32: the sky's linear light (the lit path)
+
+
+@dataclass(frozen=True)
+class _Lit:
+    """A look with its own sun (``solar_elevation_deg``): the scene is rendered at a day's level of light
+    (the sun's and the ambient's ratio kept) and scaled by ``scale`` in linear light; ``lamps_on`` below
+    :data:`sensors.render.lighting.LAMPS_ON_BELOW_DEG`; ``street`` the poles' lamps; ``ambient`` the true
+    ambient level; ``elevation_deg`` the sun's."""
+
+    scale: float
+    lamps_on: bool
+    street: lighting.Lamps
+    ambient: float
+    sun: float
+    elevation_deg: float
 
 
 @dataclass(frozen=True)
@@ -403,8 +421,11 @@ class CameraRenderer:
                                                              zfar=s.zfar_m), name=cam.name)
             ray_len, sky_t = self._contexts.rays[cam.name]
             h, w = cam.image_size.height_px, cam.image_size.width_px
-            self._views[cam.name] = _CameraView(cam, node, i, self._sky(sky_t), ray_len, self._noise_bank(i, h, w),
-                                                self._gains(cam))
+            gains = self._gains(cam)
+            self._views[cam.name] = _CameraView(
+                cam, node, i, self._sky(sky_t), ray_len, self._noise_bank(i, h, w), gains,
+                None if self._lit is None or gains is None else np.power(gains, effects.GAMMA, dtype=np.float32),
+                None if self._lit is None else self._sky_linear(sky_t))
         self._contexts.bake(baked)
         self._renderer = self._contexts.main
 
@@ -429,6 +450,7 @@ class CameraRenderer:
         self._parked_classes = np.where(self._parked_size[:, 0] > 5.0, CLASS_INDEX["van"], CLASS_INDEX["car"])
         for aid, cls, size in zip(self._parked_ids, self._parked_classes, self._parked_size, strict=True):
             self._node(int(aid), int(cls), size)
+        self._light_poles(static_world)
         if actor_ids is not None:
             for aid, cls, size in zip(np.asarray(actor_ids), np.asarray(actor_classes),
                                       np.asarray(actor_sizes_m, dtype=np.float64).reshape(-1, 3), strict=True):
@@ -443,10 +465,37 @@ class CameraRenderer:
                                                   sky_horizon_rgb=self.look.sky_horizon_rgb)
         self._sun_rgb = self.look.sun_rgb or _SUN_RGB
         self._recolour = None if self.look.colour_matrix is None else np.asarray(self.look.colour_matrix)
+        self._lit = None if self.look.solar_elevation_deg is None else self._solar(self.look.solar_elevation_deg)
         c = self.conditions
         self._shadow_points: dict[int, np.ndarray] = {}  # actor id -> its convex hull's vertices, body frame
         self._shadow_factor = effects.shadow_darkening(c.ambient, c.sun_intensity, self._sun_rgb,
                                                        c.sun_direction_world[2])
+
+    def _solar(self, elevation_deg: float) -> _Lit | None:
+        """The conditions under a sun at ``elevation_deg`` (same azimuth): its light and colour, the dusk sky,
+        and the rendering's scale (module :mod:`sensors.render.lighting`)."""
+        c = self.conditions
+        sun = np.asarray(c.sun_direction_world)
+        azimuth, e = float(np.arctan2(sun[1], sun[0])), np.deg2rad(elevation_deg)
+        direction = (float(np.cos(e) * np.cos(azimuth)), float(np.cos(e) * np.sin(azimuth)), float(np.sin(e)))
+        if self.look.sun_rgb is None:
+            self._sun_rgb = lighting.sun_colour(elevation_deg)
+        lamps_on = self.look.lamps and elevation_deg < lighting.LAMPS_ON_BELOW_DEG
+        if elevation_deg >= lighting.LIT_BELOW_DEG and not lamps_on:  # a day: only the sun moves
+            self.conditions = dataclasses.replace(c, sun_direction_world=direction)
+            return None
+        ambient = c.ambient * lighting.twilight_scale(elevation_deg)
+        sun_light = c.sun_intensity * lighting.sun_scale(elevation_deg)
+        # Render at a day's level of light on a face turned to the sun (at most 1: no albedo clips in the
+        # sunless render), the sun's share kept; the scale takes it back in linear light.
+        day = min(c.ambient + 0.92 * c.sun_intensity / np.pi, 1.0)
+        k = day / (ambient + 0.92 * sun_light / np.pi)
+        zenith, horizon = lighting.dusk_sky(elevation_deg, np.asarray(c.sky_zenith_rgb), np.asarray(c.sky_horizon_rgb))
+        self.conditions = dataclasses.replace(
+            c, sun_direction_world=direction, sun_intensity=sun_light * k, ambient=ambient * k,
+            sky_zenith_rgb=tuple(float(v) for v in zenith), sky_horizon_rgb=tuple(float(v) for v in horizon))
+        return _Lit(scale=1.0 / k, lamps_on=lamps_on,
+                    street=lighting.Lamps.empty(), ambient=ambient, sun=sun_light, elevation_deg=float(elevation_deg))
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -493,6 +542,21 @@ class CameraRenderer:
         w, h = cam.image_size.width_px, cam.image_size.height_px
         return effects.gain_map(cam.K, w, h, self.look.exposure_ev, self.look.white_balance_gains,
                                 self.look.vignetting)
+
+    def _light_poles(self, world: StaticWorld) -> None:
+        """Street lamps on the static world's poles, when the look's lamps are on."""
+        if self._lit is not None and self._lit.lamps_on:
+            poles = np.flatnonzero(np.asarray(world.object_kinds) == ROADSIDE_KINDS.index("pole"))
+            self._lit = dataclasses.replace(self._lit, street=lighting.street_lamps(
+                np.asarray(world.object_pose, dtype=np.float64).reshape(-1, 4)[poles],
+                np.asarray(world.object_size_m, dtype=np.float64).reshape(-1, 3)[poles]))
+
+    def _sky_linear(self, sky_t: np.ndarray) -> np.ndarray:
+        """The sky's linear light (H, W, 3) float32 at the gradient positions ``sky_t`` (the lit path)."""
+        c = self.conditions
+        horizon = np.asarray(c.sky_horizon_rgb, dtype=np.float32) ** effects.GAMMA
+        zenith = np.asarray(c.sky_zenith_rgb, dtype=np.float32) ** effects.GAMMA
+        return (horizon + sky_t * (zenith - horizon)).astype(np.float32)
 
     def _noise_bank(self, camera_index: int, h: int, w: int) -> np.ndarray:
         """Gaussian noise (H + 256, W + 256, 3) int16 with the run's sigma, drawn once per camera;
@@ -545,11 +609,13 @@ class CameraRenderer:
 
     # ------------------------------------------------------------------ per frame
 
-    def render(self, camera_name: str, state: WorldState) -> CameraFrame:
+    def render(self, camera_name: str, state: WorldState, signals: np.ndarray | None = None) -> CameraFrame:
         """Render camera ``camera_name`` of the rig with the world as ``state`` has it.
 
         ``state`` must be the world at this camera's own timestamp. Returns the frame:
-        colour with haze and noise, the truth, and the depth map.
+        colour with haze and noise, the truth, and the depth map. ``signals`` (N,) the actors' lamp flags
+        (:func:`sensors.render.lighting.vehicle_signals`, aligned with ``state.actor_ids``) for a look with
+        ``lamps``; None: no brake lamps or indicators.
         """
         if camera_name not in self._views:
             raise KeyError(f"camera_name: no camera {camera_name!r} in the rig ({', '.join(self._views)})")
@@ -582,10 +648,22 @@ class CameraRenderer:
             seg[..., 2].astype(np.int32) << 16)
         if self.look.shadows:
             colour = self._cast_shadows(view, colour, slots, T_cam_from_world, ids[sel], poses[sel])
-        rgb = self._finish(view, colour, depth, state.t_ns)
+        lamps = None
+        if self.look.lamps:
+            flags = np.zeros(len(ids), np.int64)
+            if signals is not None:
+                flags[:len(signals)] = np.asarray(signals, dtype=np.int64)
+            moving = sel[ids[sel] >= 0]  # parked vehicles (negative ids) stand unlit
+            lamps = lighting.vehicle_lamps(classes[moving], poses[moving], sizes[moving], flags[moving],
+                                           self._lit is not None and self._lit.lamps_on)
+        if self._lit is None:
+            rgb, noise_sigma = self._finish(view, colour, depth, state.t_ns, T_world_from_cam, T_cam_from_world, lamps)
+        else:
+            rgb, noise_sigma = self._finish_lit(view, colour, depth, slots, len(sel), state, T_world_from_cam,
+                                                T_cam_from_world, lamps)
         actors = _FrameActors(ids=ids, classes=classes, sizes=sizes, poses=poses, corners_c=corners_c, rects=rects,
                               sel=sel)
-        truth = self._truth(view, T_cam_from_world, ego[3], actors, slots, depth, rgb)
+        truth = self._truth(view, T_cam_from_world, ego[3], actors, slots, depth, rgb, noise_sigma)
         return CameraFrame(camera=camera_name, t_ns=int(state.t_ns), rgb=rgb, truth=truth, depth_m=depth)
 
     def _show_actors(self, sel: np.ndarray, ids: np.ndarray, classes: np.ndarray, sizes: np.ndarray,
@@ -660,29 +738,104 @@ class CameraRenderer:
         seg, depth = self._renderer.render(self._scene, flags=pyrender.RenderFlags.SEG, seg_node_map=seg_map)
         return colour, seg, depth
 
-    def _finish(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, t_ns: int) -> np.ndarray:
-        """Sky, haze, blur and noise on the raw colour render."""
+    def _finish(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, t_ns: int,
+                T_world_from_cam: np.ndarray | None = None, T_cam_from_world: np.ndarray | None = None,
+                lamps: tuple[np.ndarray, ...] | None = None) -> tuple[np.ndarray, float]:
+        """Sky, haze, the look's gains, blur, noise and JPEG on the raw colour render; returns the image and
+        its noise sigma (8-bit DN: the run's, grown with an auto-exposure gain beyond NOISE_FREE_GAIN)."""
         c = self.conditions
         rng_len = cv2.multiply(depth, view.ray_len, scale=-c.haze_extinction_per_m)
         trans = cv2.exp(rng_len)
         trans *= depth > 0  # sky pixels: all sky
         out = cv2.blendLinear(np.ascontiguousarray(colour), view.sky_rgb, trans, 1.0 - trans)
+        metered = 1.0
         if view.gains is not None:  # the look's exposure, white balance and vignetting (optics, then sensor)
-            metered = 1.0
             if self.look.auto_exposure:
                 metered = effects.auto_exposure_gain(effects.metered_luma(out), AUTO_EXPOSURE_TARGET,
                                                      AUTO_EXPOSURE_GAIN_RANGE)
             out = effects.apply_gains(out, view.gains, metered)
+        if lamps is not None and len(lamps[0]) and T_world_from_cam is not None and T_cam_from_world is not None:
+            positions, radiance, sizes, facing = lamps  # brake lamps and indicators by day
+            seen = np.einsum("pk,pk->p", facing, T_world_from_cam[:3, 3] - positions) > 0
+            distance = np.linalg.norm(T_world_from_cam[:3, 3] - positions, axis=1)
+            radiance = radiance * (metered * np.exp(-c.haze_extinction_per_m * distance))[:, None]
+            out = np.ascontiguousarray(out)
+            lighting.add_glows_srgb8(out, depth, view.calib.K, T_cam_from_world, positions[seen], radiance[seen],
+                                     sizes[seen], self.settings.znear_m)
+        return self._sensor(view, out, t_ns, metered)
+
+    def _sensor(self, view: _CameraView, out: np.ndarray, t_ns: int, gain: float) -> tuple[np.ndarray, float]:
+        """Optical blur, sensor noise (its sigma grown by ``sqrt(gain / NOISE_FREE_GAIN)`` beyond that gain)
+        and the look's JPEG on an 8-bit image; returns it and the noise sigma it got."""
+        c = self.conditions
         if c.blur_sigma_px > 0:
             out = cv2.GaussianBlur(out, (0, 0), c.blur_sigma_px)
+        grow = float(np.sqrt(max(1.0, gain / NOISE_FREE_GAIN)))
         if c.noise_sigma > 0:
             h, w = out.shape[:2]
             offsets = stream_rng(self.seed, Stream.RENDER_NOISE_OFFSET, view.index, int(t_ns) & _U64)
             dy, dx = (int(v) for v in offsets.integers(0, _NOISE_PAD, 2))
-            out = cv2.add(out, view.noise[dy:dy + h, dx:dx + w], dtype=cv2.CV_8U)  # saturating
+            window = view.noise[dy:dy + h, dx:dx + w]
+            if grow > 1.0:
+                window = np.rint(window * np.float32(grow)).astype(np.int16)
+            out = cv2.add(out, window, dtype=cv2.CV_8U)  # saturating
         if self.look.jpeg_quality > 0:
             out = effects.jpeg_round_trip(out, self.look.jpeg_quality)
-        return out
+        return out, c.noise_sigma * grow
+
+    def _finish_lit(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, slots: np.ndarray, n: int,
+                    state: WorldState, T_world_from_cam: np.ndarray, T_cam_from_world: np.ndarray,
+                    lamps: tuple[np.ndarray, ...] | None) -> tuple[np.ndarray, float]:
+        """The lit path (a look with ``solar_elevation_deg``), in linear light: the scene's scale and the
+        street lamps' and the ego's low beams' light, haze towards the (dusk or night) sky, a low sun's
+        veiling glare, the lamps' glows, the gains with auto-exposure; then blur, noise and JPEG."""
+        lit, c, cam = self._lit, self.conditions, view.calib
+        assert lit is not None and view.sky_linear is not None
+        linear = effects.linear(colour)
+        light: np.ndarray | float = lit.scale
+        if lit.lamps_on:
+            camera_xy = T_world_from_cam[:2, 3]
+            street = lit.street
+            near = np.linalg.norm(street.position[:, :2] - camera_xy, axis=1) < 250.0
+            ego = np.asarray(state.ego_pose, dtype=np.float64)
+            beams = lighting.headlights(ego[None], np.asarray(state.ego_size_m, dtype=np.float64)[None])
+            sources = lighting.Lamps(*(np.concatenate([getattr(street, f)[near], getattr(beams, f)])
+                                       for f in ("position", "axis", "cd", "kind", "rgb")))
+            vertical = (slots >= 1) & (slots != n + 1)  # actors and roadside objects: mostly vertical faces
+            lamp = lighting.lamp_light(sources, depth, vertical, cam.K, T_world_from_cam)
+            light = lit.scale + lamp / max(c.ambient, 1e-6)
+        linear *= light
+        trans = cv2.exp(cv2.multiply(depth, view.ray_len, scale=-c.haze_extinction_per_m))
+        trans *= depth > 0
+        linear = cv2.blendLinear(linear, view.sky_linear, trans, 1.0 - trans)
+        veil = lighting.veiling_glare(cam.K, cam.image_size.width_px, cam.image_size.height_px,
+                                      T_cam_from_world[:3, :3], np.asarray(c.sun_direction_world), lit.sun)
+        if veil is not None:
+            linear += veil[..., None] * np.asarray(self._sun_rgb, dtype=np.float32)
+        positions, radiance, sizes, facing = lamps if lamps is not None else (
+            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
+        if lit.lamps_on and len(lit.street.cd):
+            heads = lit.street.position + np.array([0.0, 0.0, 0.1])
+            positions = np.concatenate([positions, heads])
+            radiance = np.concatenate([radiance, np.tile(lighting.STREET_LAMP_RADIANCE, (len(heads), 1))])
+            sizes = np.concatenate([sizes, np.full(len(heads), lighting.LAMP_SIZE_M["street"])])
+            facing = np.concatenate([facing, np.tile([0.0, 0.0, -1.0], (len(heads), 1))])
+        if len(positions):
+            to_camera = T_world_from_cam[:3, 3] - positions
+            seen = np.einsum("pk,pk->p", facing, to_camera) > 0
+            distance = np.linalg.norm(to_camera, axis=1)
+            radiance = radiance * np.exp(-c.haze_extinction_per_m * distance)[:, None]
+            lighting.add_glows(linear, depth, cam.K, T_cam_from_world, positions[seen], radiance[seen], sizes[seen],
+                               self.settings.znear_m)
+        gain = 1.0
+        if self.look.auto_exposure:
+            gain = effects.auto_exposure_gain(effects.metered_linear(linear), AUTO_EXPOSURE_TARGET,
+                                              AUTO_EXPOSURE_GAIN_RANGE)
+        if view.gains_linear is not None:
+            linear *= view.gains_linear
+        if gain != 1.0:
+            linear *= np.float32(gain)
+        return self._sensor(view, effects.to_srgb8(linear), state.t_ns, gain)
 
     def _cast_shadows(self, view: _CameraView, colour: np.ndarray, slots: np.ndarray, T_cam_from_world: np.ndarray,
                       ids: np.ndarray, poses: np.ndarray) -> np.ndarray:
@@ -708,7 +861,7 @@ class CameraRenderer:
         return effects.darken(colour, ground, self._shadow_factor) if ground.any() else colour
 
     def _truth(self, view: _CameraView, T_cam_from_world: np.ndarray, ego_yaw: float, actors: _FrameActors,
-               slots: np.ndarray, depth: np.ndarray, rgb: np.ndarray) -> CameraTruth:
+               slots: np.ndarray, depth: np.ndarray, rgb: np.ndarray, noise_sigma: float) -> CameraTruth:
         """The truth of the drawn actors from the segmentation ``slots`` and ``depth``, and ``rgb`` (contrast)."""
         sel, ids, classes, sizes = actors.sel, actors.ids, actors.classes, actors.sizes
         poses, corners_c, rects = actors.poses, actors.corners_c, actors.rects
@@ -758,9 +911,8 @@ class CameraRenderer:
         # Could a person see it: contrast in the finished image against the background beside the box.
         kept_boxes = boxes[keep]
         contrast, background = object_contrast(rgb, slots, np.flatnonzero(keep) + 1, kept_boxes, n,
-                                               self.conditions.blur_sigma_px, self.conditions.noise_sigma)
-        seen = perceivable(contrast, kept_boxes[:, 3] - kept_boxes[:, 1], visible[keep], self.conditions.noise_sigma,
-                           background)
+                                               self.conditions.blur_sigma_px, noise_sigma)
+        seen = perceivable(contrast, kept_boxes[:, 3] - kept_boxes[:, 1], visible[keep], noise_sigma, background)
         centre_w = poses[k, :3] + np.column_stack([np.zeros((len(k), 2)), sizes[k, 2] / 2])
         centre_c = geometry.transform_points(T_cam_from_world, centre_w)
         return CameraTruth(

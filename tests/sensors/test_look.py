@@ -4,6 +4,8 @@ test_render.py (rig scale 0.25)."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -303,7 +305,8 @@ def test_the_contrast_estimator_on_synthetic_small_objects():
                 img = np.clip(np.round(cv2.GaussianBlur(img, (0, 0), 0.5)), 0, 255)
                 box = np.array([[20, 20, 20 + side[1], 20 + side[0]]])
 
-                def estimate(noise: np.ndarray, s: float) -> float:
+                def estimate(noise: np.ndarray, s: float, img: np.ndarray = img, slots: np.ndarray = slots,
+                             box: np.ndarray = box) -> float:
                     frame = np.clip(img + noise, 0, 255).astype(np.uint8)
                     return float(object_contrast(frame, slots, np.array([1]), box, 1, 0.5, s)[0][0])
 
@@ -313,3 +316,70 @@ def test_the_contrast_estimator_on_synthetic_small_objects():
                     continue
                 noisy = [estimate(np.round(sigma * rng.standard_normal(img.shape)), sigma) for _ in range(200)]
                 assert np.mean(noisy) == pytest.approx(free, rel=0.10), (side, contrast, sigma)
+
+
+# --------------------------------------------------------------------------- dusk, night and lamps
+
+
+def test_twilight_falls_from_day_to_moonlight_and_the_sun_reddens():
+    from sensors.render import lighting
+
+    levels = [lighting.twilight_scale(e) for e in (30.0, 10.0, 5.0, 0.0, -3.0, -6.0, -9.0, -12.0, -18.0)]
+    assert levels[0] == levels[1] == 1.0
+    assert all(a >= b for a, b in itertools.pairwise(levels))
+    assert levels[3] == pytest.approx(0.05)
+    assert levels[5] * lighting.REFERENCE_LUX == pytest.approx(7.5, rel=0.05)  # end of civil twilight: a few lux
+    assert levels[-1] * lighting.REFERENCE_LUX == pytest.approx(0.1)  # moonlight
+    assert lighting.sun_scale(-1.0) == 0.0 and lighting.sun_scale(5.0) == 0.5 and lighting.sun_scale(40.0) == 1.0
+    low, high = lighting.sun_colour(1.0), lighting.sun_colour(40.0)
+    assert low[2] / low[0] < 0.5 * high[2] / high[0]
+
+
+def test_a_street_lamp_lights_the_ground_by_the_inverse_square_law():
+    from sensors.render import lighting
+
+    lamps = lighting.street_lamps(np.array([[0.0, 0.0, 0.0, 0.0]]), np.array([[0.25, 0.25, 8.2]]))
+    below = lighting.illuminance(lamps, np.array([[0.0, 0.0, 0.0]]), np.array([False]))
+    # Straight below, 8 m down: E = I / d^2, per channel times the lamp's colour.
+    np.testing.assert_allclose(below[0], lighting.STREET_LAMP_CD / 64.0 * lamps.rgb[0], rtol=1e-6)
+    aside = lighting.illuminance(lamps, np.array([[8.0, 0.0, 0.0]]), np.array([False]))[0, 1]
+    # 45 deg off: cos 45 / (2 d^2) times the beam's share there.
+    beam = np.cos(np.pi / 4) ** (np.log(0.5) / np.log(np.cos(np.deg2rad(lighting.STREET_LAMP_HALF_ANGLE_DEG))))
+    assert aside == pytest.approx(lighting.STREET_LAMP_CD * beam * np.cos(np.pi / 4) / 128.0 * lamps.rgb[0, 1])
+
+
+def test_brake_lamps_and_indicators_follow_the_traffic():
+    from sensors.render import lighting
+
+    ids = np.array([1, 2, 3])
+    pose = np.zeros((3, 4))
+    now = np.array([[20.0, 0, 0], [25.0, 0, 0], [20.0, 1.0, 0]])
+    before = np.array([[20.0, 0, 0], [25.5, 0, 0], [20.0, 1.0, 0]])
+    flags = lighting.vehicle_signals(ids, pose, now, ids, before, 0.25, t_ns=0)
+    assert flags[0] == 0 and flags[1] == lighting.BRAKE  # 2 m/s^2 of braking
+    assert flags[2] == lighting.LEFT  # moving left at 1 m/s, the blinker on at t = 0
+    off = lighting.vehicle_signals(ids, pose, now, ids, before, 0.25, t_ns=400_000_000)  # 1.5 Hz: off at 0.4 s
+    assert off[2] == 0 and off[1] == lighting.BRAKE
+    positions, radiance, _, facing = lighting.vehicle_lamps(np.array([CAR]), np.array([[10.0, 0.0, 0.0, 0.0]]),
+                                                           np.array([CAR_SIZE]), np.array([lighting.BRAKE]), False)
+    assert len(positions) == 2 and np.all(positions[:, 0] < 10.0 - CAR_SIZE[0] / 2)  # both at the rear
+    assert np.all(facing[:, 0] < 0) and np.all(radiance[:, 0] > radiance[:, 1])  # facing back, red
+
+
+NIGHT = {"solar_elevation_deg": (-12.0, -12.0), "auto_exposure": True}
+
+
+def test_at_night_an_unlit_car_is_not_perceivable_and_a_lit_one_is(rig):
+    state = state_of([(1, CAR, (30.0, 0.0, 0.0), CAR_SIZE)])
+    day, _ = _render(rig, None, state=state)
+    dark, renderer = _render(rig, LookSettings(lamps=False, **NIGHT), state=state)
+    lit, _ = _render(rig, LookSettings(lamps=True, **NIGHT), state=state)
+    assert renderer.look.solar_elevation_deg == -12.0 and renderer._lit is not None
+    assert day.truth.perceivable.tolist() == [True]
+    assert dark.truth.perceivable.tolist() == [False]  # no sun, no lamps: a car on an unlit road
+    assert lit.truth.perceivable.tolist() == [True]  # its tail lamps
+    assert np.array_equal(day.truth.boxes_xyxy_px, dark.truth.boxes_xyxy_px)
+    assert np.array_equal(day.truth.boxes_xyxy_px, lit.truth.boxes_xyxy_px)
+    # The ego's low beams light the road ahead: the lower middle of the lit frame is brighter than the unlit one.
+    h = lit.rgb.shape[0]
+    assert lit.rgb[int(0.75 * h):, :, :].mean() > dark.rgb[int(0.75 * h):, :, :].mean() + 5
