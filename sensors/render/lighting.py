@@ -202,10 +202,13 @@ def lamp_light(lamps: Lamps, depth_m: np.ndarray, vertical_px: np.ndarray, K: np
 
 
 def _glow_windows(depth_m: np.ndarray, K: np.ndarray, T_cam_from_world: np.ndarray, positions_world: np.ndarray,
-                  size_m: np.ndarray, znear_m: float) -> list[tuple[int, int, int, int, np.ndarray, int]]:
+                  size_m: np.ndarray, znear_m: float, stretch: float = 1.0, only: np.ndarray | None = None
+                  ) -> list[tuple[int, int, int, int, np.ndarray, int]]:
     """For each lamp (P, 3 world positions, P sizes in m) that the depth buffer shows: its window (y0, y1,
     x0, x1), the spot's shape there (a Gaussian core of the lamp's own size, at least 0.6 px, and a glare
-    halo four times wider at 0.3 % of its height: a saturated lamp at night still shows it) and its row."""
+    halo four times wider at 0.3 % of its height: a saturated lamp at night still shows it) and its row.
+    ``stretch`` draws the spot out vertically by that factor; with ``only`` (H, W) bool, the spot is drawn
+    where that mask holds, and the depth test is left out (a lamp's reflection lies below the ground)."""
     H, W = depth_m.shape
     cam = positions_world @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3]
     out = []
@@ -215,26 +218,35 @@ def _glow_windows(depth_m: np.ndarray, K: np.ndarray, T_cam_from_world: np.ndarr
         v = K[1, 1] * p[1] / p[2] + K[1, 2]
         if not (0 <= u < W and 0 <= v < H):
             continue
-        seen = depth_m[int(v), int(u)]
-        if 0 < seen < p[2] - 0.6:  # something nearer hides the lamp
-            continue
+        if only is None:
+            seen = depth_m[int(v), int(u)]
+            if 0 < seen < p[2] - 0.6:  # something nearer hides the lamp
+                continue
         sigma = max(0.6, 0.5 * K[0, 0] * size / p[2])
         halo = 4.0 * sigma
         r = int(np.ceil(4 * halo))
         x0, x1, y0, y1 = max(0, int(u) - r), min(W, int(u) + r + 1), max(0, int(v) - r), min(H, int(v) + r + 1)
         xs = np.arange(x0, x1) + 0.5 - u
         ys = np.arange(y0, y1)[:, None] + 0.5 - v
+        if stretch != 1.0:
+            r_y = int(np.ceil(4 * halo * stretch))
+            y0, y1 = max(0, int(v) - r_y), min(H, int(v) + r_y + 1)
+            ys = (np.arange(y0, y1)[:, None] + 0.5 - v) / stretch
         d2 = xs[None, :] ** 2 + ys ** 2
         spot = (np.exp(-d2 / (2 * sigma ** 2)) + 0.003 * np.exp(-d2 / (2 * halo ** 2))).astype(np.float32)
+        if only is not None:
+            spot *= only[y0:y1, x0:x1]
         out.append((y0, y1, x0, x1, spot, int(row)))
     return out
 
 
 def add_glows(linear: np.ndarray, depth_m: np.ndarray, K: np.ndarray, T_cam_from_world: np.ndarray,
-              positions_world: np.ndarray, radiance: np.ndarray, size_m: np.ndarray, znear_m: float) -> None:
+              positions_world: np.ndarray, radiance: np.ndarray, size_m: np.ndarray, znear_m: float,
+              stretch: float = 1.0, only: np.ndarray | None = None) -> None:
     """Add (in place) each visible lamp's glowing spot (:func:`_glow_windows`) to a linear float image
     (H, W, 3); ``radiance`` (P, 3) linear, at the spot's centre."""
-    for y0, y1, x0, x1, spot, row in _glow_windows(depth_m, K, T_cam_from_world, positions_world, size_m, znear_m):
+    for y0, y1, x0, x1, spot, row in _glow_windows(depth_m, K, T_cam_from_world, positions_world, size_m, znear_m,
+                                                   stretch, only):
         linear[y0:y1, x0:x1] += spot[..., None] * radiance[row].astype(np.float32)
 
 

@@ -37,18 +37,18 @@ NEUTRAL_WHITE_K = 6500.0
 
 #: Each preset's value of every key (ranges are ``(lo, hi)``, one value per drive drawn from each).
 PRESET_VALUES: dict[str, dict[str, Any]] = {
-    "plain": {"solar_elevation_deg": None, "lamps": False, "shadows": False, "exposure_ev": (0.0, 0.0),
-              "auto_exposure": False,
-              "white_balance_k": (NEUTRAL_WHITE_K, NEUTRAL_WHITE_K), "vignetting": (0.0, 0.0),
-              "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural"},
-    "varied": {"solar_elevation_deg": (3.0, 65.0), "lamps": True, "shadows": True, "exposure_ev": (-0.7, 0.7),
-               "auto_exposure": True,
-               "white_balance_k": (4500.0, 8500.0), "vignetting": (0.5, 1.5),
-               "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural"},
-    "randomised": {"solar_elevation_deg": (3.0, 90.0), "lamps": True, "shadows": True,
-                   "exposure_ev": (-1.5, 1.0), "auto_exposure": True,
-                   "white_balance_k": (2500.0, 15000.0), "vignetting": (0.0, 3.0),
-                   "jpeg_quality": (40, 95), "paint": "random", "colours": "random"},
+    "plain": {
+        "solar_elevation_deg": None, "rain_mm_h": (0.0, 0.0), "lamps": False, "shadows": False,
+        "exposure_ev": (0.0, 0.0), "auto_exposure": False, "white_balance_k": (NEUTRAL_WHITE_K, NEUTRAL_WHITE_K),
+        "vignetting": (0.0, 0.0), "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural"},
+    "varied": {
+        "solar_elevation_deg": (3.0, 65.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
+        "exposure_ev": (-0.7, 0.7), "auto_exposure": True, "white_balance_k": (4500.0, 8500.0),
+        "vignetting": (0.5, 1.5), "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural"},
+    "randomised": {
+        "solar_elevation_deg": (3.0, 90.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
+        "exposure_ev": (-1.5, 1.0), "auto_exposure": True, "white_balance_k": (2500.0, 15000.0),
+        "vignetting": (0.0, 3.0), "jpeg_quality": (40, 95), "paint": "random", "colours": "random"},
 }
 
 #: Auto-exposure: the metered mean of the frame's linear luma is brought to this (a plain day's frames
@@ -62,6 +62,10 @@ AUTO_EXPOSURE_GAIN_RANGE = (0.25, 512.0)
 NOISE_FREE_GAIN = 8.0
 
 
+#: The keys that are [lo, hi] ranges.
+_RANGES = ("solar_elevation_deg", "rain_mm_h", "exposure_ev", "white_balance_k", "vignetting", "jpeg_quality")
+
+
 @dataclass(frozen=True)
 class LookSettings:
     """``[look]``: the preset and the keys that override it (None: the preset's value).
@@ -71,6 +75,10 @@ class LookSettings:
     sun_elevation_deg`` (which stops at 1 deg): below 10 deg the light dims and reddens and the sky turns to
     dusk, below 0 there is no direct sun, twilight fades to moonlight by -12 deg (docs/cameras.md, "Dusk
     and night"). None: ``[cameras]``' value, the day as before.
+    ``rain_mm_h``: rain rate, [lo, hi] in [0, 100] mm/h: the sky overcast, the visibility lowered by the
+    rain's extinction, the road wet (darker, mirroring the sky and the lamps by Fresnel's law) and streaks
+    of falling drops near the lens (docs/cameras.md, "Rain"). No preset rains: rain, like night, is a
+    condition the cross-look study holds out.
     ``lamps``: vehicles' brake lamps and indicators light from the traffic (braking, moving sideways), and
     below 2 deg of solar elevation their head and tail lamps, the street lamps on the poles and the ego's
     low beams.
@@ -91,6 +99,7 @@ class LookSettings:
 
     preset: Preset = "plain"
     solar_elevation_deg: tuple[float, float] | None = bounded(None, ge=-18.0, le=90.0)
+    rain_mm_h: tuple[float, float] | None = bounded(None, ge=0.0, le=100.0)
     lamps: bool | None = None
     shadows: bool | None = None
     exposure_ev: tuple[float, float] | None = bounded(None, ge=-4.0, le=4.0)
@@ -103,7 +112,7 @@ class LookSettings:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        for name in ("solar_elevation_deg", "exposure_ev", "white_balance_k", "vignetting", "jpeg_quality"):
+        for name in _RANGES:
             pair = getattr(self, name)
             if pair is not None and pair[0] > pair[1]:
                 raise FieldError(name, f"lower end {pair[0]} is above the upper end {pair[1]}")
@@ -129,6 +138,7 @@ class LookConditions:
 
     preset: str
     solar_elevation_deg: float | None
+    rain_mm_h: float
     lamps: bool
     shadows: bool
     exposure_ev: float
@@ -147,10 +157,10 @@ class LookConditions:
     @property
     def is_plain(self) -> bool:
         """Nothing to do: the image is the plain renderer's, byte for byte."""
-        return (self.solar_elevation_deg is None and not self.lamps and not self.shadows and self.exposure_ev == 0.0
-                and not self.auto_exposure
-                and self.white_balance_k == NEUTRAL_WHITE_K and self.vignetting == 0.0 and self.jpeg_quality == 0
-                and self.paint == "fleet" and self.colours == "natural")
+        return (self.solar_elevation_deg is None and self.rain_mm_h == 0.0 and not self.lamps and not self.shadows
+                and self.exposure_ev == 0.0 and not self.auto_exposure and self.white_balance_k == NEUTRAL_WHITE_K
+                and self.vignetting == 0.0 and self.jpeg_quality == 0 and self.paint == "fleet"
+                and self.colours == "natural")
 
     @property
     def has_gains(self) -> bool:
@@ -212,6 +222,7 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
     elevation = v("solar_elevation_deg")
     solar_draw = u(elevation if elevation is not None else (0.0, 0.0))  # drawn always: a fixed order
     solar = solar_draw if elevation is not None else None
+    rain = u(v("rain_mm_h"))
     exposure = u(v("exposure_ev"))
     kelvin = u(v("white_balance_k"))
     vignetting = u(v("vignetting"))
@@ -226,8 +237,8 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
         return (float(a[0]), float(a[1]), float(a[2]))
 
     return LookConditions(
-        preset=settings.preset, solar_elevation_deg=solar, lamps=bool(v("lamps")), shadows=bool(v("shadows")),
-        exposure_ev=exposure,
+        preset=settings.preset, solar_elevation_deg=solar, rain_mm_h=rain, lamps=bool(v("lamps")),
+        shadows=bool(v("shadows")), exposure_ev=exposure,
         auto_exposure=bool(v("auto_exposure")),
         white_balance_k=kelvin, white_balance_gains=white_balance_gains(kelvin), vignetting=vignetting,
         jpeg_quality=quality, paint=str(v("paint")), colours=str(v("colours")),

@@ -76,7 +76,7 @@ from rvd import geometry
 from rvd.atomic import write_bytes_atomic
 from rvd.calibration import CameraCalibration, Rig
 from rvd.drive import PNG_COMPRESSION, png_bytes, png_rgb
-from sensors.render import effects, lighting
+from sensors.render import effects, lighting, weather
 from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
 from sensors.render.contexts import POOL
 from sensors.render.look import (
@@ -331,6 +331,8 @@ class _CameraView:
     gains: np.ndarray | None = None  # (H, W, 3) float32: the look's fixed gains on 8-bit values, or None
     gains_linear: np.ndarray | None = None  # the same as linear factors (the lit path)
     sky_linear: np.ndarray | None = None  # (H, W, 3) float32: the sky's linear light (the lit path)
+    wet_fresnel: np.ndarray | None = None  # (H, W) float32: a water film's reflectance along each ray (rain)
+    sky_mirror: np.ndarray | None = None  # (H, W, 3) float32: the mirrored sky's linear light (rain)
 
 
 @dataclass(frozen=True)
@@ -425,7 +427,7 @@ class CameraRenderer:
             self._views[cam.name] = _CameraView(
                 cam, node, i, self._sky(sky_t), ray_len, self._noise_bank(i, h, w), gains,
                 None if self._lit is None or gains is None else np.power(gains, effects.GAMMA, dtype=np.float32),
-                None if self._lit is None else self._sky_linear(sky_t))
+                None if self._lit is None else self._sky_linear(sky_t), *self._wet(cam))
         self._contexts.bake(baked)
         self._renderer = self._contexts.main
 
@@ -465,7 +467,22 @@ class CameraRenderer:
                                                   sky_horizon_rgb=self.look.sky_horizon_rgb)
         self._sun_rgb = self.look.sun_rgb or _SUN_RGB
         self._recolour = None if self.look.colour_matrix is None else np.asarray(self.look.colour_matrix)
-        self._lit = None if self.look.solar_elevation_deg is None else self._solar(self.look.solar_elevation_deg)
+        if self.look.rain_mm_h > 0:  # an overcast sky, and the rain's extinction on top of the haze's
+            rain = self.look.rain_mm_h
+            overcast = max(self.conditions.overcast, weather.rain_overcast(rain))
+            redrawn = draw_conditions(dataclasses.replace(self.settings, overcast=(overcast, overcast)),
+                                      stream_rng(self.seed, Stream.RENDER_CONDITIONS))
+            beta = redrawn.haze_extinction_per_m + weather.rain_extinction_per_m(rain)
+            self.conditions = dataclasses.replace(redrawn, haze_visibility_m=3.912 / beta)
+            if self.look.sky_zenith_rgb is not None and self.look.sky_horizon_rgb is not None:
+                self.conditions = dataclasses.replace(self.conditions, sky_zenith_rgb=self.look.sky_zenith_rgb,
+                                                      sky_horizon_rgb=self.look.sky_horizon_rgb)
+        elevation = self.look.solar_elevation_deg
+        if elevation is not None or self.look.rain_mm_h > 0:
+            sun_up = float(np.degrees(np.arcsin(np.clip(self.conditions.sun_direction_world[2], -1.0, 1.0))))
+            self._lit = self._solar(sun_up if elevation is None else elevation)
+        else:
+            self._lit = None
         c = self.conditions
         self._shadow_points: dict[int, np.ndarray] = {}  # actor id -> its convex hull's vertices, body frame
         self._shadow_factor = effects.shadow_darkening(c.ambient, c.sun_intensity, self._sun_rgb,
@@ -481,7 +498,8 @@ class CameraRenderer:
         if self.look.sun_rgb is None:
             self._sun_rgb = lighting.sun_colour(elevation_deg)
         lamps_on = self.look.lamps and elevation_deg < lighting.LAMPS_ON_BELOW_DEG
-        if elevation_deg >= lighting.LIT_BELOW_DEG and not lamps_on:  # a day: only the sun moves
+        if elevation_deg >= lighting.LIT_BELOW_DEG and not lamps_on and self.look.rain_mm_h == 0:
+            # a dry day: only the sun moves
             self.conditions = dataclasses.replace(c, sun_direction_world=direction)
             return None
         ambient = c.ambient * lighting.twilight_scale(elevation_deg)
@@ -550,6 +568,13 @@ class CameraRenderer:
             self._lit = dataclasses.replace(self._lit, street=lighting.street_lamps(
                 np.asarray(world.object_pose, dtype=np.float64).reshape(-1, 4)[poles],
                 np.asarray(world.object_size_m, dtype=np.float64).reshape(-1, 3)[poles]))
+
+    def _wet(self, cam: CameraCalibration) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """A camera's wet-road mirror (its Fresnel reflectance and the mirrored sky), when it rains."""
+        if self.look.rain_mm_h <= 0:
+            return None, None
+        fresnel, t = weather.wet_mirror(cam)
+        return fresnel, self._sky_linear(t)
 
     def _sky_linear(self, sky_t: np.ndarray) -> np.ndarray:
         """The sky's linear light (H, W, 3) float32 at the gradient positions ``sky_t`` (the lit path)."""
@@ -805,28 +830,24 @@ class CameraRenderer:
             lamp = lighting.lamp_light(sources, depth, vertical, cam.K, T_world_from_cam)
             light = lit.scale + lamp / max(c.ambient, 1e-6)
         linear *= light
+        ground = slots == n + 1
+        wet_road = None
+        if view.wet_fresnel is not None and view.sky_mirror is not None:
+            is_paved = weather.paved(colour)
+            wet_road = ground & is_paved
+            weather.wet_ground(linear, ground, is_paved, view.wet_fresnel, view.sky_mirror)
         trans = cv2.exp(cv2.multiply(depth, view.ray_len, scale=-c.haze_extinction_per_m))
         trans *= depth > 0
         linear = cv2.blendLinear(linear, view.sky_linear, trans, 1.0 - trans)
+        if self.look.rain_mm_h > 0:
+            rng = stream_rng(self.seed, Stream.RENDER_LOOK, 2, view.index, int(state.t_ns) & _U64)
+            brightness = float(view.sky_linear[0].mean())
+            linear += weather.rain_streaks(rng, *linear.shape[:2], self.look.rain_mm_h, brightness)[..., None]
         veil = lighting.veiling_glare(cam.K, cam.image_size.width_px, cam.image_size.height_px,
                                       T_cam_from_world[:3, :3], np.asarray(c.sun_direction_world), lit.sun)
         if veil is not None:
             linear += veil[..., None] * np.asarray(self._sun_rgb, dtype=np.float32)
-        positions, radiance, sizes, facing = lamps if lamps is not None else (
-            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
-        if lit.lamps_on and len(lit.street.cd):
-            heads = lit.street.position + np.array([0.0, 0.0, 0.1])
-            positions = np.concatenate([positions, heads])
-            radiance = np.concatenate([radiance, np.tile(lighting.STREET_LAMP_RADIANCE, (len(heads), 1))])
-            sizes = np.concatenate([sizes, np.full(len(heads), lighting.LAMP_SIZE_M["street"])])
-            facing = np.concatenate([facing, np.tile([0.0, 0.0, -1.0], (len(heads), 1))])
-        if len(positions):
-            to_camera = T_world_from_cam[:3, 3] - positions
-            seen = np.einsum("pk,pk->p", facing, to_camera) > 0
-            distance = np.linalg.norm(to_camera, axis=1)
-            radiance = radiance * np.exp(-c.haze_extinction_per_m * distance)[:, None]
-            lighting.add_glows(linear, depth, cam.K, T_cam_from_world, positions[seen], radiance[seen], sizes[seen],
-                               self.settings.znear_m)
+        self._lamp_glows(view, linear, depth, lamps, T_world_from_cam, T_cam_from_world, wet_road)
         gain = 1.0
         if self.look.auto_exposure:
             gain = effects.auto_exposure_gain(effects.metered_linear(linear), AUTO_EXPOSURE_TARGET,
@@ -859,6 +880,34 @@ class CameraRenderer:
                                    cam.image_size.height_px, self.settings.znear_m)
         ground = mask & (slots == len(ids) + 1)
         return effects.darken(colour, ground, self._shadow_factor) if ground.any() else colour
+
+    def _lamp_glows(self, view: _CameraView, linear: np.ndarray, depth: np.ndarray,
+                    lamps: tuple[np.ndarray, ...] | None, T_world_from_cam: np.ndarray, T_cam_from_world: np.ndarray,
+                    wet_road: np.ndarray | None) -> None:
+        """The visible lamps' glows (vehicles', and the street lamps' heads when lit) on the linear image, in
+        place, attenuated by the haze; on a wet road (``wet_road`` (H, W) bool) also their reflections."""
+        lit, c, cam = self._lit, self.conditions, view.calib
+        assert lit is not None
+        positions, radiance, sizes, facing = lamps if lamps is not None else (
+            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
+        if lit.lamps_on and len(lit.street.cd):
+            heads = lit.street.position + np.array([0.0, 0.0, 0.1])
+            positions = np.concatenate([positions, heads])
+            radiance = np.concatenate([radiance, np.tile(lighting.STREET_LAMP_RADIANCE, (len(heads), 1))])
+            sizes = np.concatenate([sizes, np.full(len(heads), lighting.LAMP_SIZE_M["street"])])
+            facing = np.concatenate([facing, np.tile([0.0, 0.0, -1.0], (len(heads), 1))])
+        if len(positions):
+            to_camera = T_world_from_cam[:3, 3] - positions
+            seen = np.einsum("pk,pk->p", facing, to_camera) > 0
+            distance = np.linalg.norm(to_camera, axis=1)
+            radiance = radiance * np.exp(-c.haze_extinction_per_m * distance)[:, None]
+            lighting.add_glows(linear, depth, cam.K, T_cam_from_world, positions[seen], radiance[seen], sizes[seen],
+                               self.settings.znear_m)
+            if wet_road is not None:  # each lamp's image in the wet road: below it, drawn out downwards
+                mirrored = positions[seen] * np.array([1.0, 1.0, -1.0])
+                lighting.add_glows(linear, depth, cam.K, T_cam_from_world, mirrored,
+                                   radiance[seen] * weather.LAMP_REFLECTANCE, sizes[seen], self.settings.znear_m,
+                                   stretch=3.0, only=wet_road)
 
     def _truth(self, view: _CameraView, T_cam_from_world: np.ndarray, ego_yaw: float, actors: _FrameActors,
                slots: np.ndarray, depth: np.ndarray, rgb: np.ndarray, noise_sigma: float) -> CameraTruth:

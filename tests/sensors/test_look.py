@@ -383,3 +383,59 @@ def test_at_night_an_unlit_car_is_not_perceivable_and_a_lit_one_is(rig):
     # The ego's low beams light the road ahead: the lower middle of the lit frame is brighter than the unlit one.
     h = lit.rgb.shape[0]
     assert lit.rgb[int(0.75 * h):, :, :].mean() > dark.rgb[int(0.75 * h):, :, :].mean() + 5
+
+
+# --------------------------------------------------------------------------- rain
+
+
+def test_rain_lowers_the_visibility_by_its_extinction_and_wets_the_road():
+    from sensors.render import weather
+
+    assert weather.rain_extinction_per_m(0.0) == 0.0
+    assert 3.912 / weather.rain_extinction_per_m(10.0) == pytest.approx(3660.0, rel=0.01)
+    assert 3.912 / weather.rain_extinction_per_m(50.0) == pytest.approx(1330.0, rel=0.02)
+    assert weather.rain_overcast(1.0) < weather.rain_overcast(30.0) == 1.0
+    grey, green = np.array([[[60, 61, 62]]], np.uint8), np.array([[[40, 90, 30]]], np.uint8)
+    assert weather.paved(grey)[0, 0] and not weather.paved(green)[0, 0]
+    # Wet asphalt: half the albedo, plus the sky by Fresnel's reflectance.
+    linear = np.full((1, 2, 3), 0.04, np.float32)
+    mask, is_paved = np.array([[True, True]]), np.array([[True, False]])
+    weather.wet_ground(linear, mask, is_paved, np.full((1, 2), 0.2, np.float32), np.full((1, 2, 3), 0.5, np.float32))
+    np.testing.assert_allclose(linear[0, 0], 0.8 * 0.5 * 0.04 + 0.2 * 0.5, rtol=1e-6)
+    np.testing.assert_allclose(linear[0, 1], 0.8 * 0.04, rtol=1e-6)
+
+
+def test_the_wet_mirror_follows_fresnel_from_grazing_to_straight_down(rig):
+    from sensors.render import weather
+
+    fresnel, t = weather.wet_mirror(rig.camera("camera_a"))
+    h = fresnel.shape[0]
+    assert fresnel[: h // 3].max() == 0.0  # the sky half reflects nothing
+    column = fresnel[:, fresnel.shape[1] // 2]
+    below = column[column > 0]
+    assert below[0] > 0.3 and below[-1] < below[0]  # near the horizon grazing and bright, nearer the car less
+    assert below.min() >= weather.WATER_R0
+    assert t.shape == (*fresnel.shape, 1) and t.min() >= 0.0 and t.max() <= 1.0
+
+
+def test_rain_streaks_grow_with_the_rate_and_are_the_same_for_the_same_key():
+    from sensors.render import weather
+
+    light = weather.rain_streaks(np.random.default_rng([1, 2]), 240, 320, 2.0, 1.0)
+    heavy = weather.rain_streaks(np.random.default_rng([1, 2]), 240, 320, 40.0, 1.0)
+    again = weather.rain_streaks(np.random.default_rng([1, 2]), 240, 320, 40.0, 1.0)
+    assert np.array_equal(heavy, again)
+    assert (heavy > 0.005).sum() > 5 * (light > 0.005).sum() > 0
+    assert heavy.max() <= 0.10 + 1e-6
+    assert not weather.rain_streaks(np.random.default_rng(0), 240, 320, 0.0, 1.0).any()
+
+
+def test_in_rain_the_boxes_stay_and_a_far_car_loses_contrast(rig):
+    state = state_of([(1, CAR, (20.0, 3.6, 0.0), CAR_SIZE), (3, CAR, (150.0, 0.0, 0.1), CAR_SIZE)])
+    dry, _ = _render(rig, None, camera="camera_b", state=state)
+    wet, renderer = _render(rig, LookSettings(rain_mm_h=(40.0, 40.0)), camera="camera_b", state=state)
+    assert renderer.conditions.overcast == 1.0
+    assert renderer.conditions.haze_visibility_m < 1500.0  # 40 mm/h on top of the 3 km haze
+    assert np.array_equal(dry.truth.boxes_xyxy_px, wet.truth.boxes_xyxy_px)
+    far = int(np.flatnonzero(dry.truth.actor_ids == 3)[0])
+    assert wet.truth.contrast[far] < 0.8 * dry.truth.contrast[far]

@@ -1,0 +1,97 @@
+"""Rain (a look's ``rain_mm_h``): its extinction and overcast, the wet road and its mirror, and the streaks of
+falling drops. Pure numpy / OpenCV on one camera's arrays, in linear light (docs/cameras.md, "Rain").
+
+Frames and units: rain rate in mm/h; extinction per metre; a camera's rays from its calibration (the ego
+moves in the plane, so a pixel's elevation depends on the mounting only); colours linear RGB.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from rvd.calibration import CameraCalibration
+
+#: A wet road's albedo against a dry one's (a water film darkens asphalt to about half), and wet grass's.
+WET_PAVED_ALBEDO = 0.5
+WET_TERRAIN_ALBEDO = 0.8
+#: Water's reflectance at normal incidence (n = 1.33), Schlick's approximation's R0.
+WATER_R0 = 0.02
+#: A lamp's image in a wet road against the lamp (water's reflectance near grazing incidence, the film rough).
+LAMP_REFLECTANCE = 0.15
+#: A ground pixel is paved (asphalt, sidewalk, markings) when its raw colour's saturation is below this.
+PAVED_MAX_SATURATION = 0.18
+
+
+def rain_extinction_per_m(rain_mm_h: float) -> float:
+    """Extinction (1/m) of visible light by rain of this rate: ``0.25 R^0.63`` per km (the empirical fit used
+    for visibility in rain; 10 mm/h alone leaves 3.7 km of meteorological visibility, 50 mm/h 1.3 km)."""
+    return 0.25 * max(float(rain_mm_h), 0.0) ** 0.63 / 1000.0
+
+
+def rain_overcast(rain_mm_h: float) -> float:
+    """The overcast under rain of this rate: 0.75 for a drizzle, rising to 1 at 20 mm/h."""
+    return float(0.75 + 0.25 * min(float(rain_mm_h) / 20.0, 1.0)) if rain_mm_h > 0 else 0.0
+
+
+def wet_mirror(cam: CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
+    """For every pixel of a camera: the Fresnel reflectance (H, W) float32 of a level water film seen along its
+    ray (Schlick: ``R0 + (1 - R0)(1 - cos i)^5``, ``cos i`` the sine of the ray's depression), and the sky
+    gradient's position (H, W, 1) float32 of the mirrored ray (the renderer's sky law: 0 at the horizon, 1 from
+    35 deg up). Rays above the horizon get reflectance 0."""
+    h, w = cam.image_size.height_px, cam.image_size.width_px
+    k = cam.intrinsics
+    x = ((np.arange(w, dtype=np.float64) + 0.5 - k.cx_px) / k.fx_px)[None, :]
+    y = ((np.arange(h, dtype=np.float64) + 0.5 - k.cy_px) / k.fy_px)[:, None]
+    R = cam.T_ego_from_sensor_array[:3, :3]
+    up = (R[2, 0] * x + R[2, 1] * y + R[2, 2]) / np.sqrt(x * x + y * y + 1.0)
+    down = np.clip(-up, 0.0, 1.0)
+    fresnel = np.where(up < 0, WATER_R0 + (1 - WATER_R0) * (1 - down) ** 5, 0.0).astype(np.float32)
+    t = (np.clip(np.arcsin(down) / np.deg2rad(35.0), 0.0, 1.0) ** 0.7)[..., None].astype(np.float32)
+    return fresnel, t
+
+
+def paved(raw_rgb: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels of low colour saturation (``(max - min) / max``) in the raw render: asphalt,
+    concrete, markings; the terrain's greens and browns are not."""
+    hi = raw_rgb.max(axis=2).astype(np.float32)
+    lo = raw_rgb.min(axis=2).astype(np.float32)
+    return (hi - lo) <= PAVED_MAX_SATURATION * np.maximum(hi, 1.0)
+
+
+def wet_ground(linear: np.ndarray, ground: np.ndarray, is_paved: np.ndarray, fresnel: np.ndarray,
+               sky_mirror: np.ndarray) -> None:
+    """Wet the ground in place: paved pixels darken to :data:`WET_PAVED_ALBEDO` and mirror the sky by their
+    Fresnel reflectance, the rest darken to :data:`WET_TERRAIN_ALBEDO` (``linear`` (H, W, 3) float32, the
+    masks (H, W) bool, ``sky_mirror`` (H, W, 3) the mirrored sky's linear light)."""
+    road = ground & is_paved
+    terrain = ground & ~is_paved
+    f = fresnel[road][:, None]
+    linear[road] = (1.0 - f) * WET_PAVED_ALBEDO * linear[road] + f * sky_mirror[road]
+    linear[terrain] *= WET_TERRAIN_ALBEDO
+
+
+def rain_streaks(rng: np.random.Generator, height_px: int, width_px: int, rain_mm_h: float,
+                 brightness: float) -> np.ndarray:
+    """Streaks (H, W) float32 of drops falling close to the lens over the exposure, to add in linear light
+    (times the sky's brightness ``brightness``): their number grows with the rate (about 60 per megapixel
+    per mm/h, at most 4000 per megapixel), each 2-6 % of the image height long, within 12 deg of the vertical,
+    of linear level 0.03-0.10 times ``brightness``, antialiased and softened by a 1 px blur."""
+    area = height_px * width_px / 1e6
+    n = int(min(60.0 * rain_mm_h, 4000.0) * area)
+    layer = np.zeros((height_px, width_px), np.float32)
+    if n == 0:
+        return layer
+    x = rng.uniform(0, width_px, n)
+    y = rng.uniform(0, height_px, n)
+    length = rng.uniform(0.02, 0.06, n) * height_px
+    angle = np.deg2rad(rng.uniform(-12.0, 12.0, n))
+    level = rng.uniform(0.03, 0.10, n) * brightness
+    x1, y1 = x + np.sin(angle) * length, y + np.cos(angle) * length
+    for a, b, c, d, v in zip(x, y, x1, y1, level, strict=True):
+        cv2.line(layer, (int(a * 16), int(b * 16)), (int(c * 16), int(d * 16)), float(v), 1, cv2.LINE_AA, 4)
+    return cv2.GaussianBlur(layer, (0, 0), 0.7)
+
+
+__all__ = ["LAMP_REFLECTANCE", "PAVED_MAX_SATURATION", "WATER_R0", "WET_PAVED_ALBEDO", "WET_TERRAIN_ALBEDO", "paved",
+           "rain_extinction_per_m", "rain_overcast", "rain_streaks", "wet_ground", "wet_mirror"]
