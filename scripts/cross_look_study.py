@@ -8,7 +8,8 @@ a ``rvd`` command; a stopped study resumes (drives and runs resume, datasets and
 are kept). Writes ``OUT/report.md`` and ``OUT/summary.json`` (strict JSON).
 
     python scripts/cross_look_study.py --out out/cross-look                 # the documented study (~1 h, 2 cores)
-    python scripts/cross_look_study.py --out /tmp/x --seconds 1.5 --test-seconds 1.5 --iterations 2   # a smoke run
+    python scripts/cross_look_study.py --out /tmp/x --seconds 1.5 --test-seconds 1.5 --iterations 1 \
+        --resamples 50                                                       # a smoke run (CI's)
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test-seconds", type=float, default=None, help="seconds of each test drive (SPEC: 40)")
     parser.add_argument("--iterations", type=int, default=None, help="training iterations (config: cpu 300)")
     parser.add_argument("--workers", type=int, default=2, help="generation workers (default 2)")
+    parser.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples of the intervals (1000)")
     args = parser.parse_args(argv)
     out: Path = args.out
     t0 = time.perf_counter()
@@ -107,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         if not result.is_file():
             models = [a for look in LOOKS for a in ("--model", str(out / "runs" / look))]
             _run(["evaluate", str(out / "datasets" / f"test-{cond}"), *models, "--split", "all", "--binned", "--ci",
-                  "--json", str(result)])
+                  "--resamples", str(args.resamples), "--json", str(result)])
         summary["conditions"][cond] = _ap_rows(json.loads(result.read_text()))
     summary["wall_s"] = round(time.perf_counter() - t0, 1)
     write_json_atomic(out / "summary.json", summary)

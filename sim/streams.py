@@ -49,7 +49,8 @@ class Stream(IntEnum):
     RENDER_ROADSIDE_MESH = _code("RRSM")
     #: sensors.render: an actor's mesh (shape and colour), keyed by actor id.
     RENDER_ACTOR_MESH = _code("RACT")
-    #: sensors.render.look: a drive's look (key 0), an actor's random paint (key 1, actor id).
+    #: sensors.render.look: a drive's look (key 0), an actor's random paint (key 1, actor id), rain streaks
+    #: (key 2, camera, time), an actor's body style (key 3, actor id).
     RENDER_LOOK = _code("RLOK")
     #: sensors.render: a camera's sensor-noise bank, keyed by camera number.
     RENDER_NOISE = _code("RNOI")

@@ -40,15 +40,18 @@ PRESET_VALUES: dict[str, dict[str, Any]] = {
     "plain": {
         "solar_elevation_deg": None, "rain_mm_h": (0.0, 0.0), "lamps": False, "shadows": False,
         "exposure_ev": (0.0, 0.0), "auto_exposure": False, "white_balance_k": (NEUTRAL_WHITE_K, NEUTRAL_WHITE_K),
-        "vignetting": (0.0, 0.0), "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural"},
+        "vignetting": (0.0, 0.0), "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural",
+        "bodies": "classic"},
     "varied": {
         "solar_elevation_deg": (3.0, 65.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-0.7, 0.7), "auto_exposure": True, "white_balance_k": (4500.0, 8500.0),
-        "vignetting": (0.5, 1.5), "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural"},
+        "vignetting": (0.5, 1.5), "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural",
+        "bodies": "varied"},
     "randomised": {
         "solar_elevation_deg": (3.0, 90.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-1.5, 1.0), "auto_exposure": True, "white_balance_k": (2500.0, 15000.0),
-        "vignetting": (0.0, 3.0), "jpeg_quality": (40, 95), "paint": "random", "colours": "random"},
+        "vignetting": (0.0, 3.0), "jpeg_quality": (40, 95), "paint": "random", "colours": "random",
+        "bodies": "varied"},
 }
 
 #: Auto-exposure: the metered mean of the frame's linear luma is brought to this (a plain day's frames
@@ -95,6 +98,9 @@ class LookSettings:
     ``paint``: ``"fleet"`` (the fleet's paint distribution, docs/cameras.md) or ``"random"`` (every part
     of every actor a uniformly random colour). ``colours``: ``"natural"`` or ``"random"`` (a random hue
     rotation, saturation and brightness of the static world; random sky and sun colours).
+    ``bodies``: ``"classic"`` (one body per class) or ``"varied"`` (cars as hatchbacks and saloons, estates,
+    SUVs and pickups; trucks rigid or articulated; buses or coaches; in the shares of
+    :data:`sensors.render.meshes.BODY_STYLES`).
     """
 
     preset: Preset = "plain"
@@ -109,6 +115,7 @@ class LookSettings:
     jpeg_quality: tuple[int, int] | None = bounded(None, ge=0, le=100)
     paint: Literal["fleet", "random"] | None = None
     colours: Literal["natural", "random"] | None = None
+    bodies: Literal["classic", "varied"] | None = None
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -149,6 +156,7 @@ class LookConditions:
     jpeg_quality: int
     paint: str
     colours: str
+    bodies: str
     colour_matrix: tuple[tuple[float, float, float], ...] | None
     sky_zenith_rgb: tuple[float, float, float] | None
     sky_horizon_rgb: tuple[float, float, float] | None
@@ -160,7 +168,7 @@ class LookConditions:
         return (self.solar_elevation_deg is None and self.rain_mm_h == 0.0 and not self.lamps and not self.shadows
                 and self.exposure_ev == 0.0 and not self.auto_exposure and self.white_balance_k == NEUTRAL_WHITE_K
                 and self.vignetting == 0.0 and self.jpeg_quality == 0 and self.paint == "fleet"
-                and self.colours == "natural")
+                and self.colours == "natural" and self.bodies == "classic")
 
     @property
     def has_gains(self) -> bool:
@@ -241,7 +249,7 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
         shadows=bool(v("shadows")), exposure_ev=exposure,
         auto_exposure=bool(v("auto_exposure")),
         white_balance_k=kelvin, white_balance_gains=white_balance_gains(kelvin), vignetting=vignetting,
-        jpeg_quality=quality, paint=str(v("paint")), colours=str(v("colours")),
+        jpeg_quality=quality, paint=str(v("paint")), colours=str(v("colours")), bodies=str(v("bodies")),
         colour_matrix=tuple(rgb(r) for r in matrix) if random_colours else None,  # type: ignore[arg-type]
         sky_zenith_rgb=rgb(zenith) if random_colours else None,
         sky_horizon_rgb=rgb(horizon) if random_colours else None,

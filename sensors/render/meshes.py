@@ -285,17 +285,147 @@ _BUILDERS = {"car": _car, "van": _van, "truck": _truck, "bus": _bus, "motorcycle
              "bicycle": _bicycle, "pedestrian": _pedestrian}
 
 
-def actor_mesh(class_index: int, size_m: np.ndarray, rng: np.random.Generator) -> trimesh.Trimesh:
+# --------------------------------------------------------------------------- body styles (a look's ``bodies``)
+
+#: The body styles of each class a varied look draws from, with their shares (a European fleet's mix of
+#: new registrations, rounded: hatchbacks and saloons, the classic car, half; SUVs a quarter). A style
+#: not listed for a class is its classic body.
+BODY_STYLES: dict[str, tuple[tuple[str, float], ...]] = {
+    "car": (("classic", 0.50), ("estate", 0.15), ("suv", 0.28), ("pickup", 0.07)),
+    "truck": (("classic", 0.55), ("articulated", 0.45)),
+    "bus": (("classic", 0.6), ("coach", 0.4)),
+}
+
+
+def body_style(class_name: str, size_m: np.ndarray, rng: np.random.Generator) -> str:
+    """One body style for an actor of this class and size; an articulated truck needs 12 m or more."""
+    styles = BODY_STYLES.get(class_name)
+    if styles is None:
+        return "classic"
+    names = [n for n, _ in styles]
+    weights = np.array([w for n, w in styles])
+    if class_name == "truck" and size_m[0] < 12.0:
+        weights = weights * (np.array(names) != "articulated")
+    return str(names[int(rng.choice(len(names), p=weights / weights.sum()))])
+
+
+def _car_style(size_m: np.ndarray, rng: np.random.Generator, style: str) -> list[trimesh.Trimesh]:
+    """An estate (the roof to the tail, an upright tailgate), an SUV (higher, upright, a tall glasshouse
+    over a high belt) or a pickup (a cab and an open bed) of the car's size."""
+    ln, w, h = size_m
+    body = paint(rng)
+    clearance = rng.uniform(0.17, 0.22) * h if style == "suv" else rng.uniform(0.12, 0.17) * h
+    belt = rng.uniform(0.56, 0.63) * h if style == "suv" else rng.uniform(0.50, 0.60) * h
+    r = rng.uniform(0.20, 0.24) * h
+    hood = rng.uniform(0.20, 0.28) * ln
+    x0, x1 = -ln / 2, ln / 2
+    parts = [
+        box((x1 - 0.06, -w / 2, clearance), (x1, w / 2, clearance + 0.12 * h), PLASTIC_RGB),
+        box((x1 - 0.06, -w / 2, clearance + 0.12 * h), (x1, w / 2, belt), body),
+        box((x1 - 0.05, -w / 2 + 0.08, belt - 0.15), (x1 + 0.01, -w / 2 + 0.35, belt - 0.06), HEAD_LIGHT_RGB),
+        box((x1 - 0.05, w / 2 - 0.35, belt - 0.15), (x1 + 0.01, w / 2 - 0.08, belt - 0.06), HEAD_LIGHT_RGB),
+        box((x0, -w / 2, clearance), (x0 + 0.06, w / 2, clearance + 0.18 * h), PLASTIC_RGB),
+        box((x0 - 0.01, -w / 2 + 0.05, belt - 0.14), (x0 + 0.05, -w / 2 + 0.30, belt - 0.03), TAIL_LIGHT_RGB),
+        box((x0 - 0.01, w / 2 - 0.30, belt - 0.14), (x0 + 0.05, w / 2 - 0.05, belt - 0.03), TAIL_LIGHT_RGB),
+    ]
+    if style == "pickup":
+        cab_back = x1 - hood - rng.uniform(0.28, 0.34) * ln
+        bed_top = belt - 0.05 * h
+        parts += [
+            box((cab_back, -w / 2, clearance), (x1 - 0.06, w / 2, belt), body),
+            box((x0 + 0.06, -w / 2, clearance), (cab_back, w / 2, bed_top - 0.35 * (bed_top - clearance)), body),
+            box((x0 + 0.06, -w / 2, clearance), (cab_back, -w / 2 + 0.06, bed_top), body),  # bed walls
+            box((x0 + 0.06, w / 2 - 0.06, clearance), (cab_back, w / 2, bed_top), body),
+            box((x0, -w / 2, clearance + 0.18 * h), (x0 + 0.06, w / 2, bed_top), body),  # tailgate
+            tapered_box((cab_back, x1 - hood), (cab_back, x1 - hood - 0.12 * ln), 0.47 * w, 0.42 * w, (belt, h),
+                        GLASS_RGB, body),
+        ]
+    else:
+        parts += [
+            box((x0 + 0.06, -w / 2, clearance), (x1 - 0.06, w / 2, belt), body),
+            box((x0, -w / 2, clearance + 0.18 * h), (x0 + 0.06, w / 2, belt), body),
+            # The roof to the tail: an upright tailgate; an SUV's screen stands more upright too.
+            tapered_box((x0 + 0.02 * ln, x1 - hood), (x0 + 0.04 * ln, x1 - hood - (0.10 if style == "suv" else 0.15)
+                                                      * ln), 0.48 * w, 0.44 * w, (belt, h), GLASS_RGB, body),
+        ]
+    wx = 0.5 * ln - rng.uniform(0.14, 0.17) * ln
+    for x in (wx, -wx):
+        for y in (w / 2 - 0.12, -w / 2 + 0.12):
+            parts.append(wheel(x, y, r, 0.22))
+    return parts
+
+
+def _articulated(size_m: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    """A tractor unit (cab, chassis, its axles) and a semi-trailer on it (a box over the rear 80 %, its
+    axles at the back, a gap behind the cab)."""
+    ln, w, h = size_m
+    cab_rgb = paint(rng)
+    trailer_rgb = np.array([0.88, 0.88, 0.88]) if rng.uniform() < 0.6 else paint(rng)
+    cab_len = rng.uniform(2.2, 2.5)
+    cab_h = rng.uniform(0.78, 0.88) * h
+    x0, x1 = -ln / 2, ln / 2
+    gap = rng.uniform(0.6, 1.0)
+    parts = [
+        box((x1 - cab_len, -w / 2 + 0.02, 0.45), (x1, w / 2 - 0.02, 0.55 * cab_h), cab_rgb),
+        box((x1 - cab_len, -w / 2 + 0.02, 0.55 * cab_h), (x1 - 0.05, w / 2 - 0.02, cab_h), cab_rgb),
+        box((x1 - 0.05, -w / 2 + 0.08, 0.60 * cab_h), (x1, w / 2 - 0.08, 0.92 * cab_h), GLASS_RGB),
+        box((x1 - cab_len - 3.0, -w / 2 + 0.35, 0.55), (x1 - cab_len, w / 2 - 0.35, 1.0), PLASTIC_RGB),
+        box((x0, -w / 2, 1.15), (x1 - cab_len - gap, w / 2, h), trailer_rgb),
+        box((x0, -w / 2 + 0.2, 0.55), (x0 + 0.1, w / 2 - 0.2, 0.75), PLASTIC_RGB),  # under-run bar
+        box((x0 - 0.01, -w / 2 + 0.1, 0.62), (x0 + 0.05, -w / 2 + 0.35, 0.72), TAIL_LIGHT_RGB),
+        box((x0 - 0.01, w / 2 - 0.35, 0.62), (x0 + 0.05, w / 2 - 0.1, 0.72), TAIL_LIGHT_RGB),
+    ]
+    for x in (x1 - 0.6 * cab_len, x1 - cab_len - 1.6, x0 + 1.3, x0 + 2.6, x0 + 3.9):
+        for y in (w / 2 - 0.2, -w / 2 + 0.2):
+            parts.append(wheel(x, y, 0.5, 0.35, sections=10))
+    return parts
+
+
+def _coach(size_m: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    """A coach: a high floor over luggage bays, a deep window band, a raked windscreen."""
+    ln, w, h = size_m
+    livery = [np.array([0.92, 0.92, 0.90]), np.array([0.12, 0.12, 0.14]), np.array([0.55, 0.60, 0.66]),
+              np.array([0.15, 0.30, 0.60])][int(rng.integers(0, 4))]
+    lower, upper = 0.50 * h, 0.90 * h
+    x0, x1 = -ln / 2, ln / 2
+    parts = [
+        box((x0, -w / 2, 0.35), (x1 - 0.3, w / 2, lower), livery),
+        box((x0, -w / 2, lower), (x1 - 0.3, w / 2, upper), GLASS_RGB),
+        box((x0, -w / 2, upper), (x1 - 0.3, w / 2, h), livery),
+        tapered_box((x1 - 0.3, x1), (x1 - 0.3, x1 - 0.05), w / 2, w / 2 - 0.02, (0.35, h - 0.05), GLASS_RGB,
+                    livery),
+        box((x0 - 0.01, -w / 2 + 0.1, 0.8), (x0 + 0.05, -w / 2 + 0.35, 1.0), TAIL_LIGHT_RGB),
+        box((x0 - 0.01, w / 2 - 0.35, 0.8), (x0 + 0.05, w / 2 - 0.1, 1.0), TAIL_LIGHT_RGB),
+    ]
+    for x in (x1 - 2.4, x0 + 2.6, x0 + 3.8):
+        for y in (w / 2 - 0.2, -w / 2 + 0.2):
+            parts.append(wheel(x, y, 0.5, 0.35, sections=10))
+    return parts
+
+
+def actor_mesh(class_index: int, size_m: np.ndarray, rng: np.random.Generator, style: str = "classic"
+               ) -> trimesh.Trimesh:
     """The mesh of one actor of class ``ACTOR_CLASSES[class_index]`` and size (l, w, h) metres.
 
     Body frame (x forward, y left, z up; origin on the ground under the footprint centre);
-    the mesh's bounds are exactly the box ``[-l/2, l/2] x [-w/2, w/2] x [0, h]``.
+    the mesh's bounds are exactly the box ``[-l/2, l/2] x [-w/2, w/2] x [0, h]``. ``style``: one of the
+    class's :data:`BODY_STYLES` (:func:`body_style` draws one); ``"classic"`` is the body every plain look
+    draws, from the same draws of ``rng``.
     """
     size = np.asarray(size_m, dtype=np.float64)
     if size.shape != (3,) or not np.all(size > 0):
         raise ValueError(f"size_m: must be three positive lengths, got {size_m!r}")
     name = ACTOR_CLASSES[int(class_index)]
-    return _fit(_merge(_BUILDERS[name](size, rng)), size)
+    if style == "classic":
+        return _fit(_merge(_BUILDERS[name](size, rng)), size)
+    known = [n for n, _ in BODY_STYLES.get(name, ())]
+    if style not in known:
+        raise ValueError(f"style: {name} has no body style {style!r} (known: {', '.join(known) or 'classic'})")
+    if name == "car":
+        parts = _car_style(size, rng, style)
+    else:
+        parts = {"articulated": _articulated, "coach": _coach}[style](size, rng)
+    return _fit(_merge(parts), size)
 
 
 # --------------------------------------------------------------------------- static world

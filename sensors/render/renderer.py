@@ -87,7 +87,7 @@ from sensors.render.look import (
     LookSettings,
     draw_look,
 )
-from sensors.render.meshes import actor_mesh, static_world_meshes
+from sensors.render.meshes import actor_mesh, body_style, static_world_meshes
 from sensors.render.truth import (
     CameraTruth,
     box_corners_world,
@@ -97,7 +97,7 @@ from sensors.render.truth import (
     projected_rects,
     truncation,
 )
-from sim.state import CLASS_INDEX, ROADSIDE_KINDS, StaticWorld, WorldState, wrap_angle
+from sim.state import ACTOR_CLASSES, CLASS_INDEX, ROADSIDE_KINDS, StaticWorld, WorldState, wrap_angle
 from sim.streams import Stream, stream_rng
 
 _U64 = (1 << 64) - 1
@@ -612,7 +612,11 @@ class CameraRenderer:
             node = None
         if node is None:
             rng = stream_rng(self.seed, Stream.RENDER_ACTOR_MESH, actor_id & _U64)
-            mesh = actor_mesh(class_index, size, rng)
+            style = "classic"
+            if self.look.bodies == "varied":
+                style = body_style(ACTOR_CLASSES[class_index], size,
+                                   stream_rng(self.seed, Stream.RENDER_LOOK, 3, actor_id & _U64))
+            mesh = actor_mesh(class_index, size, rng, style)
             if self.look.paint == "random":
                 mesh = _random_paint(mesh, stream_rng(self.seed, Stream.RENDER_LOOK, 1, actor_id & _U64))
             self._trimeshes[actor_id] = mesh

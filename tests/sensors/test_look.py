@@ -192,8 +192,9 @@ def test_plain_look_renders_exactly_what_no_look_does(rig):
 
 @pytest.mark.parametrize("preset", ["varied", "randomised"])
 def test_no_look_moves_a_truth_box_and_each_box_lies_in_its_projected_3d_box(rig, preset):
+    """Everything but the body shapes (surfaces, light, weather, camera effects) leaves every box where it was."""
     plain, _ = _render(rig, None)
-    frame, _ = _render(rig, LookSettings(preset=preset))
+    frame, _ = _render(rig, LookSettings(preset=preset, bodies="classic"))
     assert not np.array_equal(frame.rgb, plain.rgb)
     a, b = plain.truth, frame.truth
     assert np.array_equal(a.actor_ids, b.actor_ids) and len(a.actor_ids) >= 3
@@ -439,3 +440,38 @@ def test_in_rain_the_boxes_stay_and_a_far_car_loses_contrast(rig):
     assert np.array_equal(dry.truth.boxes_xyxy_px, wet.truth.boxes_xyxy_px)
     far = int(np.flatnonzero(dry.truth.actor_ids == 3)[0])
     assert wet.truth.contrast[far] < 0.8 * dry.truth.contrast[far]
+
+
+# --------------------------------------------------------------------------- body styles
+
+
+def test_every_body_style_fills_its_box_and_the_fleet_shares_hold():
+    from sensors.render.meshes import BODY_STYLES, actor_mesh, body_style
+
+    sizes = {"car": (4.6, 1.85, 1.6), "truck": (16.5, 2.5, 4.0), "bus": (12.5, 2.5, 3.4)}
+    for name, styles in BODY_STYLES.items():
+        for style, _ in styles:
+            m = actor_mesh(CLASS_INDEX[name], np.array(sizes[name]), np.random.default_rng(1), style)
+            ln, w, h = sizes[name]
+            np.testing.assert_allclose(m.bounds, [[-ln / 2, -w / 2, 0], [ln / 2, w / 2, h]], atol=1e-9)
+    with pytest.raises(ValueError, match="car has no body style 'coach'"):
+        actor_mesh(CLASS_INDEX["car"], np.array(sizes["car"]), np.random.default_rng(1), "coach")
+    rng = np.random.default_rng(0)
+    drawn = [body_style("car", np.array(sizes["car"]), rng) for _ in range(4000)]
+    for style, share in BODY_STYLES["car"]:
+        assert drawn.count(style) / len(drawn) == pytest.approx(share, abs=0.03)
+    short = {body_style("truck", np.array([9.0, 2.5, 3.5]), rng) for _ in range(200)}
+    assert short == {"classic"}  # an articulated truck needs 12 m
+    assert body_style("pedestrian", np.array([0.3, 0.5, 1.7]), rng) == "classic"
+
+
+def test_varied_bodies_keep_each_box_inside_its_projected_3d_box(rig):
+    frame, renderer = _render(rig, LookSettings(bodies="varied"))
+    plain, _ = _render(rig, None)
+    assert np.array_equal(frame.truth.actor_ids, plain.truth.actor_ids)
+    K = rig.camera("camera_a").K
+    for box, corners in zip(frame.truth.boxes_xyxy_px, frame.truth.box3d_corners_cam_m, strict=True):
+        uv, _ = geometry.project_points(K, corners)
+        assert box[0] >= uv[:, 0].min() - 1 and box[2] <= uv[:, 0].max() + 1
+        assert box[1] >= uv[:, 1].min() - 1 and box[3] <= uv[:, 1].max() + 1
+    assert renderer.look.bodies == "varied"
