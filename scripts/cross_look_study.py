@@ -8,8 +8,8 @@ a ``rvd`` command; a stopped study resumes (drives and runs resume, datasets and
 are kept). Writes ``OUT/report.md`` and ``OUT/summary.json`` (strict JSON).
 
     python scripts/cross_look_study.py --out out/cross-look                 # the documented study (~1 h, 2 cores)
-    python scripts/cross_look_study.py --out /tmp/x --seconds 1.5 --test-seconds 1.5 --iterations 1 \
-        --resamples 50                                                       # a smoke run (CI's)
+    python scripts/cross_look_study.py --out /tmp/x --seconds 1.5 --test-seconds 1.5 --seeds 1 \
+        --iterations 1 --resamples 50                                        # a smoke run (CI's)
 """
 
 from __future__ import annotations
@@ -39,13 +39,19 @@ def _run(args: list[str]) -> None:
         raise SystemExit(f"cross-look study: `rvd {' '.join(args)}` exited {code}")
 
 
-def _spec_copy(spec: Path, copy: Path, seconds: float | None) -> Path:
-    """The shipped SPEC, copied into the study (its record of what was run) with ``seconds`` replaced."""
+def _spec_copy(spec: Path, copy: Path, seconds: float | None, seeds: int | None) -> Path:
+    """The shipped SPEC, copied into the study (its record of what was run) with ``seconds`` replaced and
+    each entry's ``seeds = "A-B"`` cut to its first ``seeds``."""
     text = spec.read_text()
     if seconds is not None:
         text, n = re.subn(r"^seconds = .*$", f"seconds = {seconds!r}", text, count=1, flags=re.MULTILINE)
         if n != 1:
             raise SystemExit(f"{spec}: seconds: no top-level `seconds = ...` line to replace")
+    if seeds is not None:
+        def first(m: re.Match[str]) -> str:
+            lo, hi = int(m.group(1)), int(m.group(2))
+            return f'seeds = "{lo}-{min(hi, lo + seeds - 1)}"'
+        text = re.sub(r'^seeds = "(\d+)-(\d+)"$', first, text, flags=re.MULTILINE)
     copy.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(copy, text)
     return copy
@@ -84,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test-seconds", type=float, default=None, help="seconds of each test drive (SPEC: 40)")
     parser.add_argument("--iterations", type=int, default=None, help="training iterations (config: cpu 300)")
     parser.add_argument("--workers", type=int, default=2, help="generation workers (default 2)")
+    parser.add_argument("--seeds", type=int, default=None, help="the first N seeds of each SPEC entry (all)")
     parser.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples of the intervals (1000)")
     args = parser.parse_args(argv)
     out: Path = args.out
@@ -91,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     specs = ROOT / "specs" / "looks"
 
     for part, seconds in (("train", args.seconds), ("test", args.test_seconds)):
-        spec = _spec_copy(specs / f"{part}.toml", out / "specs" / f"{part}.toml", seconds)
+        spec = _spec_copy(specs / f"{part}.toml", out / "specs" / f"{part}.toml", seconds, args.seeds)
         _run(["generate", str(spec), "--out", str(out / part), "--workers", str(args.workers), "--quiet"])
 
     for look in LOOKS:
@@ -100,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         _label(sorted((out / "test" / "drives").glob(f"heldout-{cond}-s*")), out / "datasets" / f"test-{cond}")
 
     for look in LOOKS:
-        train = ["train", str(out / "datasets" / f"train-{look}"), "--out", str(out / "runs" / look), "--no-progress"]
+        train = ["train", str(out / "datasets" / f"train-{look}"), "--out", str(out / "runs" / look)]
         _run(train + ([] if args.iterations is None else ["--iterations", str(args.iterations)]))
 
     summary: dict[str, Any] = {"looks": list(LOOKS), "conditions": {}}

@@ -1,6 +1,7 @@
-"""The cross-look study's smoke run (issue 29): the shipped SPECs (specs/looks/) at 1.5 s a drive, one training
-iteration per look, 50 resamples: every step runs, the report has a table per held-out condition with a row
-per distance bin, and the summary is strict JSON whose truth counts are the test datasets' own."""
+"""The cross-look study's smoke run (issue 29): the shipped SPECs (specs/looks/) at 1.5 s a drive, the first
+seed of each entry, one training iteration per look, 50 resamples: every step runs, the report has a table per
+held-out condition with a row per distance bin, and the summary is strict JSON whose truth counts are the test
+datasets' own."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_the_cross_look_study_runs_every_step_on_the_shipped_specs(tmp_path):
     out = tmp_path / "study"
     cmd = [sys.executable, str(ROOT / "scripts" / "cross_look_study.py"), "--out", str(out), "--seconds", "1.5",
-           "--test-seconds", "1.5", "--iterations", "1", "--resamples", "50"]
+           "--test-seconds", "1.5", "--seeds", "1", "--iterations", "1", "--resamples", "50"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda c: (_ for _ in ()).throw(
