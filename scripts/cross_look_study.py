@@ -153,8 +153,9 @@ def _report(summary: dict[str, Any]) -> str:
                 parts.append(f"{_fmt(r['ap'])} [{_fmt(ci[0])}, {_fmt(ci[1])}]")
                 if look != "plain":
                     d = r["vs_plain"]
-                    parts.append("-" if d is None else f"{_fmt(d['difference'])} [{_fmt(d['ci'][0])}, "
-                                 f"{_fmt(d['ci'][1])}]{' *' if d['established'] else ''}")
+                    dci = (d or {}).get("ci") or [None, None]  # no interval where too few images define one
+                    parts.append("-" if d is None else f"{_fmt(d['difference'])} [{_fmt(dci[0])}, "
+                                 f"{_fmt(dci[1])}]{' *' if d['established'] else ''}")
             lines.append(f"| {name} | {n} | " + " | ".join(parts) + " |")
         lines.append("")
     lines.append(f"Wall time of this run: {summary['wall_s']:.0f} s.")
