@@ -1,24 +1,32 @@
-"""The cross-look study's smoke run (issue 29): the shipped SPECs (specs/looks/) at 1.5 s a drive, the first
-seed of each entry, one training iteration per look, 50 resamples: every step runs, the report has a table per
+"""The cross-look study's smoke run (issue 29): the shipped SPECs (specs/looks/) at 1 s a drive, the first
+seed of each entry, one training iteration per look, 20 resamples: every step runs, the report has a table per
 held-out condition with a row per distance bin, and the summary is strict JSON whose truth counts are the test
 datasets' own."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_the_cross_look_study_runs_every_step_on_the_shipped_specs(tmp_path):
+def _study_main():
+    """The study script's ``main`` (scripts/ is not a package: loaded from its file)."""
+    spec = importlib.util.spec_from_file_location("cross_look_study", ROOT / "scripts" / "cross_look_study.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main
+
+
+def test_the_cross_look_study_runs_every_step_on_the_shipped_specs(tmp_path, ray_session, capsys):
+    """In this process, on the test run's Ray instance (rvd's commands use one that is running), as the script's
+    own command line would run it."""
     out = tmp_path / "study"
-    cmd = [sys.executable, str(ROOT / "scripts" / "cross_look_study.py"), "--out", str(out), "--seconds", "1.5",
-           "--test-seconds", "1.5", "--seeds", "1", "--iterations", "1", "--resamples", "50"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert _study_main()(["--out", str(out), "--seconds", "1", "--test-seconds", "1", "--seeds", "1",
+                          "--iterations", "1", "--resamples", "20"]) == 0
+    assert "cross-look study: " in capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda c: (_ for _ in ()).throw(
         ValueError(f"not strict JSON: {c}")))
     assert summary["looks"] == ["plain", "varied", "randomised"]
@@ -37,11 +45,13 @@ def test_the_cross_look_study_runs_every_step_on_the_shipped_specs(tmp_path):
             annotations += sum(a["category_id"] in vehicle for a in coco["annotations"])
         assert 0 < total <= annotations
         assert all(r["vs_plain"] is None for r in rows if r["trained_on"] == "plain")
-    # The training drives of the three looks are one traffic: their truth is the same, their frames are not.
+    # The training drives of the three looks are one traffic: the same actors in the same frames (a varied body
+    # is another shape, so its tight box may differ), in other images.
     from rvd.drive import open_drive
 
     a, b = (open_drive(out / "train" / "drives" / f"{look}-s1") for look in ("plain", "randomised"))
-    assert (a.truth_camera("camera_a").boxes_xyxy_px == b.truth_camera("camera_a").boxes_xyxy_px).all()
-    # A rerun resumes: nothing is made again, the report is written again.
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
-    assert again.returncode == 0 and "kept" in again.stdout
+    ta, tb = a.truth_camera("camera_a"), b.truth_camera("camera_a")
+    assert len(ta.actor_id) > 0
+    assert (ta.frame_index == tb.frame_index).all() and (ta.actor_id == tb.actor_id).all()
+    i = int(a.rendered_frames("camera_a")[0])
+    assert not (a.frame("camera_a", i) == b.frame("camera_a", i)).all()

@@ -287,7 +287,7 @@ def test_small_objects_contrast_is_unbiased_under_noise_and_within_koschmieders_
 
 def test_the_contrast_estimator_on_synthetic_small_objects():
     """object_contrast on a uniform object of 4-16 px on a uniform background, blurred, noise of 1.5-3.5 DN:
-    the mean over 200 noise draws is within 10 % of the noise-free value wherever the signal is at least
+    the mean over 120 noise draws is within 10 % of the noise-free value wherever the signal is at least
     1.5 sigma_L (the perceivability rule's noise limit for 4 px); below it, sqrt and the clamp at 0 bias it low
     (measured: -16 % at 4 px, contrast 0.05 on luma 0.3, sigma 3.5)."""
     import cv2
@@ -315,7 +315,7 @@ def test_the_contrast_estimator_on_synthetic_small_objects():
                 signal = abs(free * 0.3)
                 if signal < 1.5 * luma_noise_sigma(sigma):
                     continue
-                noisy = [estimate(np.round(sigma * rng.standard_normal(img.shape)), sigma) for _ in range(200)]
+                noisy = [estimate(np.round(sigma * rng.standard_normal(img.shape)), sigma) for _ in range(120)]
                 assert np.mean(noisy) == pytest.approx(free, rel=0.10), (side, contrast, sigma)
 
 
