@@ -163,4 +163,7 @@ def _report(summary: dict[str, Any]) -> str:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except OSError as exc:  # an --out that cannot be made or written: one line, not a traceback
+        raise SystemExit(f"cross-look study: {exc.filename or '--out'}: {exc.strerror or exc}") from None

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from sensors.render.effects import linear as to_linear
+from sensors.render.effects import to_srgb8
 from sensors.render.look import blackbody_rgb
 
 #: Ground illuminance (lux) that an ambient level of 1.0 stands for (an overcast-to-clear day's diffuse light).
@@ -253,10 +255,8 @@ def add_glows(linear: np.ndarray, depth_m: np.ndarray, K: np.ndarray, T_cam_from
 def add_glows_srgb8(rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, T_cam_from_world: np.ndarray,
                     positions_world: np.ndarray, radiance: np.ndarray, size_m: np.ndarray, znear_m: float) -> None:
     """As :func:`add_glows` on an 8-bit image (H, W, 3) uint8, in linear light over each lamp's window only."""
-    from sensors.render.effects import linear, to_srgb8
-
     for y0, y1, x0, x1, spot, row in _glow_windows(depth_m, K, T_cam_from_world, positions_world, size_m, znear_m):
-        window = linear(rgb[y0:y1, x0:x1]) + spot[..., None] * radiance[row].astype(np.float32)
+        window = to_linear(rgb[y0:y1, x0:x1]) + spot[..., None] * radiance[row].astype(np.float32)
         rgb[y0:y1, x0:x1] = to_srgb8(window)
 
 

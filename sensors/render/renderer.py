@@ -462,11 +462,6 @@ class CameraRenderer:
         """The drive's look (:mod:`sensors.render.look`, plain unless ``look`` says otherwise): ``self.look``,
         and what it changes before the scene is built (sky and sun colours, the static world's colours)."""
         self.look: LookConditions = draw_look(look or LookSettings(), stream_rng(self.seed, Stream.RENDER_LOOK, 0))
-        if self.look.sky_zenith_rgb is not None and self.look.sky_horizon_rgb is not None:
-            self.conditions = dataclasses.replace(self.conditions, sky_zenith_rgb=self.look.sky_zenith_rgb,
-                                                  sky_horizon_rgb=self.look.sky_horizon_rgb)
-        self._sun_rgb = self.look.sun_rgb or _SUN_RGB
-        self._recolour = None if self.look.colour_matrix is None else np.asarray(self.look.colour_matrix)
         if self.look.rain_mm_h > 0:  # an overcast sky, and the rain's extinction on top of the haze's
             rain = self.look.rain_mm_h
             overcast = max(self.conditions.overcast, weather.rain_overcast(rain))
@@ -474,9 +469,11 @@ class CameraRenderer:
                                       stream_rng(self.seed, Stream.RENDER_CONDITIONS))
             beta = redrawn.haze_extinction_per_m + weather.rain_extinction_per_m(rain)
             self.conditions = dataclasses.replace(redrawn, haze_visibility_m=3.912 / beta)
-            if self.look.sky_zenith_rgb is not None and self.look.sky_horizon_rgb is not None:
-                self.conditions = dataclasses.replace(self.conditions, sky_zenith_rgb=self.look.sky_zenith_rgb,
-                                                      sky_horizon_rgb=self.look.sky_horizon_rgb)
+        if self.look.sky_zenith_rgb is not None and self.look.sky_horizon_rgb is not None:
+            self.conditions = dataclasses.replace(self.conditions, sky_zenith_rgb=self.look.sky_zenith_rgb,
+                                                  sky_horizon_rgb=self.look.sky_horizon_rgb)
+        self._sun_rgb = self.look.sun_rgb or _SUN_RGB
+        self._recolour = None if self.look.colour_matrix is None else np.asarray(self.look.colour_matrix)
         elevation = self.look.solar_elevation_deg
         if elevation is not None or self.look.rain_mm_h > 0:
             sun_up = float(np.degrees(np.arcsin(np.clip(self.conditions.sun_direction_world[2], -1.0, 1.0))))
