@@ -41,17 +41,17 @@ PRESET_VALUES: dict[str, dict[str, Any]] = {
         "solar_elevation_deg": None, "rain_mm_h": (0.0, 0.0), "lamps": False, "shadows": False,
         "exposure_ev": (0.0, 0.0), "auto_exposure": False, "white_balance_k": (NEUTRAL_WHITE_K, NEUTRAL_WHITE_K),
         "vignetting": (0.0, 0.0), "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural",
-        "bodies": "classic"},
+        "bodies": "classic", "exposure_time_ms": (0.0, 0.0), "rolling_shutter_ms": (0.0, 0.0)},
     "varied": {
         "solar_elevation_deg": (3.0, 65.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-0.7, 0.7), "auto_exposure": True, "white_balance_k": (4500.0, 8500.0),
         "vignetting": (0.5, 1.5), "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural",
-        "bodies": "varied"},
+        "bodies": "varied", "exposure_time_ms": (0.5, 2.0), "rolling_shutter_ms": (10.0, 30.0)},
     "randomised": {
         "solar_elevation_deg": (3.0, 90.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-1.5, 1.0), "auto_exposure": True, "white_balance_k": (2500.0, 15000.0),
         "vignetting": (0.0, 3.0), "jpeg_quality": (40, 95), "paint": "random", "colours": "random",
-        "bodies": "varied"},
+        "bodies": "varied", "exposure_time_ms": (0.0, 8.0), "rolling_shutter_ms": (0.0, 40.0)},
 }
 
 #: Auto-exposure: the metered mean of the frame's linear luma is brought to this (a plain day's frames
@@ -66,7 +66,8 @@ NOISE_FREE_GAIN = 8.0
 
 
 #: The keys that are [lo, hi] ranges.
-_RANGES = ("solar_elevation_deg", "rain_mm_h", "exposure_ev", "white_balance_k", "vignetting", "jpeg_quality")
+_RANGES = ("solar_elevation_deg", "rain_mm_h", "exposure_ev", "white_balance_k", "vignetting", "jpeg_quality",
+           "exposure_time_ms", "rolling_shutter_ms")
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,11 @@ class LookSettings:
     ``bodies``: ``"classic"`` (one body per class) or ``"varied"`` (cars as hatchbacks and saloons, estates,
     SUVs and pickups; trucks rigid or articulated; buses or coaches; in the shares of
     :data:`sensors.render.meshes.BODY_STYLES`).
+    ``exposure_time_ms``: the shutter's open time by day, [lo, hi] in [0, 100] ms, the length of the motion
+    blur (0: none); with ``auto_exposure`` it grows with the metered gain up to :data:`NOISE_FREE_GAIN` x
+    (a night frame's longer exposure). ``rolling_shutter_ms``: the readout time from the top row to the
+    bottom one, [lo, hi] in [0, 100] ms (0: a global shutter); it moves the pixels and the truth boxes with
+    them (:mod:`sensors.render.motion`, docs/cameras.md "Motion blur and rolling shutter").
     """
 
     preset: Preset = "plain"
@@ -116,6 +122,8 @@ class LookSettings:
     paint: Literal["fleet", "random"] | None = None
     colours: Literal["natural", "random"] | None = None
     bodies: Literal["classic", "varied"] | None = None
+    exposure_time_ms: tuple[float, float] | None = bounded(None, ge=0.0, le=100.0)
+    rolling_shutter_ms: tuple[float, float] | None = bounded(None, ge=0.0, le=100.0)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -140,7 +148,8 @@ class LookConditions:
     ``exposure_ev`` stops; ``white_balance_k`` kelvin and its ``white_balance_gains`` (R, G, B linear
     factors, luma-neutral); ``vignetting`` the falloff exponent k; ``jpeg_quality`` 0 (none) to 100;
     ``colour_matrix`` (3 x 3, applied to the static world's sRGB colours) or None; ``sky_zenith_rgb``,
-    ``sky_horizon_rgb``, ``sun_rgb`` the random colours of ``colours = "random"``, else None.
+    ``sky_horizon_rgb``, ``sun_rgb`` the random colours of ``colours = "random"``, else None;
+    ``exposure_time_ms`` the day's exposure (motion blur), ``rolling_shutter_ms`` the readout time.
     """
 
     preset: str
@@ -161,6 +170,8 @@ class LookConditions:
     sky_zenith_rgb: tuple[float, float, float] | None
     sky_horizon_rgb: tuple[float, float, float] | None
     sun_rgb: tuple[float, float, float] | None
+    exposure_time_ms: float = 0.0
+    rolling_shutter_ms: float = 0.0
 
     @property
     def is_plain(self) -> bool:
@@ -168,7 +179,8 @@ class LookConditions:
         return (self.solar_elevation_deg is None and self.rain_mm_h == 0.0 and not self.lamps and not self.shadows
                 and self.exposure_ev == 0.0 and not self.auto_exposure and self.white_balance_k == NEUTRAL_WHITE_K
                 and self.vignetting == 0.0 and self.jpeg_quality == 0 and self.paint == "fleet"
-                and self.colours == "natural" and self.bodies == "classic")
+                and self.colours == "natural" and self.bodies == "classic" and self.exposure_time_ms == 0.0
+                and self.rolling_shutter_ms == 0.0)
 
     @property
     def has_gains(self) -> bool:
@@ -239,6 +251,8 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
     matrix = random_colour_matrix(rng)
     zenith, horizon = rng.uniform(0.1, 1.0, 3), rng.uniform(0.1, 1.0, 3)
     sun = rng.uniform(0.6, 1.0, 3)
+    exposure_time = u(v("exposure_time_ms"))  # drawn after the draws above, which keep their values
+    readout = u(v("rolling_shutter_ms"))
     random_colours = v("colours") == "random"
 
     def rgb(a: np.ndarray) -> tuple[float, float, float]:
@@ -253,7 +267,8 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
         colour_matrix=tuple(rgb(r) for r in matrix) if random_colours else None,  # type: ignore[arg-type]
         sky_zenith_rgb=rgb(zenith) if random_colours else None,
         sky_horizon_rgb=rgb(horizon) if random_colours else None,
-        sun_rgb=rgb(sun / sun.max()) if random_colours else None)
+        sun_rgb=rgb(sun / sun.max()) if random_colours else None, exposure_time_ms=exposure_time,
+        rolling_shutter_ms=readout)
 
 
 __all__ = ["AUTO_EXPOSURE_GAIN_RANGE", "AUTO_EXPOSURE_TARGET", "NEUTRAL_WHITE_K", "NOISE_FREE_GAIN", "PRESETS",

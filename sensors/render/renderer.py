@@ -88,6 +88,7 @@ from sensors.render.look import (
     draw_look,
 )
 from sensors.render.meshes import actor_mesh, body_style, static_world_meshes
+from sensors.render.motion import Movers, RollingShutter, motion_blur, pixel_flow, rolling_shutter
 from sensors.render.truth import (
     CameraTruth,
     box_corners_world,
@@ -348,6 +349,19 @@ class _Lit:
     ambient: float
     sun: float
     elevation_deg: float
+
+
+@dataclass(frozen=True)
+class _FrameMotion:
+    """One frame's motion (a look with ``exposure_time_ms`` or ``rolling_shutter_ms``): the segmentation
+    ``slots`` and ``n`` drawn actors, the image flows (:func:`sensors.render.motion.pixel_flow`) and the
+    rolling ``shutter`` (None: a global shutter)."""
+
+    slots: np.ndarray
+    n: int
+    static: np.ndarray
+    full: np.ndarray
+    shutter: RollingShutter | None
 
 
 @dataclass(frozen=True)
@@ -682,11 +696,15 @@ class CameraRenderer:
             moving = sel[ids[sel] >= 0]  # parked vehicles (negative ids) stand unlit
             lamps = lighting.vehicle_lamps(classes[moving], poses[moving], sizes[moving], flags[moving],
                                            self._lit is not None and self._lit.lamps_on)
+        motion = self._frame_motion(view, state, depth, slots, sel, ids, poses, T_world_from_cam)
         if self._lit is None:
-            rgb, noise_sigma = self._finish(view, colour, depth, state.t_ns, T_world_from_cam, T_cam_from_world, lamps)
+            rgb, noise_sigma = self._finish(view, colour, depth, state.t_ns, T_world_from_cam, T_cam_from_world, lamps,
+                                            motion)
         else:
             rgb, noise_sigma = self._finish_lit(view, colour, depth, slots, len(sel), state, T_world_from_cam,
-                                                T_cam_from_world, lamps)
+                                                T_cam_from_world, lamps, motion)
+        if motion is not None and motion.shutter is not None:  # the rolling shutter moves the truth with the pixels
+            slots, depth = motion.shutter.apply(slots, nearest=True), motion.shutter.apply(depth, nearest=True)
         actors = _FrameActors(ids=ids, classes=classes, sizes=sizes, poses=poses, corners_c=corners_c, rects=rects,
                               sel=sel)
         truth = self._truth(view, T_cam_from_world, ego[3], actors, slots, depth, rgb, noise_sigma)
@@ -764,9 +782,47 @@ class CameraRenderer:
         seg, depth = self._renderer.render(self._scene, flags=pyrender.RenderFlags.SEG, seg_node_map=seg_map)
         return colour, seg, depth
 
+    def _frame_motion(self, view: _CameraView, state: WorldState, depth: np.ndarray, slots: np.ndarray,
+                      sel: np.ndarray, ids: np.ndarray, poses: np.ndarray,
+                      T_world_from_cam: np.ndarray) -> _FrameMotion | None:
+        """The frame's image flows and rolling-shutter maps, when the look blurs or rolls; else None. Drawn
+        actors move with the traffic's velocity and yaw rate at the frame's time; parked ones stand."""
+        if self.look.exposure_time_ms <= 0 and self.look.rolling_shutter_ms <= 0:
+            return None
+        n_moving = len(np.asarray(state.actor_ids))
+        velocity = np.zeros((len(sel), 3))
+        yaw_rate = np.zeros(len(sel))
+        rows = sel < n_moving
+        velocity[rows] = np.asarray(state.velocity_mps, dtype=np.float64).reshape(-1, 3)[sel[rows]]
+        yaw_rate[rows] = np.asarray(state.yaw_rate_rad_s, dtype=np.float64)[sel[rows]]
+        movers = Movers(centre_w=poses[sel, :3], velocity_w=velocity, yaw_rate=yaw_rate)
+        ego = np.asarray(state.ego_pose, dtype=np.float64)
+        static, full = pixel_flow(depth, slots, view.calib.K, T_world_from_cam, ego[:3],
+                                  np.asarray(state.ego_velocity_mps, dtype=np.float64),
+                                  float(state.ego_yaw_rate_rad_s), movers)
+        shutter = rolling_shutter(static, full, slots, len(sel), depth, self.look.rolling_shutter_ms * 1e-3)
+        return _FrameMotion(slots=slots, n=len(sel), static=static, full=full, shutter=shutter)
+
+    def _exposure_s(self, gain: float) -> float:
+        """The frame's exposure time (s): the look's, grown with an auto-exposure gain up to NOISE_FREE_GAIN."""
+        t = self.look.exposure_time_ms * 1e-3
+        if self.look.auto_exposure:
+            t *= float(np.clip(gain, AUTO_EXPOSURE_GAIN_RANGE[0], NOISE_FREE_GAIN))
+        return t
+
+    def _move(self, image: np.ndarray, motion: _FrameMotion | None, gain: float) -> np.ndarray:
+        """Motion blur over the frame's exposure, then the rolling shutter, on an 8-bit or a linear image."""
+        if motion is None:
+            return image
+        exposure = self._exposure_s(gain)
+        if exposure > 0:  # in linear light on the lit path; on the day's 8-bit values on the other
+            image = motion_blur(image, motion.slots, motion.n, motion.static, motion.full, exposure)
+        return image if motion.shutter is None else motion.shutter.apply(image)
+
     def _finish(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, t_ns: int,
                 T_world_from_cam: np.ndarray | None = None, T_cam_from_world: np.ndarray | None = None,
-                lamps: tuple[np.ndarray, ...] | None = None) -> tuple[np.ndarray, float]:
+                lamps: tuple[np.ndarray, ...] | None = None,
+                motion: _FrameMotion | None = None) -> tuple[np.ndarray, float]:
         """Sky, haze, the look's gains, blur, noise and JPEG on the raw colour render; returns the image and
         its noise sigma (8-bit DN: the run's, grown with an auto-exposure gain beyond NOISE_FREE_GAIN)."""
         c = self.conditions
@@ -788,7 +844,7 @@ class CameraRenderer:
             out = np.ascontiguousarray(out)
             lighting.add_glows_srgb8(out, depth, view.calib.K, T_cam_from_world, positions[seen], radiance[seen],
                                      sizes[seen], self.settings.znear_m)
-        return self._sensor(view, out, t_ns, metered)
+        return self._sensor(view, self._move(out, motion, metered), t_ns, metered)
 
     def _sensor(self, view: _CameraView, out: np.ndarray, t_ns: int, gain: float) -> tuple[np.ndarray, float]:
         """Optical blur, sensor noise (its sigma grown by ``sqrt(gain / NOISE_FREE_GAIN)`` beyond that gain)
@@ -811,7 +867,8 @@ class CameraRenderer:
 
     def _finish_lit(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, slots: np.ndarray, n: int,
                     state: WorldState, T_world_from_cam: np.ndarray, T_cam_from_world: np.ndarray,
-                    lamps: tuple[np.ndarray, ...] | None) -> tuple[np.ndarray, float]:
+                    lamps: tuple[np.ndarray, ...] | None,
+                    motion: _FrameMotion | None = None) -> tuple[np.ndarray, float]:
         """The lit path (a look with ``solar_elevation_deg``), in linear light: the scene's scale and the
         street lamps' and the ego's low beams' light, haze towards the (dusk or night) sky, a low sun's
         veiling glare, the lamps' glows, the gains with auto-exposure; then blur, noise and JPEG."""
@@ -857,7 +914,7 @@ class CameraRenderer:
             linear *= view.gains_linear
         if gain != 1.0:
             linear *= np.float32(gain)
-        return self._sensor(view, effects.to_srgb8(linear), state.t_ns, gain)
+        return self._sensor(view, effects.to_srgb8(self._move(linear, motion, gain)), state.t_ns, gain)
 
     def _cast_shadows(self, view: _CameraView, colour: np.ndarray, slots: np.ndarray, T_cam_from_world: np.ndarray,
                       ids: np.ndarray, poses: np.ndarray) -> np.ndarray:

@@ -1,0 +1,235 @@
+"""Motion blur and the rolling shutter (issue 29, docs/cameras.md "Motion blur and rolling shutter"): the
+closed forms on arrays (a moving point's streak is speed x exposure long; a moving edge ramps over it; a
+rolling shutter slants a moving vertical line by speed x readout / rows), the image flow of a rendered car
+against its depth, and truth: a blur never moves a box, a rolling shutter moves it with the pixels."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from sensors.render.config import CameraSettings
+from sensors.render.look import LookSettings, draw_look
+from sensors.render.motion import fill_holes, gather_blur, motion_blur, pixel_flow, rolling_shutter
+from sensors.rig import RigConfig, build_rig
+from tests.sensors.test_render import CAR, CAR_SIZE, road_world, state_of
+
+# --------------------------------------------------------------------------- arrays, closed forms
+
+
+def _streak_length(profile: np.ndarray) -> float:
+    """The length of a box-shaped streak from its second moment: var = L^2 / 12 + 1/6 (the bilinear splat)."""
+    x = np.arange(len(profile), dtype=float)
+    w = profile / profile.sum()
+    mean = (w * x).sum()
+    var = (w * (x - mean) ** 2).sum()
+    return float(np.sqrt(12.0 * (var - 1.0 / 6.0)))
+
+
+@pytest.mark.parametrize(("speed", "exposure", "axis"), [(300.0, 0.05, 0), (120.0, 0.1, 0), (400.0, 0.02, 1)])
+def test_a_moving_point_leaves_a_streak_of_speed_times_exposure(speed, exposure, axis):
+    h, w = 60, 80
+    bg = 0.02
+    image = np.full((h, w, 3), bg, np.float32)
+    image[30, 40] = 1.0
+    slots = np.zeros((h, w), np.int32)
+    slots[30, 40] = 1
+    static = np.zeros((h, w, 2), np.float32)
+    full = static.copy()
+    full[30, 40, axis] = speed
+    out = motion_blur(image, slots, 1, static, full, exposure)
+    excess = out[..., 1] - bg
+    profile = excess[30] if axis == 0 else excess[:, 40]
+    assert _streak_length(profile) == pytest.approx(speed * exposure, abs=0.3)
+    assert excess.sum() == pytest.approx(1.0 - bg, rel=0.02)  # the point's light is spread, not lost
+    centre = (np.arange(len(profile)) * profile).sum() / profile.sum()
+    assert centre == pytest.approx(40.0 if axis == 0 else 30.0, abs=0.05)  # centred on where it is at the frame's time
+    assert out[0, 0, 0] == pytest.approx(bg)  # the background elsewhere untouched
+
+
+def test_holes_are_filled_within_the_range_of_their_surroundings():
+    rng = np.random.default_rng(4)
+    image = (0.1 + 0.05 * rng.random((60, 90, 3))).astype(np.float32)
+    holes = np.zeros((60, 90), bool)
+    holes[20:40, 30:50] = True
+    image[holes] = 1.0  # what the actor covered
+    out = fill_holes(image, holes)
+    assert out[holes].min() >= 0.1 - 1e-4 and out[holes].max() <= 0.15 + 1e-4
+    assert np.array_equal(out[~holes], image[~holes])
+
+
+def test_the_static_world_ramps_over_its_flow_times_the_exposure():
+    h, w = 10, 100
+    image = np.zeros((h, w, 3), np.float32)
+    image[:, 50:] = 1.0
+    displacement = np.zeros((h, w, 2), np.float32)
+    displacement[..., 0] = 16.0  # 320 px/s over 50 ms
+    out = gather_blur(image, displacement)[5, :, 0]
+    ramp = np.flatnonzero((out > 0.01) & (out < 0.99))
+    assert ramp.min() >= 50 - 8 - 1 and ramp.max() <= 50 + 8
+    # A box filter of 16 px on a step: a straight ramp of slope 1/16 across the middle.
+    assert np.polyfit(np.arange(44, 56), out[44:56], 1)[0] == pytest.approx(1.0 / 16.0, rel=0.08)
+
+
+def test_a_rolling_shutter_slants_the_static_world_by_its_flow_times_the_row_delay():
+    h, w = 120, 160
+    image = np.zeros((h, w), np.float32)
+    image[:, 80] = 1.0
+    flow = np.zeros((h, w, 2), np.float32)
+    flow[..., 0] = 200.0  # px/s: the ego turning, every pixel moving alike
+    nobody, depth = np.zeros((h, w), np.int32), np.full((h, w), 50.0, np.float32)
+    shutter = rolling_shutter(flow, flow, nobody, 0, depth, 0.03)
+    assert shutter is not None and rolling_shutter(flow, flow, nobody, 0, depth, 0.0) is None
+    out = shutter.apply(image)
+    cols = np.array([(np.arange(w) * row).sum() / row.sum() for row in out])
+    delay = 0.03 * ((np.arange(h) + 0.5) / h - 0.5)
+    np.testing.assert_allclose(cols, 80 + 200.0 * delay, atol=0.05)
+    assert np.polyfit(np.arange(h), cols, 1)[0] == pytest.approx(200.0 * 0.03 / h, rel=1e-3)
+
+
+def test_a_rolling_shutter_carries_a_moving_actor_and_its_labels_over_a_still_background():
+    h, w = 120, 160
+    image = np.full((h, w), 0.2, np.float32)
+    image[:, 100:] = 0.6  # a still background with an edge
+    image[20:100, 60:70] = 1.0  # the actor: a bar 10 px wide moving right at 300 px/s
+    slots = np.zeros((h, w), np.int32)
+    slots[20:100, 60:70] = 1
+    depth = np.full((h, w), 50.0, np.float32)
+    depth[slots == 1] = 10.0
+    static = np.zeros((h, w, 2), np.float32)
+    full = static.copy()
+    full[slots == 1, 0] = 300.0
+    shutter = rolling_shutter(static, full, slots, 1, depth, 0.04)
+    out, labels, far = shutter.apply(image), shutter.apply(slots, nearest=True), shutter.apply(depth, nearest=True)
+    for y in range(20, 100):
+        shift = int(np.rint(300.0 * 0.04 * ((y + 0.5) / h - 0.5)))
+        assert np.array_equal(np.flatnonzero(labels[y] == 1), np.arange(60 + shift, 70 + shift)), y
+        assert np.all(out[y, 60 + shift:70 + shift] == 1.0) and np.all(far[y, 60 + shift:70 + shift] == 10.0)
+    # Where the bar was and no longer is, the background shows again (filled from around it); the rest is still.
+    assert np.all(labels[:20] == 0) and np.all(labels[100:] == 0)
+    assert abs(float(out[25, 68]) - 0.2) < 0.05 and float(far[25, 68]) == pytest.approx(50.0, abs=0.5)  # bar at 57..66
+    assert np.array_equal(out[:, 110:], image[:, 110:])
+
+
+# --------------------------------------------------------------------------- the renderer
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return build_rig(RigConfig(scale=0.25))
+
+
+CLEAN = CameraSettings(noise_sigma=(0.0, 0.0), blur_sigma_px=0.0, haze_visibility_m=(1e6, 1e6),
+                       sun_elevation_deg=(40.0, 40.0))
+SPEED = 12.0  # m/s, the car crossing to the left (world +y)
+
+
+def _crossing(speed: float = SPEED, t_ns: int = 0, ahead_m: float = 20.0):
+    state = state_of([(1, CAR, (ahead_m, 0.0, 0.0), CAR_SIZE)], t_ns=t_ns)
+    return dataclasses.replace(state, velocity_mps=np.array([[0.0, speed, 0.0]]))
+
+
+def _render(rig, look, state):
+    from sensors.render.renderer import CameraRenderer
+
+    with CameraRenderer(rig, road_world(with_objects=False), CLEAN, seed=3, look=look) as r:
+        return r.render("camera_a", state), r
+
+
+def test_the_image_flow_of_a_rendered_car_is_its_speed_over_its_depth(rig):
+    frame, _ = _render(rig, None, _crossing())
+    cam = rig.camera("camera_a")
+    K = cam.K
+    slots = np.zeros(frame.depth_m.shape, np.int32)
+    x0, y0, x1, y1 = frame.truth.boxes_xyxy_px[0].astype(int)
+    car = np.zeros_like(slots, bool)
+    car[y0:y1, x0:x1] = True
+    car &= (frame.depth_m > 0) & (frame.depth_m < 25.0)
+    slots[car] = 1
+    from sensors.render.motion import Movers
+
+    movers = Movers(centre_w=np.array([[20.0, 0.0, 0.0]]), velocity_w=np.array([[0.0, SPEED, 0.0]]),
+                    yaw_rate=np.zeros(1))
+    static, full = pixel_flow(frame.depth_m, slots, K, cam.T_ego_from_sensor_array, np.zeros(3), np.zeros(3), 0.0,
+                              movers)
+    assert np.abs(static).max() == 0.0  # the ego stands: the static world does not move in the image
+    # World +y is the camera's -x; the car moves across the line of sight: du = -fx v / Z, dv ~ 0.
+    expected = -K[0, 0] * SPEED / frame.depth_m[car]
+    np.testing.assert_allclose(full[car][:, 0], expected, rtol=0.02)
+    assert np.abs(full[car][:, 1]).max() < 0.05 * np.abs(expected).max()
+
+
+def test_motion_blur_streaks_a_crossing_car_by_its_speed_and_never_moves_its_box(rig):
+    state = _crossing()
+    sharp, _ = _render(rig, None, state)
+    exposure_ms = 20.0
+    look = LookSettings(exposure_time_ms=(exposure_ms, exposure_ms))
+    blurred, r = _render(rig, look, state)
+    assert r.look.exposure_time_ms == exposure_ms and not r.look.is_plain
+    assert np.array_equal(sharp.truth.boxes_xyxy_px, blurred.truth.boxes_xyxy_px)
+    assert np.array_equal(sharp.truth.visible_px, blurred.truth.visible_px)
+    x0, y0, x1, y1 = sharp.truth.boxes_xyxy_px[0].astype(int)
+    K = rig.camera("camera_a").K
+    rear = 20.0 - CAR_SIZE[0] / 2
+    streak = K[0, 0] * SPEED / rear * exposure_ms * 1e-3  # px: the rear face's streak
+    row = (y0 + y1) // 2
+    changed = np.flatnonzero(np.abs(blurred.rgb[row].astype(int) - sharp.rgb[row]).sum(axis=1) > 6)
+    # The smear reaches half a streak beyond each side of the sharp box (the exposure is centred).
+    assert changed.min() == pytest.approx(x0 - streak / 2, abs=1.5)
+    assert changed.max() == pytest.approx(x1 - 1 + streak / 2, abs=1.5)
+    # Nothing moves (the car and the ego stand): the exposure changes nothing, byte for byte.
+    standing, _ = _render(rig, look, _crossing(speed=0.0))
+    assert np.array_equal(standing.rgb, _render(rig, None, _crossing(speed=0.0))[0].rgb)
+
+
+def test_a_rolling_shutter_shears_a_crossing_car_and_its_box_with_it(rig):
+    readout_ms, speed, ahead = 80.0, 20.0, 10.0  # the car near, fast and low in the image: a shear of pixels
+    state = _crossing(speed=speed, ahead_m=ahead)
+    glob, _ = _render(rig, None, state)
+    look = LookSettings(rolling_shutter_ms=(readout_ms, readout_ms))
+    rolled, r = _render(rig, look, state)
+    assert r.look.rolling_shutter_ms == readout_ms
+    a, b = glob.truth.boxes_xyxy_px[0], rolled.truth.boxes_xyxy_px[0]
+    h = rig.camera("camera_a").image_size.height_px
+    K = rig.camera("camera_a").K
+    # Rows are read top to bottom around the middle row's time: a row's content is where the car was (or will
+    # be) at its own time. Each of the car's rows moves by -px_s x delay(row); its left edge (on the depth
+    # image, which the shutter moves with the pixels) shows it.
+    box = glob.depth_m[int(a[1]):int(a[3]), int(a[0]):int(a[2])]
+    body = float(box[box > 0].min())  # the rear face's depth (flat: one depth)
+
+    def left_edge(frame, row):  # the car's rear face: the pixels at its depth
+        return np.flatnonzero(np.abs(frame.depth_m[row] - body) < 0.05).min()
+
+    rows = np.array([y for y in range(int(a[1]), int(a[3])) if (np.abs(glob.depth_m[y] - body) < 0.05).sum() > 10])
+    assert len(rows) >= 10
+    px_s = K[0, 0] * speed / body  # the rear face's image speed, -u
+    moved = np.array([left_edge(rolled, y) - left_edge(glob, y) for y in rows])
+    expected = -px_s * readout_ms * 1e-3 * ((rows + 0.5) / h - 0.5)
+    np.testing.assert_allclose(moved, expected, atol=1.01)
+    assert np.abs(expected).max() > 3.0 and np.ptp(moved) >= 1  # pixels moved by several, rows by differing shifts
+    # The box is the moved pixels' box: it widens by the shear across its rows; its rows stay.
+    assert b[1] == a[1] and b[3] == a[3]
+    # (by the spread of the shifts over the rows where the car is widest: its body, not its roof)
+    assert (b[2] - b[0]) - (a[2] - a[0]) == pytest.approx(np.ptp(expected), abs=1.0)
+    assert b[0] < a[0]  # and sits where its pixels went: left, the way the car moves
+    # The same look, seed and state: the same bytes.
+    again, _ = _render(rig, look, state)
+    assert np.array_equal(again.rgb, rolled.rgb) and np.array_equal(again.truth.boxes_xyxy_px[0], b)
+    # Global shutter, no exposure blur: the plain frame.
+    assert np.array_equal(_render(rig, LookSettings(), state)[0].rgb, glob.rgb)
+
+
+def test_the_presets_draw_exposure_and_readout_within_their_ranges():
+    for preset in ("plain", "varied", "randomised"):
+        settings = LookSettings(preset=preset)
+        for seed in range(10):
+            look = draw_look(settings, np.random.default_rng(seed))
+            lo, hi = settings.value("exposure_time_ms")
+            assert lo <= look.exposure_time_ms <= hi
+            lo, hi = settings.value("rolling_shutter_ms")
+            assert lo <= look.rolling_shutter_ms <= hi
+            assert "exposure_time_ms" in look.to_dict()
+    assert draw_look(LookSettings(), np.random.default_rng(0)).exposure_time_ms == 0.0
