@@ -163,6 +163,9 @@ class PyrenderCameras:
         rects, valid = projected_rects(cam.K, corners_cam, 0.5)
         w, h = cam.image_size.width_px, cam.image_size.height_px
         rects = rects[valid]
+        if cam.intrinsics.has_distortion:  # through the lens (NaN beyond its field: dropped)
+            rects = cam.distort_boxes(rects)
+            rects = rects[np.isfinite(rects).all(axis=1)]
         boxes = np.column_stack([np.clip(rects[:, 0], 0, w), np.clip(rects[:, 1], 0, h),
                                  np.clip(rects[:, 2], 0, w), np.clip(rects[:, 3], 0, h)])
         ok = (boxes[:, 2] - boxes[:, 0] >= 1.0) & (boxes[:, 3] - boxes[:, 1] >= _CLUTTER_MIN_HEIGHT_PX)

@@ -90,14 +90,16 @@ def format_summary(summary: GenerationSummary, out: Path) -> str:
 # --------------------------------------------------------------------------------------------------
 
 def drive_state(path: Path, scenario: Scenario) -> str:
-    """``"absent"`` (nothing complete there), ``"complete"`` (verified, same scenario) or ``"other"``."""
+    """``"absent"`` (nothing complete there), ``"complete"`` (verified, same scenario, made from the same files:
+    a network or an .xosc edited in place is another world) or ``"other"``."""
     if not is_complete(path):
         return "absent"
     try:
         drive = Drive(open_folder(path, DRIVE_KIND, verify_all=True))
     except DataError:
         return "absent"  # corrupt: made again (the writer replaces it under force)
-    same = drive.meta.get("scenario") == json.loads(json.dumps(scenario.to_dict()))
+    same = drive.meta.get("scenario") == json.loads(json.dumps(scenario.to_dict())) and \
+        drive.meta.get("sources", []) == json.loads(json.dumps(scenario.sources()))
     return "complete" if same else "other"
 
 

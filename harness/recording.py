@@ -60,6 +60,7 @@ from sensors import radar as rm
 from sensors.clocks import sensor_timestamps_ns
 from sensors.detector_emulation import contrast_factor, emulate_frames
 from sensors.egomotion import build_estimator, egomotion_rng, true_motion_sequence
+from sensors.render.look import lens_rig
 from sensors.rig import build_rig
 from sim.state import ACTOR_CLASSES, ROADSIDE_KINDS, TrafficRun, WorldState
 from sim.streams import Stream, stream_rng
@@ -238,7 +239,7 @@ def record_drive(scenario: Scenario, out: str | Path, *, force: bool = False, pr
     ``look=`` (a ``LookSettings``) when the scenario has a ``[look]`` table.
     """
     times = times if times is not None else StageTimes()
-    rig = build_rig(scenario.rig)
+    rig = lens_rig(build_rig(scenario.rig), scenario.look, scenario.seed)  # with the look's lenses, if any
     names = tuple(c.name for c in rig.cameras)
     # The writer checks the destination first, so a refused --force costs nothing. The lock (OUT.lock, beside
     # the drive: rvd.locks) is taken before that, so a second writer is refused before it touches OUT.partial.
@@ -300,6 +301,12 @@ def drive_meta(scenario: Scenario, traffic: TrafficRun, rig: Rig, clock: SensorT
     return {
         "scenario": scenario.to_dict(),
         "scenario_file": Path(scenario.source).name if scenario.source else None,
+        # the files the world is made from (a network, an .xosc): relative to the scenario's folder, with their
+        # SHA-256; absent when there are none (a drive of a built-in network keeps its meta of before)
+        **({"sources": sources} if (sources := scenario.sources()) else {}),
+        # an .xosc's parameters as run, every declared one (docs/openscenario.md); absent without an .xosc
+        **({} if (osc_params := scenario.openscenario_parameters()) is None else
+           {"openscenario_parameters": osc_params}),
         "seed": scenario.seed,
         "duration_ns": int(traffic.duration_ns),
         "traffic": {"backend": traffic.backend, "tick_ns": int(traffic.tick_ns),

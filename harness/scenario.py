@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import os
 import re
 from collections.abc import Mapping
@@ -28,9 +29,11 @@ from sensors.detector_emulation import DetectorSettings
 from sensors.egomotion import EgoMotionSettings
 from sensors.radar_config import RadarSettings
 from sensors.render.config import CameraSettings
-from sensors.render.look import LookSettings
-from sensors.rig import RigConfig
+from sensors.render.look import LookSettings, check_lenses
+from sensors.rig import RigConfig, build_rig
 from sim.config import EgoConfig, TrafficConfig, WorldConfig
+from sim.openscenario import OpenScenario, OpenScenarioError, load_openscenario
+from sim.openscenario.xosc import uses_lane_positions
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,10 @@ class RecordingSettings:
 
 
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
+
+#: Scenario keys that name a file the world is made from (relative to the scenario file; the loader
+#: makes them absolute), and the role each has in a drive's ``meta.sources``.
+SOURCE_KEYS: dict[str, str] = {"traffic.sumo.net_file": "network", "traffic.sumo.openscenario": "openscenario"}
 
 
 @dataclass(frozen=True)
@@ -89,6 +96,8 @@ class Scenario:
             raise FieldError("name", f"must be lower-case letters, digits, '-' or '_', got {self.name!r}")
         if self.world_horizon_s is None:
             object.__setattr__(self, "world_horizon_s", float(self.duration_s))
+        if self.look is not None and any(self.look.value("lens_distortion")):  # a lens must suit the rig's cameras
+            check_lenses(build_rig(self.rig), self.look)
 
     @property
     def horizon_s(self) -> float:
@@ -113,10 +122,58 @@ class Scenario:
         return (Path(self.source).parent / relative).resolve()
 
     def to_dict(self) -> dict[str, object]:
-        """The scenario as run, as plain data (for a drive's meta)."""
+        """The scenario as run, as plain data (for a drive's meta). The files it names (``net_file``)
+        are given relative to the scenario's folder, as written, never as this machine's paths."""
         data = typed_config.to_dict(self)
         data.pop("source", None)
+        for key in SOURCE_KEYS:
+            parts = key.split(".")
+            table: Any = data
+            for part in parts[:-1]:
+                table = table.get(part) if isinstance(table, dict) else None
+            if isinstance(table, dict) and isinstance(table.get(parts[-1]), str):
+                table[parts[-1]] = self.relative_path(table[parts[-1]])
         return data
+
+    def relative_path(self, path: str) -> str:
+        """A path the loader made absolute, relative to the scenario file's folder again (posix form)."""
+        if not self.source or not os.path.isabs(path):
+            return Path(path).as_posix()
+        return Path(os.path.relpath(path, Path(self.source).resolve().parent)).as_posix()
+
+    def sources(self) -> list[dict[str, str]]:
+        """The files the scenario's world is made from, beside the scenario itself: per file its role
+        (``"network"``: ``[traffic.sumo] net_file``), its path relative to the scenario's folder and the
+        SHA-256 of its bytes (a drive's ``meta.sources``, docs/drive-format.md)."""
+        out = []
+        for key, role in SOURCE_KEYS.items():
+            value: Any = self
+            for part in key.split("."):
+                value = getattr(value, part, None)
+            if isinstance(value, str):
+                try:
+                    digest = hashlib.sha256(Path(value).read_bytes()).hexdigest()
+                except OSError as exc:
+                    raise ConfigError(self.source or self.name, key, f"cannot be read: {exc.strerror or exc}") from None
+                out.append({"role": role, "file": self.relative_path(value), "sha256": digest})
+        osc = self.openscenario()
+        if osc is not None:  # the catalogs its entities come from (docs/openscenario.md)
+            out += [{"role": src.role, "file": self.relative_path(src.path), "sha256": src.sha256}
+                    for src in osc.sources if src.role != "openscenario"]
+        return out
+
+    def openscenario(self) -> OpenScenario | None:
+        """The ``[traffic.sumo] openscenario`` file as parsed with its parameters (None without one)."""
+        sumo = self.traffic.sumo
+        if sumo is None or sumo.openscenario is None:
+            return None
+        return _load_openscenario(self.source or self.name, sumo.openscenario, sumo.openscenario_parameters)
+
+    def openscenario_parameters(self) -> dict[str, object] | None:
+        """Every parameter the .xosc declares with the value this scenario runs it with (its
+        ``[traffic.sumo.openscenario_parameters]`` applied), or None without an .xosc."""
+        osc = self.openscenario()
+        return None if osc is None else dict(osc.parameters)
 
 
 def scenarios_dir() -> Path:
@@ -186,4 +243,40 @@ def load_scenario(path_or_name: str | Path, overrides: Mapping[str, Any] | None 
         # Made absolute here, once: sim cannot know where the scenario file was.
         sumo = dataclasses.replace(scenario.traffic.sumo, net_file=str(net))
         scenario = dataclasses.replace(scenario, traffic=dataclasses.replace(scenario.traffic, sumo=sumo))
+    if scenario.traffic.sumo is not None and scenario.traffic.sumo.openscenario is not None:
+        scenario = _with_openscenario(scenario, path)
     return scenario
+
+
+def _load_openscenario(file: str, xosc: str, parameters: Mapping[str, Any], display: str | None = None
+                       ) -> OpenScenario:
+    """The .xosc parsed with ``parameters``; a refusal is one line: the .xosc's own
+    (``FILE.xosc: ELEMENT: REASON``), or, for a parameter the scenario sets, the scenario's key."""
+    try:
+        return load_openscenario(xosc, parameters, display=display)
+    except OpenScenarioError as exc:
+        if exc.parameter is not None:
+            raise ConfigError(file, f"traffic.sumo.openscenario_parameters.{exc.parameter}",
+                              f"{exc.reason} in {Path(xosc).name}") from None
+        raise ConfigError(exc.file, exc.element, exc.reason) from None
+
+
+def _with_openscenario(scenario: Scenario, path: Path) -> Scenario:
+    """``[traffic.sumo] openscenario`` made absolute and the file validated with its parameters
+    (docs/openscenario.md): errors before any simulator starts, naming the .xosc and its element."""
+    sumo = scenario.traffic.sumo
+    assert sumo is not None and sumo.openscenario is not None
+    xosc = scenario.resolve_path(sumo.openscenario)
+    display = str(Path(scenario.source).parent / sumo.openscenario)
+    if not xosc.is_file():
+        raise ConfigError(str(path), "traffic.sumo.openscenario", f"file not found: {display}")
+    osc = _load_openscenario(str(path), str(xosc), sumo.openscenario_parameters, display)
+    if osc.road_network is not None and uses_lane_positions(osc):
+        same = sumo.network == "opendrive" and sumo.net_file is not None and \
+            Path(sumo.net_file).resolve() == Path(osc.road_network).resolve()
+        if not same:
+            raise ConfigError(str(path), "traffic.sumo.openscenario", f"{Path(xosc).name} places entities on the "
+                              f"lanes of {Path(osc.road_network).name} (RoadNetwork/LogicFile): the scenario's network "
+                              "must be that file (network = \"opendrive\", net_file)")
+    sumo = dataclasses.replace(sumo, openscenario=str(xosc))
+    return dataclasses.replace(scenario, traffic=dataclasses.replace(scenario.traffic, sumo=sumo))

@@ -85,12 +85,19 @@ class ClassMix(_Bounded):
         return {n: getattr(self, n) for n in ACTOR_CLASSES}
 
 
+#: The networks read from ``net_file``, and the suffixes its file may have (``sim.networks.FILE_SUFFIXES``).
+NET_FILE_SUFFIXES: dict[str, tuple[str, ...]] = {"file": (".net.xml",), "opendrive": (".xodr",),
+                                                  "osm": (".osm", ".osm.xml")}
+
+
 @dataclass(frozen=True)
 class SumoConfig(_Bounded):
-    """SUMO settings. ``network`` is a kind generated at run time with netgenerate, or
-    ``"file"`` with ``net_file`` a .net.xml path relative to the scenario file."""
+    """SUMO settings. ``network`` is a kind generated at run time with netgenerate, or one read from
+    ``net_file`` (a path relative to the scenario file): ``"file"`` a SUMO .net.xml, ``"opendrive"``
+    an OpenDRIVE .xodr, ``"osm"`` an OpenStreetMap .osm, both converted with netconvert
+    (:mod:`sim.networks`; docs/scenarios.md, "Networks from files")."""
 
-    network: Literal["highway", "suburban", "urban", "file"] = "highway"
+    network: Literal["highway", "suburban", "urban", "file", "opendrive", "osm"] = "highway"
     net_file: str | None = None
     lanes: int = _bounded(3, ge=1, le=8)
     length_m: float = _bounded(3000.0, ge=200.0, le=50_000.0)
@@ -101,11 +108,25 @@ class SumoConfig(_Bounded):
     vehicles_per_hour: float = _bounded(2400.0, ge=0.0, le=20_000.0)
     bicycles_per_hour: float = _bounded(0.0, ge=0.0, le=5_000.0)
     pedestrians_per_hour: float = _bounded(0.0, ge=0.0, le=20_000.0)
+    #: An OpenSCENARIO 1.x file (.xosc, relative to the scenario file) whose entities and storyboard run
+    #: inside the SUMO run beside the demand (docs/openscenario.md), and values for its declared
+    #: parameters (``[traffic.sumo.openscenario_parameters]``; a SPEC sweeps them by dotted key).
+    openscenario: str | None = None
+    openscenario_parameters: dict[str, float | bool | str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if (self.network == "file") != (self.net_file is not None):
-            raise SettingError("net_file", "give net_file exactly when network = \"file\"")
+        if self.openscenario is None and self.openscenario_parameters:
+            raise SettingError("openscenario_parameters", "given without openscenario")
+        if self.openscenario is not None and not str(self.openscenario).lower().endswith(".xosc"):
+            raise SettingError("openscenario", f"an OpenSCENARIO file ends in .xosc, got {self.openscenario!r}")
+        from_file = self.network in NET_FILE_SUFFIXES
+        if from_file != (self.net_file is not None):
+            raise SettingError("net_file", "give net_file exactly when network is \"file\", \"opendrive\" "
+                                           "or \"osm\"")
+        if from_file and not str(self.net_file).lower().endswith(NET_FILE_SUFFIXES[self.network]):
+            raise SettingError("net_file", f"network = \"{self.network}\" reads a "
+                               f"{' or '.join(NET_FILE_SUFFIXES[self.network])} file, got {self.net_file!r}")
 
 
 @dataclass(frozen=True)

@@ -67,6 +67,8 @@ class RoadGeometry:
     ``markings``: (polyline (M, 2), dashed). ``roadside``: (M, 2) polylines along a road
     edge with the outside of the road on their right; objects are placed there.
     ``guard_rail_lines``: the roadside lines (same convention) that get guard rails.
+    ``fixed_objects``: objects the network's file places (an OSM file's buildings and trees), each
+    (kind, pose (4,) x y z yaw, size (3,)); they come before the drawn ones.
     """
 
     road_polygons: list[np.ndarray]
@@ -74,6 +76,7 @@ class RoadGeometry:
     roadside: list[np.ndarray] = field(default_factory=list)
     sidewalk_polygons: list[np.ndarray] = field(default_factory=list)
     guard_rail_lines: list[np.ndarray] = field(default_factory=list)
+    fixed_objects: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -302,6 +305,19 @@ def build_static_world(road: RoadGeometry, config: WorldConfig, rng: np.random.G
     kinds: list[np.ndarray] = []
     poses: list[np.ndarray] = []
     sizes: list[np.ndarray] = []
+    if road.fixed_objects:
+        # the file's own objects first, each kept where it stays clear of the road, the sidewalks and those before it
+        fk = np.array([ROADSIDE_KINDS.index(k) for k, _, _ in road.fixed_objects], dtype=np.int64)
+        fp = np.array([p for _, p, _ in road.fixed_objects], dtype=np.float64).reshape(-1, 4)
+        fs = np.array([z for _, _, z in road.fixed_objects], dtype=np.float64).reshape(-1, 3)
+        keep = np.zeros(len(fk), dtype=bool)
+        for i, corners in enumerate(box_corners(fp, fs)):
+            if occ.free(corners):
+                keep[i] = True
+                occ.fill([corners])
+        kinds.append(fk[keep])
+        poses.append(fp[keep])
+        sizes.append(fs[keep])
     if config.guard_rails and road.guard_rail_lines:
         gp, gs = _guard_rails(road.guard_rail_lines)
         keep = np.array([occ.free(c) for c in box_corners(gp, gs)], dtype=bool)

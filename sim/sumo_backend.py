@@ -1,7 +1,8 @@
 """SUMO through libsumo behind :class:`sim.backend.TrafficBackend`.
 
 Networks are built at run time with SUMO's own tools from the ``[traffic.sumo]``
-parameters (or read from a shipped .net.xml):
+parameters, read from a .net.xml, or converted from an OpenDRIVE or OSM file with netconvert
+into the network cache (:mod:`sim.networks`; on those the ego's route is :func:`_ego_walk`):
 
 * ``highway``: a divided motorway, one carriageway each way either side of a 3 m median
   with a guard rail, with long S-curves (heading ``0.35 sin(2 pi s / 2000 m)`` rad at every
@@ -51,10 +52,12 @@ from pathlib import Path
 
 import numpy as np
 
+from sim import networks
 from sim.actors import CLASS_SIZE_RANGES_M, EGO_SIZE_M, class_probabilities
 from sim.backend import Tick, footprint_centre_from_front, yaw_from_sumo_angle
 from sim.config import EgoConfig, SumoConfig, TrafficConfig, WorldConfig
 from sim.errors import TrafficError
+from sim.openscenario.sumo import SumoScript
 from sim.state import ACTOR_CLASSES, CLASS_INDEX, StaticWorld
 from sim.static_world import RoadGeometry, build_static_world, ccw, offset_polyline
 from sim.streams import Stream, stream_rng
@@ -210,7 +213,12 @@ def _write_grid(cfg: SumoConfig, folder: Path) -> Path:
 
 
 def build_network(cfg: SumoConfig, folder: Path, min_length_m: float) -> Path:
-    """The .net.xml for ``cfg`` (built in ``folder``, or ``cfg.net_file`` as given)."""
+    """The .net.xml for ``cfg`` (built in ``folder``, ``cfg.net_file`` as given, or converted from it into
+    the network cache: :func:`sim.networks.convert`)."""
+    if cfg.network in networks.CONVERTED:
+        assert cfg.net_file is not None
+        return networks.convert(cfg.network, cfg.net_file, sidewalks=cfg.pedestrians_per_hour > 0,
+                                traffic_lights=cfg.traffic_lights).net
     if cfg.network == "file":
         assert cfg.net_file is not None
         path = Path(cfg.net_file)
@@ -236,6 +244,7 @@ class _Net:
     entries: list      # edges starting at a dead end (where traffic comes in)
     exits: list        # edges ending at a dead end
     walk_edges: list   # edges with a sidewalk
+    path: Path | None = None  # the .net.xml it was read from
 
 
 def read_net(path: Path) -> _Net:
@@ -259,7 +268,7 @@ def read_net(path: Path) -> _Net:
     entries = [e for e in road if dead_end(e.getFromNode())]
     exits = [e for e in road if dead_end(e.getToNode())]
     walk = [e for e in edges if any(ln.allows("pedestrian") and not ln.allows("passenger") for ln in e.getLanes())]
-    return _Net(net, road, entries or road, exits or road, walk)
+    return _Net(net, road, entries or road, exits or road, walk, Path(path))
 
 
 def _attr(**kw: object) -> dict[str, str]:
@@ -295,12 +304,16 @@ def _arrival_times(seed: int, stream: int, rate_per_s: float, until_s: float) ->
     return times
 
 
-def _ego_route(n: _Net, cfg: SumoConfig, need_m: float, start_m: float, seed: int) -> tuple[list, float]:
+def _ego_route(n: _Net, cfg: SumoConfig, need_m: float, start_m: float, seed: int,
+               drive_m: float = 0.0) -> tuple[list, float]:
     """Edges of the ego's route and its depart position (front bumper, m along the first edge).
 
     The motorway's forward carriageway from ``start_m`` on; on a grid, a seeded random walk over the interior (never
     into a dead end, no U-turns) at least ``need_m`` + 3 km long, drawing one choice per
-    junction from its own generator, so a walk for a longer horizon extends a shorter one."""
+    junction from its own generator, so a walk for a longer horizon extends a shorter one. On a
+    network from a file: :func:`_ego_walk` (``drive_m``: metres the ego may drive in the horizon)."""
+    if cfg.network in networks.FILE_SUFFIXES:
+        return _ego_walk(n, need_m, start_m, drive_m, seed)
     if cfg.network == "highway":  # from the edge holding start_offset_m to the carriageway's end
         chain = _highway_chain(n, "f")
         before = np.cumsum([0.0] + [e.getLength() for e in chain])
@@ -326,6 +339,78 @@ def _ego_route(n: _Net, cfg: SumoConfig, need_m: float, start_m: float, seed: in
         route.append(edge)
         length += edge.getLength()
     return route, pos
+
+
+def _onward(edge, allowed: set[str]) -> list:
+    """The edges a car may take after ``edge`` (sorted by id), among ``allowed``, without U-turns."""
+    out = [e for e in edge.getAllowedOutgoing("passenger") if e.getID() in allowed
+           and e.getToNode() != edge.getFromNode()]
+    return sorted(out, key=lambda e: e.getID())
+
+
+def _endless_edges(n: _Net) -> set[str]:
+    """The car edges from which a walk without U-turns can go on for ever (it never meets a dead end):
+    every car edge, less those whose every way on leads, sooner or later, only to a dead end."""
+    ids = {e.getID() for e in n.road_edges}
+    onward = {e.getID(): [x.getID() for x in _onward(e, ids)] for e in n.road_edges}
+    core = set(ids)
+    changed = True
+    while changed:
+        dead = {eid for eid in core if not any(x in core for x in onward[eid])}
+        core -= dead
+        changed = bool(dead)
+    return core
+
+
+def _ego_walk(n: _Net, need_m: float, start_m: float, drive_m: float, seed: int) -> tuple[list, float]:
+    """The ego's route on any network (from a file): a seeded random walk without U-turns over the edges
+    cars may use, one choice per junction from its own generator (so the walk for a longer horizon
+    extends a shorter one).
+
+    Where the network has edges from which a walk can go on for ever (:func:`_endless_edges`: blocks,
+    loops), the walk starts on one of them (drawn; 20 % to 60 % along it) and stays among them, at
+    least ``need_m`` + 3 km long. Otherwise (a motorway, a tree of roads) it starts at an entry (a
+    dead end), drawn in a seeded order, and runs to an exit; the ego departs ``start_m`` along it, and
+    the first entry whose walk has ``drive_m`` + 30 m left after that is taken. None has: one line."""
+    rng = stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_EGO)
+    core = _endless_edges(n)
+    if core:
+        pool = sorted((e for e in n.road_edges if e.getID() in core), key=lambda e: e.getID())
+        pool = [e for e in pool if e.getLength() >= 20.0] or pool
+        edge = pool[int(rng.integers(len(pool)))]
+        pos = float(rng.uniform(0.2, 0.6) * edge.getLength())
+        walk = stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_EGO, 1)
+        route, length = [edge], edge.getLength() - pos
+        while length < need_m + _EGO_ROUTE_LOOKAHEAD_M and len(route) < 100_000:
+            nxt = _onward(edge, core)
+            edge = nxt[int(walk.integers(len(nxt)))]
+            route.append(edge)
+            length += edge.getLength()
+        return route, pos
+    ids = {e.getID() for e in n.road_edges}
+    entries = sorted(n.entries, key=lambda e: e.getID())
+    best = 0.0
+    for j in rng.permutation(len(entries)):
+        walk = stream_rng(seed, Stream.SUMO_DEMAND, _STREAM_EGO, 1, int(j))
+        edge = entries[int(j)]
+        route, seen = [edge], {edge.getID()}
+        while len(route) < 100_000:
+            nxt = [e for e in _onward(edge, ids) if e.getID() not in seen]
+            if not nxt:
+                break
+            edge = nxt[int(walk.integers(len(nxt)))]
+            route.append(edge)
+            seen.add(edge.getID())
+        before = np.cumsum([0.0] + [e.getLength() for e in route])
+        i = int(np.clip(np.searchsorted(before, start_m, side="right") - 1, 0, len(route) - 1))
+        pos = min(start_m - before[i], max(route[i].getLength() - 5.0, 0.0))
+        left = float(before[-1] - before[i] - pos)
+        best = max(best, left)
+        if left >= drive_m + 30.0:
+            return route[i:], float(pos)
+    raise TrafficError(f"sumo: the network has no route long enough for the ego: at most {best:.0f} m from "
+                       f"[ego] start_offset_m to a dead end, {drive_m + 30.0:.0f} m needed for the horizon at "
+                       "[ego] target_speed_mps (shorten duration_s / world_horizon_s or lower the speed)")
 
 
 def _highway_chain(n: _Net, direction: str) -> list:
@@ -416,9 +501,12 @@ def _write_ego(root: ET.Element, n: _Net, cfg: SumoConfig, ego: EgoConfig, horiz
                planner: _TripPlanner) -> None:
     """The ego's vehicle: a route long enough for the drive, departing at t = 0 (its place taken on a grid)."""
     need_m = ego.start_offset_m + ego.target_speed_mps * horizon_s * 1.3 + 300.0
-    route, pos = _ego_route(n, cfg, need_m, ego.start_offset_m, seed)
+    route, pos = _ego_route(n, cfg, need_m, ego.start_offset_m, seed, drive_m=ego.target_speed_mps * horizon_s)
     first = route[0]
     lanes = [ln for ln in first.getLanes() if ln.allows("passenger")]
+    if cfg.network in networks.FILE_SUFFIXES and len(route) > 1:
+        # a lane that leads on along the route (a converted network's turn lanes, an ending acceleration lane)
+        lanes = [ln for ln in lanes if route[1] in ln.getOutgoingEdges()] or lanes
     lane = lanes[min(ego.start_lane, len(lanes) - 1)]
     pos = max(pos, EGO_SIZE_M[0] + 0.5)
     ego_el = ET.Element("vehicle", _attr(id="ego", type="ego", depart=0.0, departLane=lane.getIndex(),
@@ -498,8 +586,14 @@ def _vehicle_trips(n: _Net, traffic: TrafficConfig, horizon_s: float, seed: int,
     allowed = [c for c in _VCLASS if not (cfg.network == "highway" and c == "bicycle")]
     p = class_probabilities(traffic.class_mix, allowed) \
         if any(traffic.class_mix.weights()[c] > 0 for c in allowed) else None
-    span_m = (cfg.length_m if cfg.network == "highway" else 1.5 * cfg.grid_blocks * cfg.block_length_m)
-    travel_s = span_m / (0.8 * cfg.speed_limit_mps)
+    if cfg.network in networks.FILE_SUFFIXES:  # the network's own size and speeds
+        (x0, y0), (x1, y1) = n.net.getBBoxXY()
+        span_m = float(np.hypot(x1 - x0, y1 - y0))
+        speed = float(np.median([e.getSpeed() for e in n.road_edges]))
+    else:
+        span_m = (cfg.length_m if cfg.network == "highway" else 1.5 * cfg.grid_blocks * cfg.block_length_m)
+        speed = cfg.speed_limit_mps
+    travel_s = span_m / (0.8 * speed)
     classes_all = list(ACTOR_CLASSES)
     trips: list[tuple[float, ET.Element]] = []
     for stream, rate_ph, fixed, prefix in ((_STREAM_VEHICLES, cfg.vehicles_per_hour, None, "v"),
@@ -557,9 +651,35 @@ def _pedestrian_walks(n: _Net, cfg: SumoConfig, horizon_s: float, seed: int) -> 
 
 # ----------------------------------------------------------------------------- static world
 
+def _file_extras(n: _Net, cfg: SumoConfig | None) -> tuple[dict[str, tuple[str, str]], list]:
+    """What a network's file says beside its lanes: an OpenDRIVE file's road marks (lane id -> styles of its
+    right and left borders), an OSM file's buildings and trees (from polyconvert, cached beside the network)."""
+    if cfg is not None and cfg.network == "opendrive" and cfg.net_file is not None:
+        return networks.opendrive_lane_marks(cfg.net_file, [ln for e in n.road_edges for ln in e.getLanes()]), []
+    if cfg is not None and cfg.network == "osm" and n.path is not None:
+        polygons = n.path.with_name(n.path.name.removesuffix(".net.xml") + ".poly.xml")
+        if polygons.is_file():
+            return {}, networks.osm_objects(polygons)
+    return {}, []
+
+
 def road_geometry(n: _Net, cfg: SumoConfig | None) -> RoadGeometry:
-    """Road and sidewalk polygons, markings and roadside lines of a SUMO network."""
+    """Road and sidewalk polygons, markings and roadside lines of a SUMO network.
+
+    Lines: solid along a carriageway's edges, dashed between its lanes; a centre line shared by the
+    two directions is dashed where each has one lane. On an OpenDRIVE network the file's road marks
+    decide instead (solid, broken, none: :func:`sim.networks.opendrive_lane_marks`); an OSM
+    network's buildings and trees are fixed objects of the static world (:func:`sim.networks.osm_objects`)."""
     polys, sidewalks, markings, roadside, median = [], [], [], [], []
+    marks, fixed = _file_extras(n, cfg)
+
+    def line(points: np.ndarray, lane_id: str, side: int, dashed: bool) -> None:
+        """A marking along ``points``, the border on ``side`` (0 right, 1 left) of the lane: as the
+        file marks it where it does (``"none"``: no line), else ``dashed``."""
+        style = marks[lane_id][side] if lane_id in marks else ("dashed" if dashed else "solid")
+        if style != "none":
+            markings.append((points, style == "dashed"))
+
     by_nodes = {(e.getFromNode().getID(), e.getToNode().getID()): e for e in n.road_edges}
     for e in n.road_edges:
         lanes = sorted(e.getLanes(), key=lambda ln: ln.getIndex())
@@ -573,9 +693,9 @@ def road_geometry(n: _Net, cfg: SumoConfig | None) -> RoadGeometry:
         right = bound(drive[0], -1.0)
         left = bound(drive[-1], +1.0)
         polys.append(np.concatenate([right, left[::-1]]))
-        markings.append((right, False))
+        line(right, drive[0].getID(), 0, False)
         for a in drive[:-1]:
-            markings.append((bound(a, +1.0), True))
+            line(bound(a, +1.0), a.getID(), 1, True)
         opposite = by_nodes.get((e.getToNode().getID(), e.getFromNode().getID()))
         shared = False  # does the opposite direction's left edge run along ours (a centre line)?
         if opposite is not None:
@@ -583,14 +703,14 @@ def road_geometry(n: _Net, cfg: SumoConfig | None) -> RoadGeometry:
             o_left = bound(max(o_drive, key=lambda ln: ln.getIndex()), +1.0) if o_drive else None
             shared = o_left is not None and float(np.linalg.norm(o_left[-1] - left[0])) < 0.5
         if not shared:
-            markings.append((left, False))
+            line(left, drive[-1].getID(), 1, False)
             if opposite is not None and cfg is not None and cfg.network == "highway" \
                     and e.getID() < opposite.getID():
                 # one rail per pair, down the median's middle: rails stand 0.8 m + half their
                 # 0.3 m width right of their line, so the line runs that far left of the middle
                 median.append(offset_polyline(left, +(MEDIAN_WIDTH_M / 2 + 0.95)))
         elif e.getID() < opposite.getID():
-            markings.append((left, len(drive) == 1))
+            line(left, drive[-1].getID(), 1, len(drive) == 1)
         for ln in lanes:
             if ln.allows("pedestrian") and not ln.allows("passenger"):
                 lo, hi = bound(ln, -1.0), bound(ln, +1.0)
@@ -603,7 +723,7 @@ def road_geometry(n: _Net, cfg: SumoConfig | None) -> RoadGeometry:
     if cfg is not None and cfg.network == "highway":
         markings = _join_lines(markings)
     return RoadGeometry(road_polygons=polys, markings=markings, roadside=roadside, sidewalk_polygons=sidewalks,
-                        guard_rail_lines=roadside + median)
+                        guard_rail_lines=roadside + median, fixed_objects=fixed)
 
 
 def _join_lines(markings: list[tuple[np.ndarray, bool]], gap_m: float = 2 * _HIGHWAY_NODE_GAP_M + 0.1
@@ -723,6 +843,14 @@ class SumoBackend:
         self._net = read_net(net_path)
         routes = folder / "demand.rou.xml"
         self._types = write_demand(self._net, traffic, ego, horizon_s, self._seed, routes)
+        # [traffic.sumo] openscenario (docs/openscenario.md): its entities join the demand at t = 0, right
+        # after the ego, and its storyboard runs at every tick (step_many)
+        self._script: SumoScript | None = None
+        if cfg.openscenario is not None:
+            self._script = SumoScript(cfg.openscenario, dict(cfg.openscenario_parameters), self._net.net,
+                                      self.tick_s, horizon_s)
+            self._script.write_into(routes)
+            self._types.update(self._script.types)
         self._errlog = folder / "sumo.err"
         #: The SUMO command line (the traffic benchmark's bare baseline starts the same one).
         self.command = sumo_command(net_path, routes, self.tick_s, self._seed, self._errlog)
@@ -737,6 +865,7 @@ class SumoBackend:
         self._failed = False
         self._started = False
         self._tick = -1
+        self._tick0 = 0  # the step in which the ego is on the road: t = 0
         self._errlog_size = 0
         # per actor (vehicles, persons and the ego), by row: class, size, is a person, the last
         # tick it was seen and its footprint centre then
@@ -840,8 +969,11 @@ class SumoBackend:
                 else:
                     raise TrafficError("sumo: the ego could not be inserted at its start position")
                 self._started = True
+                self._tick0 = self._tick
             else:
                 self._advance()
+            if self._script is not None:  # the storyboard at this tick, commanding the step to the next
+                self._script.tick(ls, self._tick - self._tick0)
             vids = list(get.vehicle_ids())
             if self._teleporting:
                 vids = [v for v in vids if v not in self._teleporting]

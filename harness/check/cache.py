@@ -108,8 +108,11 @@ def code_identity() -> dict[str, Any]:
 
 
 def drive_key(scenario: Any) -> str:
-    """The cache key (sha256 hex) of the drive ``scenario`` (a :class:`harness.scenario.Scenario`) makes."""
-    text = json.dumps({"scenario": scenario.to_dict(), "code": drive_code_identity()}, sort_keys=True)
+    """The cache key (sha256 hex) of the drive ``scenario`` (a :class:`harness.scenario.Scenario`) makes: its
+    settings, the bytes of the files its world is made from (a network, an .xosc: ``Scenario.sources``) and
+    the code's identity."""
+    text = json.dumps({"scenario": scenario.to_dict(), "sources": scenario.sources(), "code": drive_code_identity()},
+                      sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 

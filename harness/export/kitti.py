@@ -6,7 +6,8 @@
       training/                the dataset's train, then val frames (KITTI's 6-digit indices from 000000)
         image_2/000000.png     the dataset image (camera A cropped and downscaled), RGB PNG
         label_2/000000.txt     one line per box: type truncated occluded alpha x1 y1 x2 y2 h w l x y z ry [score]
-        calib/000000.txt       P0..P3, R0_rect, Tr_velo_to_cam, Tr_imu_to_velo
+        calib/000000.txt       P0..P3, R0_rect, Tr_velo_to_cam, Tr_imu_to_velo (and D2, the lens's distortion,
+                               when it distorts)
         radar_2/000000.npy     the dataset's radar channels of the frame: (H, W, 2) uint8, range and range rate
         velodyne/000000.bin    RADAR points, not lidar: the radar scan nearest in time to the frame (the one its
                                radar channels were drawn from), float32 (N, 4): x, y, z in the radar frame (x
@@ -45,7 +46,11 @@ Labels (``labels``): ``"truth"`` (default) the dataset's truth (``truth/<split>.
 calib: ``P2 = K' [I | 0]`` with ``K'`` camera A's intrinsics taken into the dataset image (``fx/f, fy/f, cx/f,
 (cy - top)/f``, ``f`` the downscale factor, ``top`` the first crop row); ``P0``, ``P1``, ``P3`` the same (one
 camera); ``R0_rect`` the identity; ``Tr_velo_to_cam`` the radar to camera A (``T_camA_from_radar``, the paper's
-T_AR; the radar stands in for KITTI's Velodyne); ``Tr_imu_to_velo`` the ego frame to the radar.
+T_AR; the radar stands in for KITTI's Velodyne); ``Tr_imu_to_velo`` the ego frame to the radar. When camera A's
+lens distorts (``calibration.json`` has its coefficients) the image and its 2-D boxes are exported as recorded,
+distorted, ``P2`` is the pinhole part, and a last line ``D2: k1 k2 p1 p2 k3`` holds OpenCV's coefficients (in
+normalised coordinates, so cropping and scaling leave them): ``cv2.undistort(image, P2[:, :3], D2)`` gives the
+image ``P2`` projects into; without distortion there is no such line.
 
 The drives the dataset was labelled from are needed for the calibration and the 3-D boxes: each is found at the
 path the dataset's manifest records, or by its name under ``drives_dir``. The COCO files of the dataset are left
@@ -139,6 +144,8 @@ def calib_text(drive: Drive, factor: float, top_px: float) -> str:
     lines = [row(f"P{k}", P) for k in range(4)]
     lines += [row("R0_rect", np.eye(3)), row("Tr_velo_to_cam", T_cam_from_radar[:3]),
               row("Tr_imu_to_velo", T_radar_from_ego[:3])]
+    if i.has_distortion:  # the image is as the lens recorded it: its OpenCV coefficients, after KITTI's lines
+        lines.append(row("D2", i.dist_coeffs))
     return "\n".join(lines) + "\n"
 
 

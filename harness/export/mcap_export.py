@@ -429,7 +429,8 @@ def _odometry(t: int, pose: np.ndarray, velocity_ego_mps: np.ndarray, yaw_rate_r
 def _calibration(c: Any, t: int) -> CameraCalibration:
     fx, fy, cx, cy = c.intrinsics.fx_px, c.intrinsics.fy_px, c.intrinsics.cx_px, c.intrinsics.cy_px
     return CameraCalibration(timestamp=_ts(t), frame_id=c.name, width=c.image_size.width_px,
-                             height=c.image_size.height_px, distortion_model="plumb_bob", D=[0.0] * 5,
+                             height=c.image_size.height_px, distortion_model="plumb_bob",
+                             D=[float(v) for v in c.intrinsics.dist_coeffs],  # k1 k2 p1 p2 k3 (0: a pinhole)
                              K=[fx, 0, cx, 0, fy, cy, 0, 0, 1], R=[1, 0, 0, 0, 1, 0, 0, 0, 1],
                              P=[fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0])
 

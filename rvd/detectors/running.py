@@ -33,7 +33,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvd import boxes as bx
-from rvd import geometry
 from rvd.calibration import Rig
 from rvd.dataset import SPLITS, Dataset
 from rvd.detectors.interface import (
@@ -175,8 +174,9 @@ class DatasetFrame:
         return bx.scale_and_shift(boxes_xyxy_px, 1.0 / self.downscale, 0.0, -self.crop_top_px)
 
     def from_camera_b(self, boxes_xyxy_px: NDArray[np.float64], rig: Rig) -> NDArray[np.float64]:
-        """Boxes of B's image -> A's (the paper's transfer, ``x_A = K_A R_AB K_B^-1 x_B``) -> the dataset's pixels."""
-        return self.from_camera_a(geometry.transfer_boxes(rig.H_AB, boxes_xyxy_px))
+        """Boxes of B's image -> A's (the paper's transfer, ``x_A = K_A R_AB K_B^-1 x_B``, through the lenses
+        when they distort: :meth:`rvd.calibration.Rig.transfer_boxes_b_to_a`) -> the dataset's pixels."""
+        return self.from_camera_a(rig.transfer_boxes_b_to_a(boxes_xyxy_px))
 
 
 class ClassMap:

@@ -25,7 +25,9 @@ The rules, in the order they are applied to one frame:
    *A's* detections, so here it is applied to A's boxes: those mostly inside the joint
    region are left to B, those mostly outside are kept.
 4. **Transfer.** Every remaining B box goes through ``H_AB`` (the box around its four
-   transferred corners) and is clipped to A's image.
+   transferred corners) and is clipped to A's image. Through distorting lenses the box's outline is
+   undistorted with B's coefficients, moved by ``H_AB`` and distorted with A's (the same holds for the
+   joint region, B's image outline in A).
 
 The joint region J is :meth:`rvd.calibration.Rig.joint_region_box`, the largest
 axis-aligned box inside B's outline in A (B's outline is a near-rectangle for the small
@@ -160,7 +162,11 @@ def cut_by_border(boxes_xyxy_px: ArrayLike, width_px: float, height_px: float, m
 def transfer_b_to_a(rig: Rig, boxes_b_xyxy_px: ArrayLike) -> NDArray[np.float64]:
     """B's boxes (N, 4) in A's pixels (N, 4), unclipped: the box around the four corners moved by
     ``H_AB = K_A R_AB K_B^-1`` (rule 4). The one transfer labelling uses (the regression gate measures it
-    against the truth: docs/ci.md)."""
+    against the truth: docs/ci.md). Through distorting lenses (``calibration.json``'s coefficients) the box
+    around B's box outline undistorted by B's lens, moved by ``H_AB`` and distorted by A's
+    (:meth:`rvd.calibration.Rig.transfer_boxes_b_to_a`)."""
+    if rig.has_distortion:
+        return rig.transfer_boxes_b_to_a(boxes_b_xyxy_px)
     return geometry.transfer_boxes(rig.H_AB, boxes_b_xyxy_px)
 
 

@@ -106,7 +106,8 @@ def project_targets(rig: Rig, range_m: ArrayLike, azimuth_rad: ArrayLike, target
 
     The target is on the horizontal line of sight at ``azimuth_rad`` from the radar, at
     ``range_m``, lifted to ``target_height_m`` above the ground (ego z = 0). Points behind the
-    camera get NaN pixels.
+    camera get NaN pixels; through a distorting lens (A's coefficients) the pixel is where the lens images
+    the target, NaN beyond its field.
     """
     r = np.asarray(range_m, dtype=np.float64).reshape(-1)
     az = np.asarray(azimuth_rad, dtype=np.float64).reshape(-1)
@@ -114,7 +115,7 @@ def project_targets(rig: Rig, range_m: ArrayLike, azimuth_rad: ArrayLike, target
     X_ego = geometry.transform_points(rig.radar.T_ego_from_sensor_array, X_R)
     X_ego[:, 2] = target_height_m
     X_cam = geometry.transform_points(rig.camera_a.T_sensor_from_ego, X_ego)
-    return geometry.project_points(rig.camera_a.K, X_cam)
+    return rig.camera_a.project(X_cam)
 
 
 def encode_range(range_m: ArrayLike, range_max_m: float) -> NDArray[np.uint8]:

@@ -27,7 +27,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from rvd.calibration import Rig
 from rvd.typed_config import FieldError, bounded, check_fields
+from sim.streams import Stream, stream_rng
 
 Preset = Literal["plain", "varied", "randomised"]
 PRESETS: tuple[str, ...] = ("plain", "varied", "randomised")
@@ -41,17 +43,20 @@ PRESET_VALUES: dict[str, dict[str, Any]] = {
         "solar_elevation_deg": None, "rain_mm_h": (0.0, 0.0), "lamps": False, "shadows": False,
         "exposure_ev": (0.0, 0.0), "auto_exposure": False, "white_balance_k": (NEUTRAL_WHITE_K, NEUTRAL_WHITE_K),
         "vignetting": (0.0, 0.0), "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural",
-        "bodies": "classic", "exposure_time_ms": (0.0, 0.0), "rolling_shutter_ms": (0.0, 0.0)},
+        "bodies": "classic", "exposure_time_ms": (0.0, 0.0), "rolling_shutter_ms": (0.0, 0.0),
+        "lens_distortion": (0.0, 0.0)},
     "varied": {
         "solar_elevation_deg": (3.0, 65.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-0.7, 0.7), "auto_exposure": True, "white_balance_k": (4500.0, 8500.0),
         "vignetting": (0.5, 1.5), "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural",
-        "bodies": "varied", "exposure_time_ms": (0.5, 2.0), "rolling_shutter_ms": (10.0, 30.0)},
+        "bodies": "varied", "exposure_time_ms": (0.5, 2.0), "rolling_shutter_ms": (10.0, 30.0),
+        "lens_distortion": (-0.06, -0.02)},
     "randomised": {
         "solar_elevation_deg": (3.0, 90.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-1.5, 1.0), "auto_exposure": True, "white_balance_k": (2500.0, 15000.0),
         "vignetting": (0.0, 3.0), "jpeg_quality": (40, 95), "paint": "random", "colours": "random",
-        "bodies": "varied", "exposure_time_ms": (0.0, 8.0), "rolling_shutter_ms": (0.0, 40.0)},
+        "bodies": "varied", "exposure_time_ms": (0.0, 8.0), "rolling_shutter_ms": (0.0, 40.0),
+        "lens_distortion": (-0.08, 0.03)},
 }
 
 #: Auto-exposure: the metered mean of the frame's linear luma is brought to this (a plain day's frames
@@ -67,7 +72,7 @@ NOISE_FREE_GAIN = 8.0
 
 #: The keys that are [lo, hi] ranges.
 _RANGES = ("solar_elevation_deg", "rain_mm_h", "exposure_ev", "white_balance_k", "vignetting", "jpeg_quality",
-           "exposure_time_ms", "rolling_shutter_ms")
+           "exposure_time_ms", "rolling_shutter_ms", "lens_distortion")
 
 
 @dataclass(frozen=True)
@@ -107,6 +112,13 @@ class LookSettings:
     (a night frame's longer exposure). ``rolling_shutter_ms``: the readout time from the top row to the
     bottom one, [lo, hi] in [0, 100] ms (0: a global shutter); it moves the pixels and the truth boxes with
     them (:mod:`sensors.render.motion`, docs/cameras.md "Motion blur and rolling shutter").
+    ``lens_distortion``: the radial distortion ``k1`` of each camera's lens (OpenCV's Brown-Conrady model in
+    normalised image coordinates, ``r_d = r (1 + k1 r^2)``), [lo, hi] in [-0.5, 0.5], drawn for every camera of
+    the rig on its own: negative barrel, positive pincushion, 0 a pinhole. The same ``k1`` bends a wide
+    camera's image far more than a long one's (at the default rig's corners ``k1 r^2`` is 1.64 ``k1`` in A,
+    0.13 ``k1`` in B); it must leave the lens's radial map growing over the whole image (A: ``k1 >= -0.09``).
+    Recorded in the drive's ``calibration.json`` (docs/calibration.md); the truth boxes follow the pixels
+    (docs/cameras.md, "Lens distortion").
     """
 
     preset: Preset = "plain"
@@ -124,6 +136,7 @@ class LookSettings:
     bodies: Literal["classic", "varied"] | None = None
     exposure_time_ms: tuple[float, float] | None = bounded(None, ge=0.0, le=100.0)
     rolling_shutter_ms: tuple[float, float] | None = bounded(None, ge=0.0, le=100.0)
+    lens_distortion: tuple[float, float] | None = bounded(None, ge=-0.5, le=0.5)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -149,7 +162,8 @@ class LookConditions:
     factors, luma-neutral); ``vignetting`` the falloff exponent k; ``jpeg_quality`` 0 (none) to 100;
     ``colour_matrix`` (3 x 3, applied to the static world's sRGB colours) or None; ``sky_zenith_rgb``,
     ``sky_horizon_rgb``, ``sun_rgb`` the random colours of ``colours = "random"``, else None;
-    ``exposure_time_ms`` the day's exposure (motion blur), ``rolling_shutter_ms`` the readout time.
+    ``exposure_time_ms`` the day's exposure (motion blur), ``rolling_shutter_ms`` the readout time;
+    ``lens_k1`` the radial distortion ``k1`` of cameras A, B and the right stereo camera (all 0: pinholes).
     """
 
     preset: str
@@ -172,6 +186,7 @@ class LookConditions:
     sun_rgb: tuple[float, float, float] | None
     exposure_time_ms: float = 0.0
     rolling_shutter_ms: float = 0.0
+    lens_k1: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def is_plain(self) -> bool:
@@ -180,7 +195,7 @@ class LookConditions:
                 and self.exposure_ev == 0.0 and not self.auto_exposure and self.white_balance_k == NEUTRAL_WHITE_K
                 and self.vignetting == 0.0 and self.jpeg_quality == 0 and self.paint == "fleet"
                 and self.colours == "natural" and self.bodies == "classic" and self.exposure_time_ms == 0.0
-                and self.rolling_shutter_ms == 0.0)
+                and self.rolling_shutter_ms == 0.0 and not any(self.lens_k1))
 
     @property
     def has_gains(self) -> bool:
@@ -189,8 +204,10 @@ class LookConditions:
                 or self.vignetting != 0.0)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data for the drive's meta (None entries dropped)."""
+        """Plain data for the drive's meta (None entries dropped; ``lens_k1`` only when a lens distorts)."""
         data = dataclasses.asdict(self)
+        if not any(self.lens_k1):
+            del data["lens_k1"]
         return {k: ([list(r) for r in v] if k == "colour_matrix" and v is not None
                     else list(v) if isinstance(v, tuple) else v) for k, v in data.items() if v is not None}
 
@@ -253,6 +270,7 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
     sun = rng.uniform(0.6, 1.0, 3)
     exposure_time = u(v("exposure_time_ms"))  # drawn after the draws above, which keep their values
     readout = u(v("rolling_shutter_ms"))
+    lens = (u(v("lens_distortion")), u(v("lens_distortion")), u(v("lens_distortion")))  # A, B, right: last
     random_colours = v("colours") == "random"
 
     def rgb(a: np.ndarray) -> tuple[float, float, float]:
@@ -268,10 +286,55 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
         sky_zenith_rgb=rgb(zenith) if random_colours else None,
         sky_horizon_rgb=rgb(horizon) if random_colours else None,
         sun_rgb=rgb(sun / sun.max()) if random_colours else None, exposure_time_ms=exposure_time,
-        rolling_shutter_ms=readout)
+        rolling_shutter_ms=readout, lens_k1=lens)
+
+
+def drive_look(settings: LookSettings | None, seed: int) -> LookConditions:
+    """The look of the drive of ``seed`` (the renderer's draw: ``Stream.RENDER_LOOK``, key 0); plain without
+    ``settings``."""
+    return draw_look(settings or LookSettings(), stream_rng(seed, Stream.RENDER_LOOK, 0))
+
+
+def lens_rig(rig: Rig, settings: LookSettings | None, seed: int) -> Rig:
+    """The rig a drive of ``seed`` under ``settings`` records (its ``calibration.json``): :func:`with_lens` of
+    the drive's look; ``rig`` itself without lens distortion."""
+    if settings is None or not any(settings.value("lens_distortion")):
+        return rig
+    return with_lens(rig, drive_look(settings, seed))
+
+
+def check_lenses(rig: Rig, settings: LookSettings) -> None:
+    """Refuse (a FieldError of ``look.lens_distortion``) a range whose ends fold one of ``rig``'s cameras' images."""
+    for k1 in settings.value("lens_distortion"):
+        try:
+            _with_k1(rig, (k1, k1, k1))
+        except FieldError as exc:
+            raise FieldError("look.lens_distortion", exc.reason) from None
+
+
+def with_lens(rig: Rig, look: LookConditions) -> Rig:
+    """``rig`` with the look's lenses: camera A, B and the right camera's ``k1`` the look's ``lens_k1`` (their
+    other coefficients as they are); ``rig`` itself when the look's lenses are pinholes. A ``k1`` that folds the
+    image of a camera back on itself is a :class:`~rvd.typed_config.FieldError` of ``lens_distortion``."""
+    return _with_k1(rig, look.lens_k1)
+
+
+def _with_k1(rig: Rig, lens_k1: tuple[float, float, float]) -> Rig:
+    if not any(lens_k1):
+        return rig
+    changes = {}
+    for key, k1 in zip(("camera_a", "camera_b", "camera_right"), lens_k1, strict=True):
+        cam = getattr(rig, key)
+        if cam is None:
+            continue
+        try:
+            changes[key] = dataclasses.replace(cam, intrinsics=dataclasses.replace(cam.intrinsics, k1=k1))
+        except ValueError as exc:
+            raise FieldError("lens_distortion", f"{k1:.4f} for {cam.name}: {exc}") from None
+    return dataclasses.replace(rig, **changes)
 
 
 __all__ = ["AUTO_EXPOSURE_GAIN_RANGE", "AUTO_EXPOSURE_TARGET", "NEUTRAL_WHITE_K", "NOISE_FREE_GAIN", "PRESETS",
            "PRESET_VALUES",
-           "LookConditions", "LookSettings", "blackbody_rgb", "draw_look", "random_colour_matrix",
-           "white_balance_gains"]
+           "LookConditions", "LookSettings", "blackbody_rgb", "check_lenses", "draw_look", "drive_look", "lens_rig",
+           "random_colour_matrix", "white_balance_gains", "with_lens"]

@@ -7,7 +7,9 @@ actor_sizes_m=None, reuse_contexts=False)``
     Builds the scene once: the static world (two merged meshes), one node per actor
     (meshes built once per actor id, seeded by ``(seed, Stream.RENDER_ACTOR_MESH, actor_id)``: before the first frame
     for the actors given, otherwise the first time an actor appears), one camera node per
-    rig camera, the sun and the ambient light drawn from ``settings`` with ``seed``.
+    rig camera, the sun and the ambient light drawn from ``settings`` with ``seed``. Under a look's
+    ``bodies = "varied"`` a pedestrian walks (:mod:`sensors.render.gait`): one node per gait pose,
+    each built the first time the pedestrian takes it, and each frame shows the pose of the frame's time.
     With ``reuse_contexts`` the two EGL contexts (with their compiled shaders) and each
     camera's ray geometry come from the process's pool (:mod:`sensors.render.contexts`) and
     go back to it on ``close()``: the next drive of the same rig skips building them, and
@@ -15,7 +17,8 @@ actor_sizes_m=None, reuse_contexts=False)``
 ``CameraRenderer.render(camera_name, state) -> CameraFrame``
     One frame of one camera with the actors where ``state`` (a ``sim.state.WorldState``)
     has them: pass the state at THAT camera's timestamp (``TrafficRun.state_at(t_ns)``),
-    every camera runs on its own clock. Per frame only node poses and visibility change.
+    every camera runs on its own clock. Per frame only node poses and visibility change (and which
+    gait pose of a walking pedestrian is shown).
 ``CameraFrame``: ``camera``, ``t_ns``, ``rgb`` (H, W, 3) uint8, ``truth`` (a
     :class:`~sensors.render.truth.CameraTruth`), ``depth_m`` (H, W) float32 (0 where sky).
 ``write_png(path, rgb)``, ``write_quicklook(path, frame)``: lossless PNG (atomic), and the
@@ -36,7 +39,10 @@ How a frame is made
    every pixel.
 4. Sky and haze: sky pixels get a per-camera horizon-to-zenith gradient; the rest is
    blended towards the horizon colour with transmission ``exp(-beta range)`` (Koschmieder).
-   Then optical blur and Gaussian sensor noise, seeded by ``(seed, camera, t_ns)``.
+   Then optical blur and Gaussian sensor noise, seeded by ``(seed, camera, t_ns)``. A camera whose
+   lens distorts (its intrinsics' ``k1 ... k3``, from the look's ``lens_distortion``) is drawn up to here
+   on a larger pinhole canvas and bent into its image before the blur, with the instance render and the
+   depth (:class:`_Lens`), so its truth is that of the distorted pixels.
 5. Truth: from the slot image, per actor the visible pixel count and the tight box
    (``scipy.ndimage.find_objects``). Unoccluded pixel counts: an actor whose image
    rectangle overlaps no other drawn actor and holds no roadside-object pixel is wholly
@@ -58,6 +64,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -74,9 +81,9 @@ from scipy import ndimage
 
 from rvd import geometry
 from rvd.atomic import write_bytes_atomic
-from rvd.calibration import CameraCalibration, Rig
+from rvd.calibration import CameraCalibration, CameraIntrinsics, ImageSize, Rig
 from rvd.drive import PNG_COMPRESSION, png_bytes, png_rgb
-from sensors.render import effects, lighting, weather
+from sensors.render import effects, gait, lighting, weather
 from sensors.render.config import CameraConditions, CameraSettings, draw_conditions
 from sensors.render.contexts import POOL
 from sensors.render.look import (
@@ -86,9 +93,10 @@ from sensors.render.look import (
     LookConditions,
     LookSettings,
     draw_look,
+    with_lens,
 )
 from sensors.render.meshes import actor_mesh, body_style, static_world_meshes
-from sensors.render.motion import Movers, RollingShutter, motion_blur, pixel_flow, rolling_shutter
+from sensors.render.motion import Movers, RollingShutter, motion_blur, pixel_flow, rolling_shutter, warp
 from sensors.render.truth import (
     CameraTruth,
     box_corners_world,
@@ -219,15 +227,17 @@ def _install_stable_draw_order(renderer: pyrender.OffscreenRenderer) -> None:
     process to process and with what was allocated before). The ground and every roadside tile sit at
     the world origin, so they always tie; where two of them meet at the same depth, the one drawn first
     wins the 4x-MSAA samples there, and a recording's pixels there changed by a few DN from run to run.
-    Every mesh node of the renderer's scenes is named (``ground``, ``tile <t>``, ``actor <id>``).
-    Installed once per context."""
+    Every mesh node of the renderer's scenes is named (``ground``, ``tile <t>``, ``actor <id>``, ``actor <id>
+    pose <k>``). Hidden nodes are left out before the sort (every pass of pyrender's skips them anyway, and
+    leaving them out of a stable sort keeps the others' order): the actors out of view and a walking
+    pedestrian's other gait poses cost nothing per render. Installed once per context."""
     inner = renderer._renderer
 
     def sorted_mesh_nodes(scene: pyrender.Scene) -> list[pyrender.Node]:
         cam = scene.get_pose(scene.main_camera_node)[:3, 3]
-        return sorted(scene.mesh_nodes, key=lambda n: (bool(n.mesh.is_transparent),
-                                                       -float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam)),
-                                                       n.name or ""))
+        return sorted((n for n in scene.mesh_nodes if n.mesh.is_visible),
+                      key=lambda n: (bool(n.mesh.is_transparent),
+                                     -float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam)), n.name or ""))
 
     inner._sorted_mesh_nodes = sorted_mesh_nodes
 
@@ -258,6 +268,84 @@ def _camera_rays(cam: CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
     return ray_len, t
 
 
+#: Pixels of pinhole canvas kept beyond what a distorting lens's image needs (for the bilinear samples).
+_LENS_MARGIN_PX = 2
+
+
+@dataclass(frozen=True)
+class _Lens:
+    """A camera's distorting lens (docs/cameras.md, "Lens distortion"). The frame is drawn as before on the
+    pinhole ``canvas`` (the camera without distortion, its image grown by whole pixels on each side so that
+    it holds every ray the lens's image sees) and bent into the image by one ``cv2.remap``: ``maps`` (two
+    (H, W) float32, canvas pixel indices) give each image pixel's ray on the canvas. ``footprint`` (Hc, Wc)
+    bool: the canvas pixels whose rays the image shows; ``shown`` its integral image."""
+
+    canvas: CameraCalibration
+    maps: tuple[np.ndarray, np.ndarray]
+    footprint: np.ndarray
+    shown: np.ndarray
+
+    def apply(self, array: np.ndarray, nearest: bool = False) -> np.ndarray:
+        """A canvas-sized ``array`` (Hc, Wc[, C]) as the image shows it (H, W[, C]): bilinear, or nearest for
+        the segmentation and the depth."""
+        return warp(array, self.maps, nearest)
+
+    def truncation(self, rects: np.ndarray) -> np.ndarray:
+        """Share (N,) of each projected rectangle (N, 4, canvas pixels) the image does not show: of the
+        pixels it touches, those outside the footprint."""
+        r = np.nan_to_num(np.asarray(rects, dtype=np.float64).reshape(-1, 4), nan=0.0)
+        hc, wc = self.footprint.shape
+        lo, hi = np.floor(r[:, :2]), np.ceil(r[:, 2:])
+        area = np.prod(np.clip(hi - lo, 0, None), axis=1)
+        x0, x1 = (np.clip(v, 0, wc).astype(np.int64) for v in (lo[:, 0], hi[:, 0]))
+        y0, y1 = (np.clip(v, 0, hc).astype(np.int64) for v in (lo[:, 1], hi[:, 1]))
+        s = self.shown
+        inside = (s[y1, x1] - s[y0, x1] - s[y1, x0] + s[y0, x0]).astype(np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(area > 0, 1.0 - inside / area, 1.0)
+        return np.clip(out, 0.0, 1.0)
+
+
+@functools.lru_cache(maxsize=16)
+def _lens(cam: CameraCalibration) -> _Lens | None:
+    """The camera's lens (its canvas, maps and footprint; computed once per calibration and process), or None
+    for a pinhole camera."""
+    i = cam.intrinsics
+    if not i.has_distortion:
+        return None
+    w, h = cam.image_size.width_px, cam.image_size.height_px
+    # The image's outline (pixel edges) as pinhole pixels: a lens maps the inside to the inside, so the
+    # canvas that holds the outline's rays holds all of the image's.
+    xs, ys = np.arange(w + 1, dtype=np.float64), np.arange(h + 1, dtype=np.float64)
+    outline = np.concatenate([np.column_stack([xs, 0 * xs]), np.column_stack([xs, 0 * xs + h]),
+                              np.column_stack([0 * ys, ys]), np.column_stack([0 * ys + w, ys])])
+    pin = cam.undistort_px(outline)
+    m = _LENS_MARGIN_PX
+    left, top = (max(0, int(np.ceil(-pin[:, a].min()))) + m for a in (0, 1))
+    right = max(0, int(np.ceil(pin[:, 0].max() - w))) + m
+    bottom = max(0, int(np.ceil(pin[:, 1].max() - h))) + m
+    canvas = dataclasses.replace(cam, image_size=ImageSize(w + left + right, h + top + bottom),
+                                 intrinsics=CameraIntrinsics(i.fx_px, i.fy_px, i.cx_px + left, i.cy_px + top))
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float64) + 0.5, np.arange(h, dtype=np.float64) + 0.5)
+    src = cam.undistort_px(np.column_stack([gx.ravel(), gy.ravel()]))
+    maps = ((src[:, 0] + (left - 0.5)).reshape(h, w).astype(np.float32),
+            (src[:, 1] + (top - 0.5)).reshape(h, w).astype(np.float32))
+    hc, wc = canvas.image_size.height_px, canvas.image_size.width_px
+    cx, cy = np.meshgrid(np.arange(wc, dtype=np.float64) + (0.5 - left), np.arange(hc, dtype=np.float64) + (0.5 - top))
+    seen = cam.distort_px(np.column_stack([cx.ravel(), cy.ravel()]))
+    with np.errstate(invalid="ignore"):
+        footprint = ((seen[:, 0] >= 0) & (seen[:, 0] < w) & (seen[:, 1] >= 0) & (seen[:, 1] < h)).reshape(hc, wc)
+    for a in (*maps, footprint):
+        a.flags.writeable = False
+    return _Lens(canvas=canvas, maps=maps, footprint=footprint, shown=cv2.integral(footprint.astype(np.uint8)))
+
+
+def _canvas(cam: CameraCalibration) -> CameraCalibration:
+    """The calibration a camera's frame is drawn with: its own, or its lens's pinhole canvas."""
+    lens = _lens(cam)
+    return cam if lens is None else lens.canvas
+
+
 def _contexts_key(rig: Rig, settings: CameraSettings) -> tuple[object, ...]:
     """What the pooled contexts depend on: every camera's calibration (intrinsics, mounting,
     image size; frozen, hashable) and the solo viewport's side."""
@@ -284,7 +372,7 @@ class _RenderContexts:
         self.solo = pyrender.OffscreenRenderer(n_solo, n_solo)
         for r in (self.main, self.solo):
             _install_stable_draw_order(r)
-        self.rays = {cam.name: _camera_rays(cam) for cam in rig.cameras}
+        self.rays = {cam.name: _camera_rays(_canvas(cam)) for cam in rig.cameras}
 
     def bake(self, meshes: list[pyrender.Mesh]) -> None:
         """Draw ``meshes`` (parts of this drive's static world) with the unlit shader in colour renders."""
@@ -334,6 +422,7 @@ class _CameraView:
     sky_linear: np.ndarray | None = None  # (H, W, 3) float32: the sky's linear light (the lit path)
     wet_fresnel: np.ndarray | None = None  # (H, W) float32: a water film's reflectance along each ray (rain)
     sky_mirror: np.ndarray | None = None  # (H, W, 3) float32: the mirrored sky's linear light (rain)
+    lens: _Lens | None = None  # the lens's distortion (``calib`` is then its pinhole canvas), or None
 
 
 @dataclass(frozen=True)
@@ -379,6 +468,23 @@ class _FrameActors:
     sel: np.ndarray
 
 
+@dataclass
+class _Walker:
+    """A pedestrian drawn walking (``bodies = "varied"``, :mod:`sensors.render.gait`): its ``size`` (3,) and
+    gait ``offset`` (cycles), and for each gait pose drawn so far (``0 .. gait.N_PHASES - 1``, each built on
+    first use and kept) its mesh, its node in the main scene, its node in the solo scene (built on the
+    first solo render in that pose) and its convex hull's vertices (shadows, on the first shadow in that
+    pose); ``pose`` the pose it is drawn in now (its actor's ``_nodes`` and ``_trimeshes`` entries)."""
+
+    size: np.ndarray
+    offset: float
+    meshes: dict[int, trimesh.Trimesh] = dataclasses.field(default_factory=dict)
+    nodes: dict[int, pyrender.Node] = dataclasses.field(default_factory=dict)
+    solo: dict[int, pyrender.Node] = dataclasses.field(default_factory=dict)
+    hulls: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)
+    pose: int = 0
+
+
 class CameraRenderer:
     """Renders the rig's cameras over one static world and a changing set of actors.
 
@@ -408,6 +514,7 @@ class CameraRenderer:
         self.conditions: CameraConditions = draw_conditions(self.settings,
                                                             stream_rng(self.seed, Stream.RENDER_CONDITIONS))
         self._draw_look(look)
+        rig = self.rig = with_lens(rig, self.look)  # the look's lenses (docs/cameras.md, "Lens distortion")
         s, c = self.settings, self.conditions
 
         self._scene = pyrender.Scene(bg_color=[*c.sky_horizon_rgb, 1.0], ambient_light=[c.ambient] * 3)
@@ -432,16 +539,7 @@ class CameraRenderer:
             _contexts_key(rig, s), lambda: _RenderContexts(rig, s))) if self._pooled else _RenderContexts(rig, s)
         self._views: dict[str, _CameraView] = {}
         for i, cam in enumerate(rig.cameras):
-            k = cam.intrinsics
-            node = self._scene.add(pyrender.IntrinsicsCamera(k.fx_px, k.fy_px, k.cx_px, k.cy_px, znear=s.znear_m,
-                                                             zfar=s.zfar_m), name=cam.name)
-            ray_len, sky_t = self._contexts.rays[cam.name]
-            h, w = cam.image_size.height_px, cam.image_size.width_px
-            gains = self._gains(cam)
-            self._views[cam.name] = _CameraView(
-                cam, node, i, self._sky(sky_t), ray_len, self._noise_bank(i, h, w), gains,
-                None if self._lit is None or gains is None else np.power(gains, effects.GAMMA, dtype=np.float32),
-                None if self._lit is None else self._sky_linear(sky_t), *self._wet(cam))
+            self._views[cam.name] = self._view(i, cam, self._contexts)
         self._contexts.bake(baked)
         self._renderer = self._contexts.main
 
@@ -456,7 +554,8 @@ class CameraRenderer:
         self._keys: dict[int, tuple[int, np.ndarray]] = {}
         self._solo_nodes: dict[int, pyrender.Node] = {}
         self._shown: set[int] = set()
-        self._solo_shown: int | None = None
+        self._solo_shown: pyrender.Node | None = None  # the node the solo scene shows
+        self._walkers: dict[int, _Walker] = {}  # pedestrians drawn walking (bodies = "varied"), by actor id
 
         # Parked vehicles: static actors with negative ids.
         parked = np.flatnonzero(np.asarray(static_world.object_kinds) == ROADSIDE_KINDS.index("parked_vehicle"))
@@ -471,6 +570,23 @@ class CameraRenderer:
             for aid, cls, size in zip(np.asarray(actor_ids), np.asarray(actor_classes),
                                       np.asarray(actor_sizes_m, dtype=np.float64).reshape(-1, 3), strict=True):
                 self._node(int(aid), int(cls), size)
+
+    def _view(self, i: int, calib: CameraCalibration, contexts: _RenderContexts) -> _CameraView:
+        """Camera ``i``'s node in the scene and what its frames need; through a distorting lens everything
+        before the lens is drawn on its pinhole canvas (:class:`_Lens`)."""
+        s = self.settings
+        lens = _lens(calib)
+        cam = calib if lens is None else lens.canvas
+        k = cam.intrinsics
+        node = self._scene.add(pyrender.IntrinsicsCamera(k.fx_px, k.fy_px, k.cx_px, k.cy_px, znear=s.znear_m,
+                                                         zfar=s.zfar_m), name=cam.name)
+        ray_len, sky_t = contexts.rays[cam.name]
+        h, w = calib.image_size.height_px, calib.image_size.width_px  # the noise is the sensor's, after the lens
+        gains = self._gains(cam)
+        return _CameraView(
+            cam, node, i, self._sky(sky_t), ray_len, self._noise_bank(i, h, w), gains,
+            None if self._lit is None or gains is None else np.power(gains, effects.GAMMA, dtype=np.float32),
+            None if self._lit is None else self._sky_linear(sky_t), *self._wet(cam), lens=lens)
 
     def _draw_look(self, look: LookSettings | None) -> None:
         """The drive's look (:mod:`sensors.render.look`, plain unless ``look`` says otherwise): ``self.look``,
@@ -604,24 +720,26 @@ class CameraRenderer:
                                                     dtype=np.float32)).astype(np.int16)
 
     def actor_trimesh(self, actor_id: int) -> trimesh.Trimesh:
-        """The mesh an actor is drawn with (body frame; see ``sensors.render.meshes``)."""
+        """The mesh an actor is drawn with (body frame; see ``sensors.render.meshes``); a pedestrian drawn
+        walking (``bodies = "varied"``): its gait pose of the last frame (``sensors.render.gait``)."""
         return self._trimeshes[int(actor_id)]
 
     def _node(self, actor_id: int, class_index: int, size_m: np.ndarray) -> pyrender.Node:
         """The actor's node, its mesh built on first sight. An id that comes back with another
-        class or size (ids reused by a caller) gets a new mesh; a real run never does that."""
+        class or size (ids reused by a caller) gets a new mesh; a real run never does that.
+        A pedestrian under ``bodies = "varied"`` walks (:meth:`_walk`): this is its node in the pose
+        it was drawn in last (the rest pose, 0, when new)."""
         size = np.asarray(size_m, dtype=np.float64)
         node = self._nodes.get(actor_id)
         key = self._keys.get(actor_id)
         if node is not None and key is not None and (key[0] != class_index or not np.allclose(key[1], size)):
-            self._scene.remove_node(node)
-            if actor_id in self._solo_nodes:
-                self._solo_scene.remove_node(self._solo_nodes.pop(actor_id))
-                if self._solo_shown == actor_id:
-                    self._solo_shown = None
-            self._shown.discard(actor_id)
+            self._forget(actor_id)
             node = None
         if node is None:
+            if self.look.bodies == "varied" and ACTOR_CLASSES[class_index] == "pedestrian":
+                self._walkers[actor_id] = _Walker(size=size.copy(), offset=gait.phase_offset(self.seed, actor_id))
+                self._keys[actor_id] = (class_index, size.copy())
+                return self._walk(actor_id, 0)
             rng = stream_rng(self.seed, Stream.RENDER_ACTOR_MESH, actor_id & _U64)
             style = "classic"
             if self.look.bodies == "varied":
@@ -638,7 +756,67 @@ class CameraRenderer:
             self._nodes[actor_id] = node
         return node
 
+    def _forget(self, actor_id: int) -> None:
+        """Take an actor's nodes (every pose of a walker's) out of both scenes, and its cached shadow hull."""
+        walker = self._walkers.pop(actor_id, None)
+        main = list(walker.nodes.values()) if walker is not None else [self._nodes[actor_id]]
+        solo = list(walker.solo.values()) if walker is not None else []
+        if actor_id in self._solo_nodes:
+            solo.append(self._solo_nodes.pop(actor_id))
+        for node in main:
+            self._scene.remove_node(node)
+        for node in solo:
+            self._solo_scene.remove_node(node)
+            if self._solo_shown is node:
+                self._solo_shown = None
+        self._nodes.pop(actor_id, None)
+        self._trimeshes.pop(actor_id, None)
+        self._shadow_points.pop(actor_id, None)
+        self._shown.discard(actor_id)
+
+    def _walk(self, actor_id: int, pose: int) -> pyrender.Node:
+        """A walker's node in gait pose ``pose`` (:mod:`sensors.render.gait`), its mesh and node built the
+        first time the walker takes that pose and kept: the node it was drawn with until now is hidden, and
+        the actor's ``_nodes`` and ``_trimeshes`` entries follow the pose. Every pose is built from the
+        actor's own Generator (``Stream.RENDER_ACTOR_MESH``), so all have its classic body's colours."""
+        walker = self._walkers[actor_id]
+        node = walker.nodes.get(pose)
+        if node is None:
+            rng = stream_rng(self.seed, Stream.RENDER_ACTOR_MESH, actor_id & _U64)
+            mesh = gait.pedestrian_mesh(walker.size, rng, gait.phase_rad(pose))
+            if self.look.paint == "random":  # the same distinct colours in every pose: the same random ones
+                mesh = _random_paint(mesh, stream_rng(self.seed, Stream.RENDER_LOOK, 1, actor_id & _U64))
+            walker.meshes[pose] = mesh
+            pm = _pyrender_mesh(mesh, 0.3, 0.55)
+            pm.is_visible = False
+            node = self._scene.add(pm, name=f"actor {actor_id} pose {pose}")
+            walker.nodes[pose] = node
+        before = self._nodes.get(actor_id)
+        if before is not None and before is not node:
+            node.mesh.is_visible, before.mesh.is_visible = before.mesh.is_visible, False
+        walker.pose = pose
+        self._nodes[actor_id] = node
+        self._trimeshes[actor_id] = walker.meshes[pose]
+        return node
+
+    def _gait_pose(self, actor_id: int, velocity_mps: np.ndarray, t_ns: int) -> int:
+        """The gait pose of walker ``actor_id`` moving at ``velocity_mps`` (3,) world at ``t_ns``: from its
+        horizontal speed (:func:`sensors.render.gait.phase_index`; 0 when it stands)."""
+        walker = self._walkers[actor_id]
+        speed = float(np.hypot(velocity_mps[0], velocity_mps[1]))
+        return gait.phase_index(speed, t_ns, float(walker.size[2]), walker.offset)
+
     def _solo_node(self, actor_id: int) -> pyrender.Node:
+        """The actor's node in the solo scene (a walker's in its current pose), built on first use."""
+        walker = self._walkers.get(actor_id)
+        if walker is not None:
+            node = walker.solo.get(walker.pose)
+            if node is None:
+                pm = _pyrender_mesh(walker.meshes[walker.pose], 0.0, 1.0)
+                pm.is_visible = False
+                node = self._solo_scene.add(pm, name=f"actor {actor_id} pose {walker.pose}")
+                walker.solo[walker.pose] = node
+            return node
         node = self._solo_nodes.get(actor_id)
         if node is None:
             pm = _pyrender_mesh(self._trimeshes[actor_id], 0.0, 1.0)
@@ -646,6 +824,17 @@ class CameraRenderer:
             node = self._solo_scene.add(pm, name=f"actor {actor_id}")
             self._solo_nodes[actor_id] = node
         return node
+
+    def _shadow_hull(self, actor_id: int) -> np.ndarray:
+        """The vertices (K, 3) of the convex hull of the mesh the actor is drawn with (body frame), computed
+        once per actor (per pose of a walker)."""
+        walker = self._walkers.get(actor_id)
+        cache, key = (walker.hulls, walker.pose) if walker is not None else (self._shadow_points, actor_id)
+        points = cache.get(key)
+        if points is None:
+            points = np.asarray(self._trimeshes[actor_id].convex_hull.vertices, dtype=np.float64)
+            cache[key] = points
+        return points
 
     # ------------------------------------------------------------------ per frame
 
@@ -682,7 +871,7 @@ class CameraRenderer:
                        & (corners_c[..., 2].min(axis=1) < s.zfar_m))
         sel = np.flatnonzero(in_view)
 
-        drawn = self._show_actors(sel, ids, classes, sizes, poses)
+        drawn = self._show_actors(sel, ids, classes, sizes, poses, state)
         colour, seg, depth = self._render_passes(view, T_world_from_cam, drawn)
         slots = seg[..., 0].astype(np.int32) | (seg[..., 1].astype(np.int32) << 8) | (
             seg[..., 2].astype(np.int32) << 16)
@@ -707,17 +896,28 @@ class CameraRenderer:
             slots, depth = motion.shutter.apply(slots, nearest=True), motion.shutter.apply(depth, nearest=True)
         actors = _FrameActors(ids=ids, classes=classes, sizes=sizes, poses=poses, corners_c=corners_c, rects=rects,
                               sel=sel)
-        truth = self._truth(view, T_cam_from_world, ego[3], actors, slots, depth, rgb, noise_sigma)
-        return CameraFrame(camera=camera_name, t_ns=int(state.t_ns), rgb=rgb, truth=truth, depth_m=depth)
+        seen, depth_out = None, depth
+        if view.lens is not None:  # the lens bends the instance render and the depth with the image (_sensor)
+            seen, depth_out = view.lens.apply(slots, nearest=True), view.lens.apply(depth, nearest=True)
+        truth = self._truth(view, T_cam_from_world, ego[3], actors, slots, depth, rgb, noise_sigma, seen)
+        return CameraFrame(camera=camera_name, t_ns=int(state.t_ns), rgb=rgb, truth=truth, depth_m=depth_out)
 
     def _show_actors(self, sel: np.ndarray, ids: np.ndarray, classes: np.ndarray, sizes: np.ndarray,
-                     poses: np.ndarray) -> list[pyrender.Node]:
+                     poses: np.ndarray, state: WorldState | None = None) -> list[pyrender.Node]:
         """Move the nodes of the actors ``sel`` (rows of ``ids`` ...) into place, hide the rest (meshes are
-        never rebuilt); return the drawn nodes in the order of ``sel``."""
+        never rebuilt); return the drawn nodes in the order of ``sel``. A walker (``bodies = "varied"``) is
+        shown in its gait pose at ``state``'s time and velocity (the rest pose without a ``state``)."""
         T_world_from_actor = geometry.pose_2d(poses[sel, 0], poses[sel, 1], poses[sel, 3], poses[sel, 2])
+        velocity = None if state is None else np.asarray(state.velocity_mps, dtype=np.float64).reshape(-1, 3)
         drawn: list[pyrender.Node] = []
         for j, i in enumerate(sel):
-            node = self._node(int(ids[i]), int(classes[i]), sizes[i])
+            aid = int(ids[i])
+            node = self._node(aid, int(classes[i]), sizes[i])
+            if aid in self._walkers:  # a pedestrian (a moving actor: parked ones are vehicles)
+                gait_pose = 0
+                if state is not None and velocity is not None and i < len(velocity):
+                    gait_pose = self._gait_pose(aid, velocity[i], int(state.t_ns))
+                node = self._walk(aid, gait_pose)
             self._scene.set_pose(node, T_world_from_actor[j])
             node.mesh.is_visible = True
             drawn.append(node)
@@ -848,8 +1048,11 @@ class CameraRenderer:
 
     def _sensor(self, view: _CameraView, out: np.ndarray, t_ns: int, gain: float) -> tuple[np.ndarray, float]:
         """Optical blur, sensor noise (its sigma grown by ``sqrt(gain / NOISE_FREE_GAIN)`` beyond that gain)
-        and the look's JPEG on an 8-bit image; returns it and the noise sigma it got."""
+        and the look's JPEG on an 8-bit image; returns it and the noise sigma it got. A distorting lens first
+        bends the pinhole canvas into the sensor's image (the optics act before the sensor)."""
         c = self.conditions
+        if view.lens is not None:
+            out = view.lens.apply(out)
         if c.blur_sigma_px > 0:
             out = cv2.GaussianBlur(out, (0, 0), c.blur_sigma_px)
         grow = float(np.sqrt(max(1.0, gain / NOISE_FREE_GAIN)))
@@ -924,11 +1127,7 @@ class CameraRenderer:
         sun = np.asarray(self.conditions.sun_direction_world, dtype=np.float64)
         outlines = []
         for aid, pose in zip(ids, poses, strict=True):
-            points = self._shadow_points.get(int(aid))
-            if points is None:
-                points = np.asarray(self._trimeshes[int(aid)].convex_hull.vertices, dtype=np.float64)
-                self._shadow_points[int(aid)] = points
-            outline = effects.shadow_outline_world(points, pose, sun)
+            outline = effects.shadow_outline_world(self._shadow_hull(int(aid)), pose, sun)
             if outline is not None:
                 outlines.append(outline)
         if not outlines:
@@ -968,8 +1167,13 @@ class CameraRenderer:
                                    stretch=3.0, only=wet_road)
 
     def _truth(self, view: _CameraView, T_cam_from_world: np.ndarray, ego_yaw: float, actors: _FrameActors,
-               slots: np.ndarray, depth: np.ndarray, rgb: np.ndarray, noise_sigma: float) -> CameraTruth:
-        """The truth of the drawn actors from the segmentation ``slots`` and ``depth``, and ``rgb`` (contrast)."""
+               slots: np.ndarray, depth: np.ndarray, rgb: np.ndarray, noise_sigma: float,
+               seen: np.ndarray | None = None) -> CameraTruth:
+        """The truth of the drawn actors from the segmentation ``slots`` and ``depth``, and ``rgb`` (contrast).
+
+        Through a distorting lens ``seen`` is the segmentation as the image shows it (``slots`` and ``depth``
+        the pinhole canvas's): boxes, visible pixels and contrast come from it; visibility (against the solo
+        renders, drawn on the canvas) and truncation from the canvas, over the part of it the image shows."""
         sel, ids, classes, sizes = actors.sel, actors.ids, actors.classes, actors.sizes
         poses, corners_c, rects = actors.poses, actors.corners_c, actors.rects
         n = len(sel)
@@ -977,10 +1181,13 @@ class CameraRenderer:
         W, H = cam.image_size.width_px, cam.image_size.height_px
         if n == 0:
             return CameraTruth.empty()
+        lens = view.lens if seen is not None else None
+        if lens is not None:  # the canvas's pixels the image does not show count for nothing
+            slots = np.where(lens.footprint, slots, 0).astype(np.int32)
         counts = np.bincount(slots.ravel(), minlength=n + 3)
         visible = counts[1:n + 1].astype(np.int64)
         boxes = np.zeros((n, 4))
-        for j, sl in enumerate(ndimage.find_objects(slots, max_label=n)):
+        for j, sl in enumerate(ndimage.find_objects(slots if seen is None else seen, max_label=n)):
             if sl is not None:
                 boxes[j] = (sl[1].start, sl[0].start, sl[1].stop, sl[0].stop)
 
@@ -1008,10 +1215,13 @@ class CameraRenderer:
             sub, sub_depth = slots[y0:y1, x0:x1], depth[y0:y1, x0:x1]
             nearer = (sub != j + 1) & (sub != n + 1) & (sub != 0) & (sub_depth < z_far_side[j])
             if nearer.any():
-                unoccluded[j] = max(self._unoccluded_px(int(ids[sel[j]]), poses[sel[j]], cam, T_gl, roi[j]),
-                                    float(visible[j]))
+                unoccluded[j] = max(self._unoccluded_px(int(ids[sel[j]]), poses[sel[j]], cam, T_gl, roi[j],
+                                                        None if lens is None else lens.footprint), float(visible[j]))
         with np.errstate(divide="ignore", invalid="ignore"):
             visibility = np.where(unoccluded > 0, visible / unoccluded, 0.0)
+        if seen is not None:  # the image's own pixels, from here on
+            visible = np.bincount(seen.ravel(), minlength=n + 3)[1:n + 1].astype(np.int64)
+            slots = seen
 
         keep = (visible >= s.min_visible_px) & (visibility >= s.min_visibility) & (visible > 0)
         k = sel[keep]
@@ -1024,16 +1234,18 @@ class CameraRenderer:
         centre_c = geometry.transform_points(T_cam_from_world, centre_w)
         return CameraTruth(
             actor_ids=ids[k].copy(), classes=classes[k].copy(), boxes_xyxy_px=boxes[keep],
-            visibility=visibility[keep], visible_px=visible[keep], truncation=truncation(rects[k], W, H),
+            visibility=visibility[keep], visible_px=visible[keep],
+            truncation=truncation(rects[k], W, H) if lens is None else lens.truncation(rects[k]),
             box3d_centre_cam_m=centre_c, box3d_size_m=sizes[k].copy(),
             box3d_yaw_rad=np.asarray(wrap_angle(poses[k, 3] - ego_yaw), dtype=np.float64),
             box3d_corners_cam_m=corners_c[k].copy(), range_m=np.linalg.norm(centre_c, axis=1),
             depth_m=centre_c[:, 2].copy(), contrast=contrast, background_luma=background, perceivable=seen)
 
     def _unoccluded_px(self, actor_id: int, pose: np.ndarray, cam: CameraCalibration, T_world_from_cam_gl: np.ndarray,
-                       roi: np.ndarray) -> float:
+                       roi: np.ndarray, footprint: np.ndarray | None = None) -> float:
         """Pixels the actor covers inside ``roi`` (x1, y1, x2, y2 px, in the image) with nothing
-        else drawn: an off-centre camera whose image is the ROI, scaled to fit the viewport."""
+        else drawn: an off-centre camera whose image is the ROI, scaled to fit the viewport. With a
+        ``footprint`` (a lens's canvas: the pixels the image shows) only those pixels count."""
         x0, y0, x1, y1 = (int(v) for v in roi)
         w, h = x1 - x0, y1 - y0
         if w <= 0 or h <= 0:
@@ -1045,16 +1257,22 @@ class CameraRenderer:
         self._solo_camera.cx, self._solo_camera.cy = (k.cx_px - x0) * scale, (k.cy_px - y0) * scale
         self._solo_scene.set_pose(self._solo_camera_node, T_world_from_cam_gl)
         node = self._solo_node(actor_id)
-        if self._solo_shown is not None and self._solo_shown != actor_id:
-            self._solo_nodes[self._solo_shown].mesh.is_visible = False
+        if self._solo_shown is not None and self._solo_shown is not node:
+            self._solo_shown.mesh.is_visible = False
         node.mesh.is_visible = True
-        self._solo_shown = actor_id
+        self._solo_shown = node
         self._solo_scene.set_pose(node, geometry.pose_2d(pose[0], pose[1], pose[3], pose[2])[0])
         seg, _ = self._solo_renderer.render(self._solo_scene, flags=pyrender.RenderFlags.SEG,
                                             seg_node_map={node: (255, 255, 255)})
         # Pixels of the scaled ROI: those whose centres fall inside it.
         cols, rows = int(np.ceil(w * scale - 0.5)), int(np.ceil(h * scale - 0.5))
-        count = np.count_nonzero(seg[:rows, :cols, 0])
+        drawn = seg[:rows, :cols, 0]
+        if footprint is not None:
+            shown = footprint[y0:y1, x0:x1].astype(np.uint8)
+            if shown.shape != drawn.shape:
+                shown = cv2.resize(shown, (drawn.shape[1], drawn.shape[0]), interpolation=cv2.INTER_NEAREST)
+            drawn = drawn * shown
+        count = np.count_nonzero(drawn)
         return float(count) / (scale * scale)
 
 

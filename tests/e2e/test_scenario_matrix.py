@@ -1,6 +1,8 @@
 """The smoke matrix: every shipped scenario (found in scenarios/, so a new file is picked up with no edit
-here), on its backend, through ``rvd traffic`` and ``rvd simulate`` for a few simulated seconds and three
-seeds each. Seconds per case; what it guards against is a shipped scenario or backend that only loads."""
+here), on its backend, through ``rvd traffic`` for a few simulated seconds on three seeds (the traffic is what
+a seed changes) and ``rvd simulate`` on one (the sensors and the recorder on that traffic; CI time: a
+simulate costs 2-20 s, mostly the network's build and the first render). What it guards against is a
+shipped scenario or backend that only loads."""
 
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from rvd.drive import open_drive
 
 SCENARIOS = [p.stem for p in shipped_scenarios()]
 SEEDS = (1, 2, 3)
+SIMULATE_SEEDS = (2,)
 
 
 def test_the_matrix_covers_every_shipped_scenario_and_every_backend() -> None:
@@ -31,7 +34,7 @@ def test_rvd_traffic_runs(name: str, seed: int, capsys: pytest.CaptureFixture) -
     assert "ego: " in out and " m in 3.0 s" in out
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("seed", SIMULATE_SEEDS)
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_rvd_simulate_runs(name: str, seed: int, tmp_path: Path) -> None:
     out = tmp_path / f"{name}-{seed}"

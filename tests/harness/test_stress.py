@@ -207,6 +207,27 @@ def test_hog_people_spec_a_third_party_detector_finds_taller_people_and_more_whe
     assert (out / "plots" / "hog_pedestrian_cyclist_recall_by_height.png").stat().st_size > 1000
 
 
+def test_osc_stopped_distance_spec_puts_the_stopped_truck_at_each_level_s_distance():
+    """The OpenSCENARIO SPEC (docs/openscenario.md): its knob is an .xosc parameter; each level's drives
+    have the truck that many metres ahead (between reference points; the whole `rvd stress` of it takes
+    about 40 s here, so CI runs each level's traffic, where the knob lands)."""
+    import numpy as np
+
+    import sim
+
+    plan = load_stress_spec(SPECS / "osc-stopped-distance.toml")
+    assert plan.knobs == {"traffic.sumo.openscenario_parameters.StopDistance": [150.0, 200.0, 250.0]}
+    for level, unit in zip(plan.levels, plan.generation.units, strict=True):
+        sc = unit.scenario
+        assert sc.openscenario_parameters()["StopDistance"] == level[next(iter(plan.knobs))]
+        run = sim.run_traffic(sc.traffic, sc.ego, sc.world, 0.2, sc.seed, horizon_s=sc.horizon_s)
+        heading = np.array([np.cos(run.ego_pose[0, 3]), np.sin(run.ego_pose[0, 3])])
+        ahead = (run.pose[0, 0, :2] - run.ego_pose[0, :2]) @ heading - (4.0 - 1.4)  # the boxes' Center offsets
+        assert ahead == pytest.approx(level[next(iter(plan.knobs))], abs=0.05)
+        assert np.linalg.norm(run.velocity_mps[:, 0, :2], axis=1).max() < 1e-9  # it stands
+
+
 def test_every_shipped_stress_spec_is_run_here():
     """A new SPEC under specs/stress/ must get a run in this file (what ships, runs)."""
-    assert [p.name for p in STRESS_SPECS] == ["haze.toml", "hog-people.toml", "radar-dropout.toml"]
+    assert [p.name for p in STRESS_SPECS] == ["haze.toml", "hog-people.toml", "osc-stopped-distance.toml",
+                                              "radar-dropout.toml"]
