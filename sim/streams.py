@@ -50,7 +50,8 @@ class Stream(IntEnum):
     #: sensors.render: an actor's mesh (shape and colour), keyed by actor id.
     RENDER_ACTOR_MESH = _code("RACT")
     #: sensors.render.look: a drive's look (key 0), an actor's random paint (key 1, actor id), rain streaks
-    #: (key 2, camera, time), an actor's body style (key 3, actor id).
+    #: (key 2, camera, time), an actor's body style (key 3, actor id), a pedestrian's gait offset (key 4, actor
+    #: id), the static world's textures (key 5: sensors.render.textures).
     RENDER_LOOK = _code("RLOK")
     #: sensors.render: a camera's sensor-noise bank, keyed by camera number.
     RENDER_NOISE = _code("RNOI")

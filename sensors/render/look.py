@@ -6,10 +6,11 @@ A look is a preset with keys that override it (docs/cameras.md, "The look"):
   paints and the world's own colours. A scenario without a ``[look]`` table renders exactly this, and
   so does ``preset = "plain"`` (byte for byte: the effects below are skipped, not applied at unity).
 * ``varied`` draws each effect from a realistic range: sun shadows, an exposure error about a metered
-  (auto) exposure, a white-balance error, natural vignetting, JPEG compression.
+  (auto) exposure, a white-balance error, natural vignetting, JPEG compression, procedural textures of the
+  static world (:mod:`sensors.render.textures`).
 * ``randomised`` draws in the manner of domain randomisation (Tremblay et al., CVPR workshops 2018):
-  random colours for every part of every actor, a random colour transform of the static world, a
-  random sky and sun colour, wide exposure, white-balance and compression ranges.
+  random colours for every part of every actor, a random colour transform of the static world and random
+  textures on it, a random sky and sun colour, wide exposure, white-balance and compression ranges.
 
 :class:`LookSettings` is the validated table; :class:`LookConditions` is one drive's draw (through the
 stream registry, ``Stream.RENDER_LOOK``), recorded in the drive's meta (``rendering.conditions.look``).
@@ -44,19 +45,19 @@ PRESET_VALUES: dict[str, dict[str, Any]] = {
         "exposure_ev": (0.0, 0.0), "auto_exposure": False, "white_balance_k": (NEUTRAL_WHITE_K, NEUTRAL_WHITE_K),
         "vignetting": (0.0, 0.0), "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural",
         "bodies": "classic", "exposure_time_ms": (0.0, 0.0), "rolling_shutter_ms": (0.0, 0.0),
-        "lens_distortion": (0.0, 0.0)},
+        "lens_distortion": (0.0, 0.0), "textures": "plain"},
     "varied": {
         "solar_elevation_deg": (3.0, 65.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-0.7, 0.7), "auto_exposure": True, "white_balance_k": (4500.0, 8500.0),
         "vignetting": (0.5, 1.5), "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural",
         "bodies": "varied", "exposure_time_ms": (0.5, 2.0), "rolling_shutter_ms": (10.0, 30.0),
-        "lens_distortion": (-0.06, -0.02)},
+        "lens_distortion": (-0.06, -0.02), "textures": "procedural"},
     "randomised": {
         "solar_elevation_deg": (3.0, 90.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-1.5, 1.0), "auto_exposure": True, "white_balance_k": (2500.0, 15000.0),
         "vignetting": (0.0, 3.0), "jpeg_quality": (40, 95), "paint": "random", "colours": "random",
         "bodies": "varied", "exposure_time_ms": (0.0, 8.0), "rolling_shutter_ms": (0.0, 40.0),
-        "lens_distortion": (-0.08, 0.03)},
+        "lens_distortion": (-0.08, 0.03), "textures": "random"},
 }
 
 #: Auto-exposure: the metered mean of the frame's linear luma is brought to this (a plain day's frames
@@ -119,6 +120,10 @@ class LookSettings:
     0.13 ``k1`` in B); it must leave the lens's radial map growing over the whole image (A: ``k1 >= -0.09``).
     Recorded in the drive's ``calibration.json`` (docs/calibration.md); the truth boxes follow the pixels
     (docs/cameras.md, "Lens distortion").
+    ``textures``: the static world's surfaces (:mod:`sensors.render.textures`): ``"plain"`` (flat colours),
+    ``"procedural"`` (asphalt grain, repairs and wheel-path wear, worn lane markings, paving slabs, grass and
+    soil, facades with windows, varied greens per tree) or ``"random"`` (random stripes, checkers and noise of
+    random hues on every static surface); drawn once per drive (``Stream.RENDER_LOOK``, key 5), never a truth box.
     """
 
     preset: Preset = "plain"
@@ -137,6 +142,7 @@ class LookSettings:
     exposure_time_ms: tuple[float, float] | None = bounded(None, ge=0.0, le=100.0)
     rolling_shutter_ms: tuple[float, float] | None = bounded(None, ge=0.0, le=100.0)
     lens_distortion: tuple[float, float] | None = bounded(None, ge=-0.5, le=0.5)
+    textures: Literal["plain", "procedural", "random"] | None = None
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -163,7 +169,9 @@ class LookConditions:
     ``colour_matrix`` (3 x 3, applied to the static world's sRGB colours) or None; ``sky_zenith_rgb``,
     ``sky_horizon_rgb``, ``sun_rgb`` the random colours of ``colours = "random"``, else None;
     ``exposure_time_ms`` the day's exposure (motion blur), ``rolling_shutter_ms`` the readout time;
-    ``lens_k1`` the radial distortion ``k1`` of cameras A, B and the right stereo camera (all 0: pinholes).
+    ``lens_k1`` the radial distortion ``k1`` of cameras A, B and the right stereo camera (all 0: pinholes);
+    ``textures`` the static world's textures (``"plain"``, ``"procedural"``, ``"random"``: drawn by
+    :mod:`sensors.render.textures` when the scene is built).
     """
 
     preset: str
@@ -187,6 +195,7 @@ class LookConditions:
     exposure_time_ms: float = 0.0
     rolling_shutter_ms: float = 0.0
     lens_k1: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    textures: str = "plain"
 
     @property
     def is_plain(self) -> bool:
@@ -195,7 +204,7 @@ class LookConditions:
                 and self.exposure_ev == 0.0 and not self.auto_exposure and self.white_balance_k == NEUTRAL_WHITE_K
                 and self.vignetting == 0.0 and self.jpeg_quality == 0 and self.paint == "fleet"
                 and self.colours == "natural" and self.bodies == "classic" and self.exposure_time_ms == 0.0
-                and self.rolling_shutter_ms == 0.0 and not any(self.lens_k1))
+                and self.rolling_shutter_ms == 0.0 and not any(self.lens_k1) and self.textures == "plain")
 
     @property
     def has_gains(self) -> bool:
@@ -286,7 +295,7 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
         sky_zenith_rgb=rgb(zenith) if random_colours else None,
         sky_horizon_rgb=rgb(horizon) if random_colours else None,
         sun_rgb=rgb(sun / sun.max()) if random_colours else None, exposure_time_ms=exposure_time,
-        rolling_shutter_ms=readout, lens_k1=lens)
+        rolling_shutter_ms=readout, lens_k1=lens, textures=str(v("textures")))  # no draw: key 5 draws them
 
 
 def drive_look(settings: LookSettings | None, seed: int) -> LookConditions:

@@ -704,11 +704,11 @@ class RoadsideTiles:
         return _merge(parts)
 
 
-def static_world_meshes(world: StaticWorld, rng: np.random.Generator, seed: int,
-                        far_m: float = 2000.0) -> tuple[trimesh.Trimesh, RoadsideTiles]:
-    """The ground (terrain, roads, sidewalks, lane markings) merged into one mesh in the world
-    frame (its colours from ``rng``), and the roadside objects other than parked vehicles as
-    :class:`RoadsideTiles` of the drive's ``seed``."""
+def static_ground_parts(world: StaticWorld, rng: np.random.Generator, far_m: float = 2000.0
+                        ) -> list[tuple[str, trimesh.Trimesh]]:
+    """The parts of the ground, in the order :func:`static_world_meshes` merges them, each with its kind:
+    ``"terrain"`` (one mesh: the fields and the far sheet), ``"road"`` (one a road polygon), ``"sidewalk"``,
+    ``"marking"`` (one a lane marking's quads). The colours come from ``rng``, in a fixed order."""
     polys = [np.asarray(p, dtype=np.float64) for p in world.road_polygons]
     sidewalks = [np.asarray(p, dtype=np.float64) for p in getattr(world, "sidewalk_polygons", [])]
     zs = [p[:, 2].min() for p in polys + sidewalks if len(p)]
@@ -717,19 +717,27 @@ def static_world_meshes(world: StaticWorld, rng: np.random.Generator, seed: int,
     if bounds == (0.0, 0.0, 0.0, 0.0) and polys:
         allp = np.concatenate(polys)
         bounds = (allp[:, 0].min(), allp[:, 1].min(), allp[:, 0].max(), allp[:, 1].max())
-    ground: list[trimesh.Trimesh] = [_terrain(bounds, z_ground, rng, far_m)]
+    ground: list[tuple[str, trimesh.Trimesh]] = [("terrain", _terrain(bounds, z_ground, rng, far_m))]
     asphalt = np.array([0.24, 0.24, 0.25]) * rng.uniform(0.8, 1.15)
     for p in polys:
         m = _flat_polygon(p, asphalt * rng.uniform(0.95, 1.05), 0.0)
         if m is not None:
-            ground.append(m)
+            ground.append(("road", m))
     for p in sidewalks:
         m = _flat_polygon(p, np.array([0.55, 0.54, 0.52]) * rng.uniform(0.9, 1.1), 0.01)
         if m is not None:
-            ground.append(m)
+            ground.append(("sidewalk", m))
     paint_rgb = np.array([0.85, 0.85, 0.82]) * rng.uniform(0.8, 1.0)
     for lm in world.lane_markings:
         m = _marking_quads(lm.points_m, lm.width_m, lm.dashed, paint_rgb)
         if m is not None:
-            ground.append(m)
-    return _merge(ground), RoadsideTiles.of(world, seed)
+            ground.append(("marking", m))
+    return ground
+
+
+def static_world_meshes(world: StaticWorld, rng: np.random.Generator, seed: int,
+                        far_m: float = 2000.0) -> tuple[trimesh.Trimesh, RoadsideTiles]:
+    """The ground (terrain, roads, sidewalks, lane markings) merged into one mesh in the world
+    frame (its colours from ``rng``; :func:`static_ground_parts`), and the roadside objects other than
+    parked vehicles as :class:`RoadsideTiles` of the drive's ``seed``."""
+    return _merge([m for _, m in static_ground_parts(world, rng, far_m)]), RoadsideTiles.of(world, seed)

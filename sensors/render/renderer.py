@@ -32,7 +32,9 @@ How a frame is made
    drawn, the rest hidden.
 2. Colour render (pyrender, 4x MSAA, sun + ambient, flat-shaded face colours). The static
    world never moves, so its light is baked into its colours and it is drawn with pyrender's
-   unlit shader; the actors get pyrender's lit shader. The colour pass skips pyrender's depth
+   unlit shader; the actors get pyrender's lit shader. Under a look's ``textures`` the static world's meshes
+   carry textures too (:mod:`sensors.render.textures`: drawn and applied once per drive, one primitive per
+   texture), which the unlit shader multiplies into the baked colours. The colour pass skips pyrender's depth
    readback (the instance render supplies depth).
 3. Instance render (pyrender's SEG flag): each drawn actor gets a per-frame slot colour,
    the ground and the roadside objects one code each; its depth buffer gives the range of
@@ -95,8 +97,9 @@ from sensors.render.look import (
     draw_look,
     with_lens,
 )
-from sensors.render.meshes import actor_mesh, body_style, static_world_meshes
+from sensors.render.meshes import RoadsideTiles, actor_mesh, body_style, static_ground_parts, static_world_meshes
 from sensors.render.motion import Movers, RollingShutter, motion_blur, pixel_flow, rolling_shutter, warp
+from sensors.render.textures import Skin, StaticTextures
 from sensors.render.truth import (
     CameraTruth,
     box_corners_world,
@@ -140,6 +143,17 @@ def _pyrender_mesh(mesh: trimesh.Trimesh, metallic: float, roughness: float,
     positions = mesh.vertices[mesh.faces].reshape(-1, 3).astype(np.float32)
     normals = np.repeat(mesh.face_normals, 3, axis=0).astype(np.float32)
     colours = np.repeat(mesh.visual.face_colors[:, :4].astype(np.float32) / 255.0, 3, axis=0)
+    _light_colours(colours, normals, baked, sun_rgb, recolour)
+    material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0], metallicFactor=metallic,
+                                                  roughnessFactor=roughness, alphaMode="OPAQUE")
+    return pyrender.Mesh([pyrender.Primitive(positions=positions, normals=normals, color_0=colours,
+                                             material=material, mode=pyrender.constants.GLTF.TRIANGLES)])
+
+
+def _light_colours(colours: np.ndarray, normals: np.ndarray, baked: CameraConditions | None,
+                   sun_rgb: tuple[float, float, float], recolour: np.ndarray | None) -> None:
+    """:func:`_pyrender_mesh`'s vertex colours (N, 4) float32 sRGB in place: recoloured, made linear, with the
+    light baked in (then sRGB again) when ``baked``, opaque."""
     if recolour is not None:
         colours[:, :3] = np.clip(colours[:, :3] @ np.asarray(recolour, dtype=np.float32).T, 0.0, 1.0)
     # Mesh colours are sRGB; pyrender shades vertex colours as linear and gamma-encodes the output.
@@ -151,10 +165,43 @@ def _pyrender_mesh(mesh: trimesh.Trimesh, metallic: float, roughness: float,
         light = baked.ambient + 0.92 * baked.sun_intensity * cos / np.pi * np.array(sun_rgb, dtype=np.float32)
         colours[:, :3] = np.clip(colours[:, :3] * light, 0.0, 1.0) ** (1.0 / 2.2)
     colours[:, 3] = 1.0  # opaque: pyrender would sort and blend anything with alpha < 1
-    material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0], metallicFactor=metallic,
-                                                  roughnessFactor=roughness, alphaMode="OPAQUE")
-    return pyrender.Mesh([pyrender.Primitive(positions=positions, normals=normals, color_0=colours,
-                                             material=material, mode=pyrender.constants.GLTF.TRIANGLES)])
+
+
+def _skinned_mesh(mesh: trimesh.Trimesh, skins: list[Skin], textures: dict[int, pyrender.Texture],
+                  baked: CameraConditions, sun_rgb: tuple[float, float, float] = _SUN_RGB,
+                  recolour: np.ndarray | None = None) -> pyrender.Mesh:
+    """A static mesh under a look's textures (:mod:`sensors.render.textures`): one primitive per skin, its
+    colours lit as :func:`_pyrender_mesh` bakes them, times its texture in pyrender's unlit shader. ``textures``
+    caches one pyrender texture per image (by ``id``), shared by every primitive that shows it; textures are
+    sampled from the nearest mipmap level (bilinear within it: on llvmpipe about half the per-frame cost of
+    trilinear filtering)."""
+    primitives = []
+    face_rgba = np.asarray(mesh.visual.face_colors)[:, :4].astype(np.float32) / 255.0
+    for skin in skins:
+        faces = np.asarray(skin.faces, dtype=np.int64)
+        if len(faces) == 0:
+            continue
+        positions = mesh.vertices[mesh.faces[faces]].reshape(-1, 3).astype(np.float32)
+        normals = np.repeat(mesh.face_normals[faces], 3, axis=0).astype(np.float32)
+        rgba = face_rgba[faces]
+        if skin.colours is not None:
+            rgba[:, :3] = np.asarray(skin.colours, dtype=np.float32)
+        colours = np.repeat(rgba, 3, axis=0)
+        _light_colours(colours, normals, baked, sun_rgb, recolour)
+        texture = None
+        if skin.image is not None:
+            texture = textures.get(id(skin.image))
+            if texture is None:
+                texture = textures[id(skin.image)] = pyrender.Texture(
+                    source=skin.image, source_channels="RGB",
+                    sampler=pyrender.Sampler(minFilter=pyrender.constants.GLTF.LINEAR_MIPMAP_NEAREST))
+        material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0], metallicFactor=0.0,
+                                                      roughnessFactor=1.0, alphaMode="OPAQUE",
+                                                      baseColorTexture=texture)
+        primitives.append(pyrender.Primitive(positions=positions, normals=normals, color_0=colours,
+                                             texcoord_0=None if texture is None else skin.uv, material=material,
+                                             mode=pyrender.constants.GLTF.TRIANGLES))
+    return pyrender.Mesh(primitives)
 
 
 def _random_paint(mesh: trimesh.Trimesh, rng: np.random.Generator) -> trimesh.Trimesh:
@@ -518,10 +565,7 @@ class CameraRenderer:
         s, c = self.settings, self.conditions
 
         self._scene = pyrender.Scene(bg_color=[*c.sky_horizon_rgb, 1.0], ambient_light=[c.ambient] * 3)
-        ground, self._tiles = static_world_meshes(static_world, stream_rng(self.seed, Stream.RENDER_STATIC_MESHES),
-                                                  self.seed, far_m=s.zfar_m)
-        baked = [_pyrender_mesh(ground, 0.0, 1.0, baked=c, sun_rgb=self._sun_rgb, recolour=self._recolour)]
-        del ground
+        baked = [self._ground_mesh(static_world)]
         self._ground_node = self._scene.add(baked[0], name="ground")
         self._tile_nodes: dict[int, pyrender.Node] = {}  # the roadside tiles in the scene (_show_tiles)
 
@@ -570,6 +614,20 @@ class CameraRenderer:
             for aid, cls, size in zip(np.asarray(actor_ids), np.asarray(actor_classes),
                                       np.asarray(actor_sizes_m, dtype=np.float64).reshape(-1, 3), strict=True):
                 self._node(int(aid), int(cls), size)
+
+    def _ground_mesh(self, static_world: StaticWorld) -> pyrender.Mesh:
+        """The ground's pyrender mesh, its light baked in, and ``self._tiles``; the look's textures
+        (:mod:`sensors.render.textures`) are drawn here, once per drive (plain draws none)."""
+        c, rng = self.conditions, stream_rng(self.seed, Stream.RENDER_STATIC_MESHES)
+        self._textures: StaticTextures | None = None
+        self._gl_textures: dict[int, pyrender.Texture] = {}
+        if self.look.textures == "plain":
+            ground, self._tiles = static_world_meshes(static_world, rng, self.seed, far_m=self.settings.zfar_m)
+            return _pyrender_mesh(ground, 0.0, 1.0, baked=c, sun_rgb=self._sun_rgb, recolour=self._recolour)
+        self._textures = StaticTextures.draw(self.seed, self.look.textures, static_world)
+        ground, skins = self._textures.ground(static_ground_parts(static_world, rng, far_m=self.settings.zfar_m))
+        self._tiles = RoadsideTiles.of(static_world, self.seed)
+        return _skinned_mesh(ground, skins, self._gl_textures, c, sun_rgb=self._sun_rgb, recolour=self._recolour)
 
     def _view(self, i: int, calib: CameraCalibration, contexts: _RenderContexts) -> _CameraView:
         """Camera ``i``'s node in the scene and what its frames need; through a distorting lens everything
@@ -947,11 +1005,19 @@ class CameraRenderer:
                 self._scene.remove_node(node)
         new = [int(t) for t in wanted if int(t) not in self._tile_nodes]
         if new:
-            meshes = [_pyrender_mesh(self._tiles.mesh(t), 0.0, 1.0, baked=self.conditions, sun_rgb=self._sun_rgb,
-                                     recolour=self._recolour) for t in new]
+            meshes = [self._tile_mesh(t) for t in new]
             for t, mesh in zip(new, meshes, strict=True):
                 self._tile_nodes[t] = self._scene.add(mesh, name=f"tile {t}")
             self._contexts.bake(meshes)
+
+    def _tile_mesh(self, tile: int) -> pyrender.Mesh:
+        """Roadside tile ``tile``'s pyrender mesh, its light baked in (and the look's textures on it)."""
+        if self._textures is None:
+            return _pyrender_mesh(self._tiles.mesh(tile), 0.0, 1.0, baked=self.conditions, sun_rgb=self._sun_rgb,
+                                  recolour=self._recolour)
+        mesh, skins = self._textures.tile(self._tiles, tile)
+        return _skinned_mesh(mesh, skins, self._gl_textures, self.conditions, sun_rgb=self._sun_rgb,
+                             recolour=self._recolour)
 
     def _render_passes(self, view: _CameraView, T_world_from_cam: np.ndarray, drawn: list[pyrender.Node]
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
