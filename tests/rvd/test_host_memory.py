@@ -51,6 +51,7 @@ def test_retained_memory_is_reused_without_page_faults() -> None:
     assert applied
     # Once the heap has grown to a step's peak most steps fault nothing. Torch's worker threads
     # allocate from glibc arenas of their own, and now and then one touches a fresh 32 MB of its
-    # heap (8192 pages) a few steps late: measured over six runs, 0-2 such steps in the last six.
+    # heap (8192 pages) a few steps late: measured over six runs, 0-2 such steps in the last six, and once
+    # (a CI run of 2026-12-23) one step of five at once, 40 960 pages.
     assert sorted(faults)[len(faults) // 2] < 100
-    assert sum(faults) < 40_000  # against about 6 x 164k without it
+    assert sum(faults) < 100_000  # a tenth of the about 6 x 164k without it
