@@ -114,7 +114,10 @@ class SimulationTimeCondition:
 
 
 @dataclass(frozen=True)
-class RelativeDistanceCondition:
+class _RelativeCondition:
+    """A condition between the ``triggering`` entities and ``ref``: the gap measured as ``distance_type``
+    (bumper to bumper with ``freespace``) compared with ``value`` by ``rule``."""
+
     triggering: tuple[str, ...]
     rule_all: bool
     ref: str
@@ -125,14 +128,13 @@ class RelativeDistanceCondition:
 
 
 @dataclass(frozen=True)
-class TimeHeadwayCondition:
-    triggering: tuple[str, ...]
-    rule_all: bool
-    ref: str
-    distance_type: Literal["longitudinal", "lateral", "euclidean"]
-    freespace: bool
-    value: float
-    rule: Rule
+class RelativeDistanceCondition(_RelativeCondition):
+    """``value`` in metres."""
+
+
+@dataclass(frozen=True)
+class TimeHeadwayCondition(_RelativeCondition):
+    """``value`` in seconds: the gap over the triggering entity's speed."""
 
 
 @dataclass(frozen=True)

@@ -134,6 +134,17 @@ class _Reader:
 
     # --- values
 
+    def entity_refs(self, el: ET.Element, path: str, names: set[str]) -> list[str]:
+        """The ``entityRef`` of every ``EntityRef`` child of ``el``, each the name of a declared entity."""
+        refs = []
+        for ref in self.children(el, path, ("EntityRef",)):
+            self.attrs(ref, f"{path}/EntityRef", ("entityRef",))
+            name = self.raw(ref, f"{path}/EntityRef", "entityRef")
+            if name not in names:
+                raise self.fail(f"{path}/EntityRef@entityRef", f"no entity named {name!r}")
+            refs.append(name)
+        return refs
+
     def raw(self, el: ET.Element, path: str, name: str, default: str | None = None) -> str:
         text = el.get(name)
         if text is None:
@@ -539,16 +550,10 @@ class _Parser:
         r.attrs(actors_el, aw, ("selectTriggeringEntities",))
         if r.boolean(actors_el, aw, "selectTriggeringEntities", False):
             raise r.fail(f"{aw}@selectTriggeringEntities=true", f"{SUBSET}: the actors are named")
-        actors = []
-        for ref in r.children(actors_el, aw, ("EntityRef",)):
-            r.attrs(ref, f"{aw}/EntityRef", ("entityRef",))
-            actor = r.raw(ref, f"{aw}/EntityRef", "entityRef")
-            if actor not in names:
-                raise r.fail(f"{aw}/EntityRef@entityRef", f"no entity named {actor!r}")
-            if actor == ego:
-                raise r.fail(f"{aw}/EntityRef[{actor}]", "the ego is driven by SUMO's driver model: rvd's subset "
-                             "scripts every entity but the ego (docs/openscenario.md)")
-            actors.append(actor)
+        actors = r.entity_refs(actors_el, aw, names)
+        if ego in actors:
+            raise r.fail(f"{aw}/EntityRef[{ego}]", "the ego is driven by SUMO's driver model: rvd's subset "
+                         "scripts every entity but the ego (docs/openscenario.md)")
         if not actors:
             raise r.fail(aw, "no EntityRef: the maneuvers would act on nobody")
         maneuvers = []
@@ -836,13 +841,7 @@ def _entity_condition(r: _Reader, body: ET.Element, bw: str, names: set[str]) ->
     tw = f"{bw}/TriggeringEntities"
     r.attrs(te, tw, ("triggeringEntitiesRule",))
     rule_all = r.enum(te, tw, "triggeringEntitiesRule", ("any", "all")) == "all"
-    triggering = []
-    for ref in r.children(te, tw, ("EntityRef",)):
-        r.attrs(ref, f"{tw}/EntityRef", ("entityRef",))
-        name = r.raw(ref, f"{tw}/EntityRef", "entityRef")
-        if name not in names:
-            raise r.fail(f"{tw}/EntityRef@entityRef", f"no entity named {name!r}")
-        triggering.append(name)
+    triggering = r.entity_refs(te, tw, names)
     if not triggering:
         raise r.fail(tw, "no EntityRef")
     ew = f"{bw}/EntityCondition"
