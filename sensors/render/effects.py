@@ -78,8 +78,7 @@ def apply_gains(rgb: np.ndarray, gains: np.ndarray, linear_scalar: float = 1.0) 
     """``rgb`` (H, W, 3) uint8 times ``gains`` (H, W, 3) (8-bit domain factors) and a linear gain
     ``linear_scalar``, rounded and saturated to uint8."""
     scale = float(linear_scalar) ** (1.0 / GAMMA)
-    out = cv2.multiply(rgb.astype(np.float32), gains, scale=scale)
-    return cv2.convertScaleAbs(out)  # rounds and saturates to [0, 255]
+    return cv2.multiply(rgb, gains, scale=scale, dtype=cv2.CV_8U)  # in float, rounded and saturated to [0, 255]
 
 
 # --------------------------------------------------------------------------- shadows
@@ -101,17 +100,29 @@ def shadow_outline_world(points_body: np.ndarray, pose: np.ndarray, sun_dir_worl
     ``pose`` (4,) x, y, z, yaw of its footprint centre; ``sun_dir_world`` (3,) unit vector towards the
     sun. Each point is moved along the sun's rays to the plane ``z = pose z``; the outline is the convex
     hull of what lands there (counter-clockwise), or None for a sun lower than 2 degrees."""
+    return shadow_outlines_world([points_body], np.asarray(pose, dtype=np.float64)[None], sun_dir_world)[0]
+
+
+def shadow_outlines_world(points_body: list[np.ndarray], poses: np.ndarray,
+                          sun_dir_world: np.ndarray) -> list[np.ndarray | None]:
+    """:func:`shadow_outline_world` of many actors at once: ``points_body`` one (P_i, 3) array per actor,
+    ``poses`` (N, 4); the points of all of them moved in one go, each outline's hull on its own."""
     d = np.asarray(sun_dir_world, dtype=np.float64)
-    if d[2] < _MIN_SUN_SIN:
-        return None
-    c, s = np.cos(pose[3]), np.sin(pose[3])
-    p = np.asarray(points_body, dtype=np.float64)
-    x = c * p[:, 0] - s * p[:, 1] + pose[0]
-    y = s * p[:, 0] + c * p[:, 1] + pose[1]
+    if d[2] < _MIN_SUN_SIN or not len(points_body):
+        return [None] * len(points_body)
+    counts = [len(p) for p in points_body]
+    p = np.concatenate([np.asarray(q, dtype=np.float64).reshape(-1, 3) for q in points_body])
+    pose = np.repeat(np.asarray(poses, dtype=np.float64).reshape(-1, 4), counts, axis=0)
+    c, s = np.cos(pose[:, 3]), np.sin(pose[:, 3])
+    x = c * p[:, 0] - s * p[:, 1] + pose[:, 0]
+    y = s * p[:, 0] + c * p[:, 1] + pose[:, 1]
     along = p[:, 2] / d[2]  # height above the ground over the sun's sine: the run to the ground
     xy = np.column_stack([x - d[0] * along, y - d[1] * along]).astype(np.float32)
-    hull = cv2.convexHull(xy).reshape(-1, 2).astype(np.float64)
-    return np.column_stack([hull, np.full(len(hull), pose[2])])
+    out: list[np.ndarray | None] = []
+    for part, z in zip(np.split(xy, np.cumsum(counts)[:-1]), np.asarray(poses).reshape(-1, 4)[:, 2], strict=True):
+        hull = cv2.convexHull(part).reshape(-1, 2).astype(np.float64)
+        out.append(np.column_stack([hull, np.full(len(hull), z)]))
+    return out
 
 
 def _clip_near(points_cam: np.ndarray, znear: float) -> np.ndarray:
@@ -157,10 +168,11 @@ def shadow_mask(outlines_world: list[np.ndarray], T_cam_from_world: np.ndarray, 
 
 
 def darken(rgb: np.ndarray, where: np.ndarray, factor: np.ndarray) -> np.ndarray:
-    """``rgb`` (H, W, 3) uint8 with the pixels of ``where`` (H, W) bool multiplied by ``factor`` (3,)."""
+    """``rgb`` (H, W, 3) uint8 with the pixels of ``where`` (H, W) bool multiplied by ``factor`` (3,), rounded."""
     out = rgb.copy()
-    px = out[where].astype(np.float32)
-    out[where] = np.clip(np.rint(px * factor), 0, 255).astype(np.uint8)
+    f = np.asarray(factor, dtype=np.float64).reshape(3)
+    cv2.copyTo(cv2.multiply(rgb, (float(f[0]), float(f[1]), float(f[2]), 0.0)), np.ascontiguousarray(where).view(
+        np.uint8), out)
     return out
 
 
@@ -177,4 +189,5 @@ def jpeg_round_trip(rgb: np.ndarray, quality: int) -> np.ndarray:
 
 
 __all__ = ["GAMMA", "apply_gains", "auto_exposure_gain", "darken", "gain_map", "jpeg_round_trip", "metered_luma",
-           "shadow_darkening", "shadow_mask", "shadow_outline_world", "vignetting_gain"]
+           "shadow_darkening", "shadow_mask", "shadow_outline_world",
+           "shadow_outlines_world", "vignetting_gain"]

@@ -25,13 +25,14 @@ Frames: world z up; ``R_cam_from_world`` (3, 3) to the OpenCV camera frame (x ri
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-#: The most passes of the two-tap gather (2^passes taps: 16) and splat samples per moving actor pixel (a longer
-#: streak is sampled every |d| / 16 px).
+#: The most passes of the two-tap gather (2^passes taps: 16, one a pixel for a streak of 16 px; a longer one is
+#: sampled every |d| / 16 px) and splat samples per moving actor pixel (likewise).
 MAX_GATHER_PASSES = 4
 MAX_SPLAT_SAMPLES = 16
 #: Below this displacement (px) a pixel is not blurred.
@@ -46,6 +47,41 @@ class Movers:
     centre_w: np.ndarray
     velocity_w: np.ndarray
     yaw_rate: np.ndarray
+
+
+@dataclass(frozen=True)
+class FrameFlow:
+    """One frame's image flow (px/s): ``static`` (H, W, 2), every pixel as part of the static world (a view of
+    (2, H, W) planes, so that each component is contiguous for OpenCV), and at the drawn actors' pixels
+    (``rows``, ``cols`` (M,) int64, row-major; ``slots`` 1..n) their own flow ``actor`` (M, 2) float32 with
+    ``own`` (M,) float32 its speed against the static world's, ``|actor - static|``."""
+
+    static: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    actor: np.ndarray
+    own: np.ndarray
+
+    @classmethod
+    def from_arrays(cls, static: np.ndarray, full: np.ndarray, slots: np.ndarray, n: int) -> FrameFlow:
+        """The flow of ``static`` and ``full`` (H, W, 2) px/s, ``full`` read at the pixels of ``slots`` 1..n."""
+        rows, cols = _actor_pixels(slots, n)
+        actor = np.asarray(full, dtype=np.float32)[rows, cols]
+        own = _length(actor - np.asarray(static, dtype=np.float32)[rows, cols])
+        return cls(static=_planar(*_planes(static)), rows=rows, cols=cols, actor=actor, own=own)
+
+    @property
+    def full(self) -> np.ndarray:
+        """The flow of every pixel (H, W, 2): the static world's, the actors' own at their pixels."""
+        out = self.static.copy()
+        out[self.rows, self.cols] = self.actor
+        return out
+
+    def moving(self, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The actor pixels (rows, cols (K,)) that move against the static world by at least
+        :data:`MIN_STREAK_PX` over ``seconds``, and their flow (K, 2) px/s."""
+        keep = self.own * np.float32(seconds) >= MIN_STREAK_PX
+        return self.rows[keep], self.cols[keep], self.actor[keep]
 
 
 def _rays(K: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -65,118 +101,197 @@ def _image_velocity(K: np.ndarray, P: tuple[np.ndarray, np.ndarray, np.ndarray],
     return np.stack([du, dv], axis=-1).astype(np.float32)
 
 
+def _planes(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two components (H, W) of a field ``v`` (H, W, 2), each contiguous (no copy for a planar field:
+    :func:`pixel_flow` returns its flows as views of (2, H, W) planes)."""
+    return (np.ascontiguousarray(v[..., 0], dtype=np.float32), np.ascontiguousarray(v[..., 1], dtype=np.float32))
+
+
+def _planar(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The field (H, W, 2) of components ``u`` and ``v`` (H, W), stored as planes (a view of (2, H, W))."""
+    planes = np.empty((2, *u.shape), np.float32)
+    planes[0], planes[1] = u, v
+    return planes.transpose(1, 2, 0)
+
+
+def _length(v: np.ndarray) -> np.ndarray:
+    """|v| (...) float32 of vectors ``v`` (..., 2) (``cv2.magnitude``: a sum over a last axis of two is slow)."""
+    if v.ndim == 3:
+        return cv2.magnitude(*_planes(v))
+    return np.hypot(v[..., 0], v[..., 1]).astype(np.float32)
+
+
 def pixel_flow(depth: np.ndarray, slots: np.ndarray, K: np.ndarray, T_world_from_cam: np.ndarray,
                ego_position_w: np.ndarray, ego_velocity_w: np.ndarray, ego_yaw_rate: float,
-               movers: Movers | None) -> tuple[np.ndarray, np.ndarray]:
-    """The image flow of every pixel, px/s: ``(static, full)``, each (H, W, 2) float32.
+               movers: Movers | None) -> FrameFlow:
+    """The image flow of every pixel, px/s (:class:`FrameFlow`).
 
     ``static`` treats every pixel as part of the static world (the camera's motion alone; sky pixels,
-    ``depth == 0``, at infinity: the camera's rotation alone); ``full`` adds, at the pixels of drawn actors
-    (``slots`` 1..n, n the rows of ``movers``), each actor's rigid motion. ``depth`` (H, W) m along the
+    ``depth == 0``, at infinity: the camera's rotation alone); at the pixels of drawn actors (``slots`` 1..n,
+    n the rows of ``movers``) ``actor`` adds each actor's rigid motion. ``depth`` (H, W) m along the
     optical axis; ``ego_position_w`` (3,) the point the ego's yaw rate turns about; velocities world frame.
+
+    A static point at normalised image position ``(x, y)`` and depth ``Z``, seen from a camera moving at ``v``
+    and turning at ``omega`` (camera frame), moves at ``f (x v_z - v_x) / Z + f (-omega_y (1 + x^2) + omega_z y
+    + omega_x x y)`` px/s in u (and likewise in v): a part in inverse depth and a rotational part that does not
+    depend on depth, each a few operations on rows and columns (the classical decomposition of the flow).
     """
     h, w = depth.shape
     x, y = _rays(K, h, w)
+    fx, fy = np.float32(K[0, 0]), np.float32(K[1, 1])
     R_wc = np.asarray(T_world_from_cam, dtype=np.float64)[:3, :3]
     R_cw = R_wc.T
     C_w = np.asarray(T_world_from_cam, dtype=np.float64)[:3, 3]
     e = np.asarray(ego_position_w, dtype=np.float64)
     w_ego = float(ego_yaw_rate)
     v_cam_w = np.asarray(ego_velocity_w, dtype=np.float64) + w_ego * np.array([-(C_w[1] - e[1]), C_w[0] - e[0], 0.0])
-    omega_c = (R_cw @ np.array([0.0, 0.0, w_ego])).astype(np.float32)
-    v_cam_c = (R_cw @ v_cam_w).astype(np.float32)
-    sky = depth <= 0
-    Z = np.where(sky, np.float32(1.0), depth).astype(np.float32)
-    X, Y = x * Z, y * Z
-    # A static point seen from a moving, turning camera: dP/dt = -v_cam - omega x P (camera frame).
-    trans = np.where(sky, np.float32(0.0), np.float32(1.0))
-    Vx = -v_cam_c[0] * trans - (omega_c[1] * Z - omega_c[2] * Y)
-    Vy = -v_cam_c[1] * trans - (omega_c[2] * X - omega_c[0] * Z)
-    Vz = -v_cam_c[2] * trans - (omega_c[0] * Y - omega_c[1] * X)
-    static = _image_velocity(K, (X, Y, Z), (Vx, Vy, Vz))
-    full = static
-    if movers is not None and len(movers.yaw_rate):
-        n = len(movers.yaw_rate)
-        rows, cols = np.nonzero((slots >= 1) & (slots <= n))
-        if len(rows):
-            full = static.copy()
-            j = slots[rows, cols] - 1
-            P_c = np.stack([X[rows, cols], Y[rows, cols], Z[rows, cols]], axis=1).astype(np.float64)
-            P_w = P_c @ R_wc.T + C_w
-            c = np.asarray(movers.centre_w, dtype=np.float64)[j]
-            om = np.asarray(movers.yaw_rate, dtype=np.float64)[j]
-            v_w = np.asarray(movers.velocity_w, dtype=np.float64)[j] + np.stack(
-                [-om * (P_w[:, 1] - c[:, 1]), om * (P_w[:, 0] - c[:, 0]), np.zeros_like(om)], axis=1)
-            extra = (v_w @ R_cw.T).astype(np.float32)  # the point's own velocity, camera frame
-            P = (P_c[:, 0].astype(np.float32), P_c[:, 1].astype(np.float32), P_c[:, 2].astype(np.float32))
-            V = (Vx[rows, cols] + extra[:, 0], Vy[rows, cols] + extra[:, 1], Vz[rows, cols] + extra[:, 2])
-            full[rows, cols] = _image_velocity(K, P, V)
-    return static, full
+    o0, o1, o2 = (np.float32(c) for c in R_cw @ np.array([0.0, 0.0, w_ego]))
+    v0, v1, v2 = (np.float32(c) for c in R_cw @ v_cam_w)
+    depth = np.asarray(depth, dtype=np.float32)
+    inv = np.zeros((h, w), np.float32)  # 1 / Z; 0 for the sky (at infinity: no translational flow)
+    np.divide(np.float32(1.0), np.maximum(depth, np.float32(1e-3)), out=inv, where=depth > 0)
+    planes = np.empty((2, h, w), np.float32)  # the flows are (H, W, 2) views of planes (for cv2, per component)
+    du, dv = planes
+    np.multiply(inv, fx * (x * v2 - v0), out=du)
+    du += (fx * o0 * x) * y
+    du += fx * (-o1 * (1.0 + x * x))
+    du += fx * o2 * y
+    np.multiply(inv, fy * (y * v2 - v1), out=dv)
+    dv += (fy * -o1 * x) * y
+    dv += fy * (o0 * (1.0 + y * y))
+    dv += fy * -o2 * x
+    static = planes.transpose(1, 2, 0)
+    n = 0 if movers is None else len(movers.yaw_rate)
+    rows, cols = _actor_pixels(slots, n)
+    actor = np.zeros((len(rows), 2), np.float32)
+    if len(rows):
+        j = slots[rows, cols] - 1
+        Z = np.maximum(depth[rows, cols], np.float32(1e-3))
+        P_c = np.stack([x[0, cols] * Z, y[rows, 0] * Z, Z], axis=1).astype(np.float64)
+        P_w = P_c @ R_wc.T + C_w
+        c = np.asarray(movers.centre_w, dtype=np.float64)[j]
+        om = np.asarray(movers.yaw_rate, dtype=np.float64)[j]
+        v_w = np.asarray(movers.velocity_w, dtype=np.float64)[j] + np.stack(
+            [-om * (P_w[:, 1] - c[:, 1]), om * (P_w[:, 0] - c[:, 0]), np.zeros_like(om)], axis=1)
+        # The point's velocity relative to the camera (camera frame): its own less the camera's motion.
+        rel = v_w @ R_cw.T - np.array([v0, v1, v2], np.float64) - np.cross([o0, o1, o2], P_c)
+        P = (P_c[:, 0].astype(np.float32), P_c[:, 1].astype(np.float32), P_c[:, 2].astype(np.float32))
+        actor = _image_velocity(K, P, tuple(rel[:, k].astype(np.float32) for k in range(3)))
+    own = _length(actor - np.stack([du[rows, cols], dv[rows, cols]], axis=1))
+    return FrameFlow(static=static, rows=rows, cols=cols, actor=actor, own=own)
 
 
+@functools.lru_cache(maxsize=8)
 def _grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pixel's column and row (H, W) float32, read-only (shared by every frame of a size)."""
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    gx.flags.writeable = gy.flags.writeable = False
     return gx, gy
+
+
+def _actor_pixels(slots: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns (M,) int64, in row-major order, of the pixels of drawn actors (``slots`` 1..n)."""
+    if n <= 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    points = cv2.findNonZero(cv2.inRange(np.asarray(slots, dtype=np.int32), 1, int(n)))
+    if points is None:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return points[:, 0, 1].astype(np.int64), points[:, 0, 0].astype(np.int64)
+
+
+def _span(along: np.ndarray) -> tuple[int, int] | None:
+    """First and one past the last index of a 1-D bool array's True values, or None."""
+    where = np.flatnonzero(along)
+    return (int(where[0]), int(where[-1]) + 1) if len(where) else None
 
 
 def gather_blur(image: np.ndarray, displacement: np.ndarray) -> np.ndarray:
     """``image`` (H, W, C) float32 or uint8 averaged along ``displacement`` (H, W, 2) px (the path over the
     exposure, centred): ``2^p`` taps at the midpoints of ``[-1/2, 1/2] d``, as ``p`` passes of a two-tap
-    filter. Each pixel gets the passes its own displacement needs (``p = ceil(log2 |d|) + 1``, at most
-    :data:`MAX_GATHER_PASSES`; none below :data:`MIN_STREAK_PX`), each pass computed on the bounding box of
-    the pixels that still need it."""
-    mag = np.sqrt((displacement ** 2).sum(axis=-1)) if displacement.size else np.zeros(displacement.shape[:2])
-    if not mag.size or float(mag.max()) < MIN_STREAK_PX:
+    filter. Each pixel gets the passes its own displacement needs (``p = max(1, ceil(log2 |d|))``: taps at most
+    a pixel apart, each bilinear, which is the box filter of the streak over the pixel's own footprint; at most
+    :data:`MAX_GATHER_PASSES`; none up to :data:`MIN_STREAK_PX`): pass ``i`` reaches the pixels longer than
+    :data:`MIN_STREAK_PX` (i = 1) or ``2^(i - 1)`` px, computed on their bounding box."""
+    if not displacement.size:
         return image
-    need = np.clip(np.ceil(np.log2(np.maximum(mag, 1.0))) + 1, 1, MAX_GATHER_PASSES).astype(np.int8)
-    need[mag < MIN_STREAK_PX] = 0
+    mag = _length(displacement)
+    row_max, col_max = mag.max(axis=1), mag.max(axis=0)
+    if float(row_max.max()) < MIN_STREAK_PX:
+        return image
     h, w = image.shape[:2]
+    gx, gy = _grid(h, w)
+    dx, dy = _planes(displacement)
     out = image.copy()
-    for i in range(1, int(need.max()) + 1):
-        todo = need >= i
-        rows, cols = np.flatnonzero(todo.any(axis=1)), np.flatnonzero(todo.any(axis=0))
-        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-        step = displacement[r0:r1, c0:c1] / np.float32(2 ** (i + 1))
-        reach = int(np.ceil(np.abs(step).max())) + 2
-        R0, R1, C0, C1 = max(r0 - reach, 0), min(r1 + reach, h), max(c0 - reach, 0), min(c1 + reach, w)
-        gx, gy = _grid(r1 - r0, c1 - c0)
-        gx += np.float32(c0 - C0)
-        gy += np.float32(r0 - R0)
-        source = np.ascontiguousarray(out[R0:R1, C0:C1])
-        a = cv2.remap(source, gx + step[..., 0], gy + step[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        b = cv2.remap(source, gx - step[..., 0], gy - step[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        mixed = cv2.addWeighted(a, 0.5, b, 0.5, 0.0).reshape(r1 - r0, c1 - c0, -1)
-        target = out[r0:r1, c0:c1].reshape(r1 - r0, c1 - c0, -1)
-        np.copyto(target, mixed, where=todo[r0:r1, c0:c1, None])
+    for i in range(1, MAX_GATHER_PASSES + 1):
+        threshold = MIN_STREAK_PX if i == 1 else 2.0 ** (i - 1)
+        rows, cols = _span(row_max > threshold), _span(col_max > threshold)
+        if rows is None or cols is None:
+            break
+        box = (slice(*rows), slice(*cols))
+        # The pass's half step, zero where a pixel needs no more passes: its two taps then both fall on the
+        # pixel itself, which the average keeps exactly (no mask to copy through).
+        todo = cv2.threshold(mag[box], threshold, 2.0 ** -(i + 1), cv2.THRESH_BINARY)[1]
+        sx, sy = cv2.multiply(dx[box], todo), cv2.multiply(dy[box], todo)
+        bx, by = gx[box], gy[box]
+        a = cv2.remap(out, cv2.add(bx, sx), cv2.add(by, sy), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        b = cv2.remap(out, cv2.subtract(bx, sx), cv2.subtract(by, sy), cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE)
+        out[box] = cv2.addWeighted(a, 0.5, b, 0.5, 0.0).reshape(out[box].shape)
     return out
+
+
+def _splat_in_box(colours: np.ndarray, rows: np.ndarray, cols: np.ndarray, displacement: np.ndarray,
+                  h: int, w: int) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """:func:`splat_streaks` on the bounding box of the samples: colour (h', w', C), coverage (h', w') and the
+    box's top-left pixel (row, col)."""
+    c = colours.shape[1]
+    if not len(rows):
+        return np.zeros((0, 0, c), np.float32), np.zeros((0, 0), np.float32), (0, 0)
+    # Each pixel's samples: ceil(|d|) + 1 (at most MAX_SPLAT_SAMPLES), up to a power of two, so that the
+    # pixels fall into a few groups of one sample count each.
+    need = np.clip(np.ceil(_length(displacement)) + 1, 1, MAX_SPLAT_SAMPLES)
+    counts = np.minimum(2 ** np.ceil(np.log2(need)).astype(np.int64), MAX_SPLAT_SAMPLES)
+    xs, ys, shares, sources = [], [], [], []
+    for k in np.unique(counts):
+        group = np.flatnonzero(counts == k)
+        s = (np.arange(k, dtype=np.float32) + 0.5) / k - 0.5
+        xs.append((cols[group][None, :].astype(np.float32) + s[:, None] * displacement[group, 0][None, :]).ravel())
+        ys.append((rows[group][None, :].astype(np.float32) + s[:, None] * displacement[group, 1][None, :]).ravel())
+        shares.append(np.full(k * len(group), 1.0 / k, np.float32))
+        sources.append(np.tile(group, int(k)))
+    x, y, share, sample_source = (np.concatenate(a) for a in (xs, ys, shares, sources))
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = x - x0, y - y0
+    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+    bx0, by0 = max(int(x0.min()), 0), max(int(y0.min()), 0)
+    bx1, by1 = min(int(x0.max()) + 2, w), min(int(y0.max()) + 2, h)
+    if bx1 <= bx0 or by1 <= by0:
+        return np.zeros((0, 0, c), np.float32), np.zeros((0, 0), np.float32), (0, 0)
+    bw, bh = bx1 - bx0, by1 - by0
+    xi = np.concatenate([x0, x0 + 1, x0, x0 + 1])
+    yi = np.concatenate([y0, y0, y0 + 1, y0 + 1])
+    weight = np.concatenate([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]) * np.tile(share, 4)
+    ok = (xi >= bx0) & (xi < bx1) & (yi >= by0) & (yi < by1)
+    idx = ((yi - by0) * bw + (xi - bx0))[ok]
+    weight = weight[ok]
+    source = np.tile(sample_source, 4)[ok]  # each sample's pixel
+    cov = np.bincount(idx, weight, minlength=bh * bw)
+    acc = np.stack([np.bincount(idx, weight * colours[source, ch], minlength=bh * bw) for ch in range(c)], axis=-1)
+    return (acc.reshape(bh, bw, c).astype(np.float32), cov.reshape(bh, bw).astype(np.float32), (by0, bx0))
 
 
 def splat_streaks(colours: np.ndarray, rows: np.ndarray, cols: np.ndarray, displacement: np.ndarray,
                   h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     """Spread the pixels (``rows``, ``cols``; ``colours`` (M, C) float32) each along its ``displacement``
-    (M, 2) px, in equal shares at the midpoints of ``[-1/2, 1/2] d`` (bilinear). Returns the accumulated
+    (M, 2) px, in equal shares at the midpoints of ``[-1/2, 1/2] d`` (bilinear; ``ceil(|d|) + 1`` samples or
+    more, at most :data:`MAX_SPLAT_SAMPLES`). Returns the accumulated
     colour (H, W, C) and coverage (H, W) float32: a pixel wholly covered over the exposure has 1."""
-    longest = float(np.sqrt((displacement ** 2).sum(axis=1)).max()) if len(rows) else 0.0
-    k = int(np.clip(np.ceil(longest) + 1, 1, MAX_SPLAT_SAMPLES))
-    s = (np.arange(k, dtype=np.float32) + 0.5) / k - 0.5
-    x = cols[None, :].astype(np.float32) + s[:, None] * displacement[None, :, 0]
-    y = rows[None, :].astype(np.float32) + s[:, None] * displacement[None, :, 1]
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = x - x0, y - y0
-    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
-    c = colours.shape[1]
-    acc = np.zeros((c, h * w), dtype=np.float64)
-    cov = np.zeros(h * w, dtype=np.float64)
-    share = np.float32(1.0 / k)
-    for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
-        xi, yi = x0 + dx, y0 + dy
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-        idx = (yi * w + xi)[ok]
-        weight = (wgt * share)[ok]
-        cov += np.bincount(idx, weight, minlength=h * w)
-        for ch in range(c):
-            acc[ch] += np.bincount(idx, (weight * np.broadcast_to(colours[:, ch], wgt.shape)[ok]), minlength=h * w)
-    return (acc.T.reshape(h, w, c).astype(np.float32), cov.reshape(h, w).astype(np.float32))
+    acc, cov, (r0, c0) = _splat_in_box(colours, rows, cols, displacement, h, w)
+    full_acc = np.zeros((h, w, colours.shape[1]), np.float32)
+    full_cov = np.zeros((h, w), np.float32)
+    full_acc[r0:r0 + acc.shape[0], c0:c0 + acc.shape[1]] = acc
+    full_cov[r0:r0 + cov.shape[0], c0:c0 + cov.shape[1]] = cov
+    return full_acc, full_cov
 
 
 def fill_holes(image: np.ndarray, holes: np.ndarray, margin: int = 4) -> np.ndarray:
@@ -188,17 +303,25 @@ def fill_holes(image: np.ndarray, holes: np.ndarray, margin: int = 4) -> np.ndar
     knows its place, the coarser levels blended up bilinearly. A hole's value is a weighted mean of the known
     pixels around it (within their range: no overshoot), smooth across the hole; a few ms where inpainting
     (OpenCV's Navier-Stokes) took tens."""
-    rows, cols = np.nonzero(holes)
-    if not len(rows):
+    x, y, bw, bh = cv2.boundingRect(np.ascontiguousarray(holes).view(np.uint8))
+    if not bw:
         return image
     h, w = holes.shape
-    y0, y1 = max(int(rows.min()) - margin, 0), min(int(rows.max()) + margin + 1, h)
-    x0, x1 = max(int(cols.min()) - margin, 0), min(int(cols.max()) + margin + 1, w)
-    known = (~holes[y0:y1, x0:x1]).astype(np.float32)
-    crop = np.ascontiguousarray(image[y0:y1, x0:x1], dtype=np.float32)
+    y0, y1 = max(y - margin, 0), min(y + bh + margin, h)
+    x0, x1 = max(x - margin, 0), min(x + bw + margin, w)
+    inside = holes[y0:y1, x0:x1]
+    known = (~inside).astype(np.float32)
+    crop = np.ascontiguousarray(image[y0:y1, x0:x1], dtype=np.float32).reshape(y1 - y0, x1 - x0, -1)
+    hh, ww = known.shape
+    size = ((ww + 1) // 2, (hh + 1) // 2)  # the known pixels stay; the holes take the coarser levels' mean
+    coarse = _push_pull(cv2.resize(crop * known[..., None], size, interpolation=cv2.INTER_AREA).reshape(
+        size[1], size[0], -1), cv2.resize(known, size, interpolation=cv2.INTER_AREA))
+    up = cv2.resize(coarse, (ww, hh), interpolation=cv2.INTER_LINEAR).reshape(hh, ww, -1)
+    hole_rows, hole_cols = np.nonzero(inside)
+    values = up[hole_rows, hole_cols]
     out = image.copy()
-    filled = _push_pull(crop * known[..., None], known)
-    out[y0:y1, x0:x1] = np.clip(np.rint(filled), 0, 255) if image.dtype == np.uint8 else filled
+    region = out[y0:y1, x0:x1].reshape(hh, ww, -1)
+    region[hole_rows, hole_cols] = np.clip(np.rint(values), 0, 255) if image.dtype == np.uint8 else values
     return out
 
 
@@ -206,6 +329,7 @@ def _push_pull(weighted: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """The weighted mean image (h, w, C) of ``weighted`` (values times ``weight``) with ``weight`` (h, w) 0 at
     the holes: known pixels as they are, holes from the coarser levels (recursively, halving each time)."""
     h, w = weight.shape
+    weighted = weighted.reshape(h, w, -1)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = weighted / weight[..., None]
     if weight.min() > 0 or min(h, w) <= 1:
@@ -218,35 +342,36 @@ def _push_pull(weighted: np.ndarray, weight: np.ndarray) -> np.ndarray:
     return (np.nan_to_num(mean, nan=0.0) * keep + up * (1.0 - keep)).astype(np.float32)
 
 
-def motion_blur(linear: np.ndarray, slots: np.ndarray, n: int, static_flow: np.ndarray, full_flow: np.ndarray,
-                exposure_s: float) -> np.ndarray:
+def motion_blur(linear: np.ndarray, flow: FrameFlow, exposure_s: float) -> np.ndarray:
     """The image (H, W, 3) integrated over an exposure of ``exposure_s`` centred on its time: float32 linear
     light, or uint8 8-bit values (averaged as they are: the day's frames, where the steps of the 8-bit
     encoding's power law over a few pixels' streak are small beside the conversions' cost; the same type back).
 
     The static world (every pixel, with the moving actors' pixels filled from their surroundings) is
-    gathered along ``static_flow``; the pixels of drawn actors (``slots`` 1..n) that move against it are
-    splatted along ``full_flow`` and laid over it by their coverage."""
+    gathered along ``flow.static``; the pixels of drawn actors that move against it are splatted along their
+    own flow and laid over it by their coverage."""
     if exposure_s <= 0:
         return linear
     T = np.float32(exposure_s)
-    actor = (slots >= 1) & (slots <= n)
-    own = np.sqrt(((full_flow - static_flow) ** 2).sum(axis=-1)) * T
-    moving = actor & (own >= MIN_STREAK_PX)
-    background = fill_holes(linear, moving) if moving.any() else linear
-    out = gather_blur(background, static_flow * T)
-    if not moving.any():
-        return out if out is not background else linear
-    rows, cols = np.nonzero(moving)
-    acc, cov = splat_streaks(linear[rows, cols].astype(np.float32), rows, cols, full_flow[rows, cols] * T,
-                             *slots.shape)
-    covered_rows, covered_cols = np.flatnonzero(cov.any(axis=1)), np.flatnonzero(cov.any(axis=0))
-    r0, r1 = int(covered_rows[0]), int(covered_rows[-1]) + 1
-    c0, c1 = int(covered_cols[0]), int(covered_cols[-1]) + 1
-    c = cov[r0:r1, c0:c1, None]
-    mixed = acc[r0:r1, c0:c1] / np.maximum(c, np.float32(1.0)) + (1.0 - np.minimum(c, 1.0)) * out[r0:r1, c0:c1]
-    out = out.copy() if out is background else out
-    out[r0:r1, c0:c1] = np.clip(np.rint(mixed), 0, 255) if out.dtype == np.uint8 else mixed
+    rows, cols, actor = flow.moving(exposure_s)
+    h, w = linear.shape[:2]
+    if len(rows):
+        holes = np.zeros((h, w), bool)
+        holes[rows, cols] = True
+        background = fill_holes(linear, holes)
+    else:
+        background = linear
+    out = gather_blur(background, flow.static * T)
+    if not len(rows):
+        return out
+    acc, cov, (r0, c0) = _splat_in_box(linear[rows, cols].astype(np.float32), rows, cols, actor * T, h, w)
+    if not cov.size:
+        return out
+    box = (slice(r0, r0 + cov.shape[0]), slice(c0, c0 + cov.shape[1]))
+    c = cov[..., None]
+    mixed = acc / np.maximum(c, np.float32(1.0)) + (1.0 - np.minimum(c, np.float32(1.0))) * out[box]
+    out = out.copy() if out is linear else out
+    out[box] = np.clip(np.rint(mixed), 0, 255) if out.dtype == np.uint8 else mixed
     return out
 
 
@@ -267,13 +392,11 @@ class RollingShutter:
         for labels and depth) with the moving actors' old pixels filled from their surroundings, the moving
         actors' pixels written where their rows saw them."""
         base = array
-        if self.moving.any():
+        if len(self.src):
             if array.dtype == np.int32:  # labels: the background behind a moving actor holds none
                 base = np.where(self.moving, 0, array).astype(np.int32)
             else:
-                stack = array[..., None] if array.ndim == 2 else array
-                base = fill_holes(np.ascontiguousarray(stack, dtype=np.float32), self.moving)
-                base = (base[..., 0] if array.ndim == 2 else base).astype(array.dtype)
+                base = fill_holes(array, self.moving)
         out = warp(base, self.maps, nearest)
         if len(self.src):
             h, w = array.shape[:2]
@@ -282,29 +405,68 @@ class RollingShutter:
         return out
 
 
-def rolling_shutter(static_flow: np.ndarray, full_flow: np.ndarray, slots: np.ndarray, n: int, depth: np.ndarray,
-                    readout_s: float) -> RollingShutter | None:
+#: The static world's shutter maps: fixed-point steps on a grid this many times coarser, then one at full size.
+SHUTTER_COARSE = 4
+SHUTTER_COARSE_STEPS = 8
+
+
+def _row_delays(h: int, readout_s: float) -> np.ndarray:
+    """Each row's exposure time (h, 1) s after the frame's time, ``R ((y + 0.5) / h - 1/2)``."""
+    return (np.float32(readout_s) * ((np.arange(h, dtype=np.float32) + 0.5) / h - 0.5))[:, None]
+
+
+def _static_shutter_maps(fx: np.ndarray, fy: np.ndarray, readout_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The backward maps (two (H, W) float32) of the static world's rolling shutter: for each pixel ``q`` the
+    point ``p`` with ``p = q - f(p) d(q)``, ``f = (fx, fy)`` (H, W) px/s.
+
+    The fixed-point step ``p <- q - f(p) d`` contracts by about ``|grad f| d``, which near a fast camera's
+    bottom corners is 0.3-0.4 (the road a few metres ahead moves thousands of px/s): two steps at full size
+    leave pixels off by several. So :data:`SHUTTER_COARSE_STEPS` steps run on a grid :data:`SHUTTER_COARSE`
+    times coarser (the flow averaged), and one full-size step from there brings back the full-size flow's
+    detail (at depth edges): 99 % of the pixels within 0.03 px of the converged maps on a motorway frame of
+    the varied look, at the cost of about three full-size steps."""
+    h, w = fx.shape
+    k = SHUTTER_COARSE
+    hc, wc = -(-h // k), -(-w // k)
+    # The coarse grid: blocks of k x k pixels (the flow padded to whole blocks by replication and averaged over
+    # each), in coarse px/s; its pixel j is the full-size point k j + (k - 1) / 2, which is where cv2.resize's
+    # bilinear upsampling to (k hc, k wc) puts it.
+    pad = (0, k * hc - h, 0, k * wc - w)
+    cfx, cfy = (cv2.resize(cv2.copyMakeBorder(f, *pad, cv2.BORDER_REPLICATE), (wc, hc),
+                           interpolation=cv2.INTER_AREA) * np.float32(1.0 / k) for f in (fx, fy))
+    gxc, gyc = _grid(hc, wc)
+    dc = (np.float32(readout_s) * ((k * np.arange(hc, dtype=np.float32) + k / 2) / h - 0.5))[:, None]
+    dx, dy = cfx * dc, cfy * dc  # each coarse pixel's displacement q - p, coarse px
+    for _ in range(SHUTTER_COARSE_STEPS):
+        mx, my = gxc - dx, gyc - dy
+        dx = cv2.remap(cfx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) * dc
+        dy = cv2.remap(cfy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) * dc
+    gx, gy = _grid(h, w)
+    delay = _row_delays(h, readout_s)
+    mx = gx - cv2.resize(dx, (k * wc, k * hc), interpolation=cv2.INTER_LINEAR)[:h, :w] * np.float32(k)
+    my = gy - cv2.resize(dy, (k * wc, k * hc), interpolation=cv2.INTER_LINEAR)[:h, :w] * np.float32(k)
+    ax = cv2.remap(fx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    ay = cv2.remap(fy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return gx - ax * delay, gy - ay * delay
+
+
+def rolling_shutter(flow: FrameFlow, depth: np.ndarray, readout_s: float) -> RollingShutter | None:
     """The rolling shutter of readout ``readout_s`` (None: a global shutter) for a frame's flows.
 
     Row ``y`` is exposed at ``d(y) = R ((y + 0.5) / H - 1/2)`` after the frame's time. The static world's
-    flow is smooth, so its pixel ``q`` is found backwards: the point at ``q - f d`` (two fixed-point steps
-    from ``f(q)``). A moving actor's pixel ``p`` (``slots`` 1..n, moving against the static world by at least
+    flow is smooth, so its pixel ``q`` is found backwards: the point ``p = q - f(p) d`` (by fixed-point steps,
+    :func:`_static_shutter_maps`). A moving actor's pixel ``p`` (moving against the static world by at least
     :data:`MIN_STREAK_PX` over the readout) is carried forwards to ``p + f(p) d(y')``, ``y'`` its own new row
     (one fixed-point step), rounded to a pixel; where two land on one pixel the nearer (``depth``) wins."""
     if readout_s <= 0:
         return None
-    h, w = static_flow.shape[:2]
-    gx, gy = _grid(h, w)
-    delay = (np.float32(readout_s) * ((np.arange(h, dtype=np.float32) + 0.5) / h - 0.5))[:, None]
-    mx, my = gx - static_flow[..., 0] * delay, gy - static_flow[..., 1] * delay
-    for _ in range(2):
-        at = cv2.remap(static_flow, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        mx, my = gx - at[..., 0] * delay, gy - at[..., 1] * delay
-    own = np.sqrt(((full_flow - static_flow) ** 2).sum(axis=-1)) * np.float32(readout_s)
-    moving = (slots >= 1) & (slots <= n) & (own >= MIN_STREAK_PX)
-    rows, cols = np.nonzero(moving)
+    h, w = flow.static.shape[:2]
+    delay = _row_delays(h, readout_s)
+    mx, my = _static_shutter_maps(*_planes(flow.static), readout_s)
+    rows, cols, f = flow.moving(readout_s)
+    moving = np.zeros((h, w), bool)
+    moving[rows, cols] = True
     src = rows * w + cols
-    f = full_flow[rows, cols]
     ty = rows + f[:, 1] * delay[rows, 0]
     row_delay = np.float32(readout_s) * ((np.clip(np.rint(ty), 0, h - 1) + 0.5) / h - 0.5)
     x = np.rint(cols + f[:, 0] * row_delay).astype(np.int64)
@@ -327,6 +489,9 @@ __all__ = [
     "MAX_GATHER_PASSES",
     "MAX_SPLAT_SAMPLES",
     "MIN_STREAK_PX",
+    "SHUTTER_COARSE",
+    "SHUTTER_COARSE_STEPS",
+    "FrameFlow",
     "Movers",
     "RollingShutter",
     "fill_holes",

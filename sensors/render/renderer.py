@@ -98,7 +98,7 @@ from sensors.render.look import (
     with_lens,
 )
 from sensors.render.meshes import RoadsideTiles, actor_mesh, body_style, static_ground_parts, static_world_meshes
-from sensors.render.motion import Movers, RollingShutter, motion_blur, pixel_flow, rolling_shutter, warp
+from sensors.render.motion import FrameFlow, Movers, RollingShutter, motion_blur, pixel_flow, rolling_shutter, warp
 from sensors.render.textures import Skin, StaticTextures
 from sensors.render.truth import (
     CameraTruth,
@@ -489,14 +489,10 @@ class _Lit:
 
 @dataclass(frozen=True)
 class _FrameMotion:
-    """One frame's motion (a look with ``exposure_time_ms`` or ``rolling_shutter_ms``): the segmentation
-    ``slots`` and ``n`` drawn actors, the image flows (:func:`sensors.render.motion.pixel_flow`) and the
-    rolling ``shutter`` (None: a global shutter)."""
+    """One frame's motion (a look with ``exposure_time_ms`` or ``rolling_shutter_ms``): the image ``flow``
+    (:func:`sensors.render.motion.pixel_flow`) and the rolling ``shutter`` (None: a global shutter)."""
 
-    slots: np.ndarray
-    n: int
-    static: np.ndarray
-    full: np.ndarray
+    flow: FrameFlow
     shutter: RollingShutter | None
 
 
@@ -1063,11 +1059,10 @@ class CameraRenderer:
         yaw_rate[rows] = np.asarray(state.yaw_rate_rad_s, dtype=np.float64)[sel[rows]]
         movers = Movers(centre_w=poses[sel, :3], velocity_w=velocity, yaw_rate=yaw_rate)
         ego = np.asarray(state.ego_pose, dtype=np.float64)
-        static, full = pixel_flow(depth, slots, view.calib.K, T_world_from_cam, ego[:3],
-                                  np.asarray(state.ego_velocity_mps, dtype=np.float64),
-                                  float(state.ego_yaw_rate_rad_s), movers)
-        shutter = rolling_shutter(static, full, slots, len(sel), depth, self.look.rolling_shutter_ms * 1e-3)
-        return _FrameMotion(slots=slots, n=len(sel), static=static, full=full, shutter=shutter)
+        flow = pixel_flow(depth, slots, view.calib.K, T_world_from_cam, ego[:3],
+                          np.asarray(state.ego_velocity_mps, dtype=np.float64), float(state.ego_yaw_rate_rad_s),
+                          movers)
+        return _FrameMotion(flow=flow, shutter=rolling_shutter(flow, depth, self.look.rolling_shutter_ms * 1e-3))
 
     def _exposure_s(self, gain: float) -> float:
         """The frame's exposure time (s): the look's, grown with an auto-exposure gain up to NOISE_FREE_GAIN."""
@@ -1082,7 +1077,7 @@ class CameraRenderer:
             return image
         exposure = self._exposure_s(gain)
         if exposure > 0:  # in linear light on the lit path; on the day's 8-bit values on the other
-            image = motion_blur(image, motion.slots, motion.n, motion.static, motion.full, exposure)
+            image = motion_blur(image, motion.flow, exposure)
         return image if motion.shutter is None else motion.shutter.apply(image)
 
     def _finish(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, t_ns: int,
@@ -1191,18 +1186,15 @@ class CameraRenderer:
         convex hull cast along the sun's rays onto the flat ground under it (:mod:`sensors.render.effects`);
         where the ground shows inside it, the sun's share of the ground's baked light is taken out."""
         sun = np.asarray(self.conditions.sun_direction_world, dtype=np.float64)
-        outlines = []
-        for aid, pose in zip(ids, poses, strict=True):
-            outline = effects.shadow_outline_world(self._shadow_hull(int(aid)), pose, sun)
-            if outline is not None:
-                outlines.append(outline)
+        hulls = [self._shadow_hull(int(aid)) for aid in ids]
+        outlines = [o for o in effects.shadow_outlines_world(hulls, poses, sun) if o is not None]
         if not outlines:
             return colour
         cam = view.calib
         mask = effects.shadow_mask(outlines, T_cam_from_world, cam.K, cam.image_size.width_px,
                                    cam.image_size.height_px, self.settings.znear_m)
-        ground = mask & (slots == len(ids) + 1)
-        return effects.darken(colour, ground, self._shadow_factor) if ground.any() else colour
+        ground = cv2.bitwise_and(mask.view(np.uint8), cv2.compare(slots, len(ids) + 1, cv2.CMP_EQ))
+        return effects.darken(colour, ground.view(bool), self._shadow_factor) if cv2.countNonZero(ground) else colour
 
     def _lamp_glows(self, view: _CameraView, linear: np.ndarray, depth: np.ndarray,
                     lamps: tuple[np.ndarray, ...] | None, T_world_from_cam: np.ndarray, T_cam_from_world: np.ndarray,

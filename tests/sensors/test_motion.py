@@ -12,7 +12,7 @@ import pytest
 
 from sensors.render.config import CameraSettings
 from sensors.render.look import LookSettings, draw_look
-from sensors.render.motion import fill_holes, gather_blur, motion_blur, pixel_flow, rolling_shutter
+from sensors.render.motion import FrameFlow, fill_holes, gather_blur, motion_blur, pixel_flow, rolling_shutter
 from sensors.rig import RigConfig, build_rig
 from tests.sensors.test_render import CAR, CAR_SIZE, road_world, state_of
 
@@ -39,7 +39,7 @@ def test_a_moving_point_leaves_a_streak_of_speed_times_exposure(speed, exposure,
     static = np.zeros((h, w, 2), np.float32)
     full = static.copy()
     full[30, 40, axis] = speed
-    out = motion_blur(image, slots, 1, static, full, exposure)
+    out = motion_blur(image, FrameFlow.from_arrays(static, full, slots, 1), exposure)
     excess = out[..., 1] - bg
     profile = excess[30] if axis == 0 else excess[:, 40]
     assert _streak_length(profile) == pytest.approx(speed * exposure, abs=0.3)
@@ -80,13 +80,95 @@ def test_a_rolling_shutter_slants_the_static_world_by_its_flow_times_the_row_del
     flow = np.zeros((h, w, 2), np.float32)
     flow[..., 0] = 200.0  # px/s: the ego turning, every pixel moving alike
     nobody, depth = np.zeros((h, w), np.int32), np.full((h, w), 50.0, np.float32)
-    shutter = rolling_shutter(flow, flow, nobody, 0, depth, 0.03)
-    assert shutter is not None and rolling_shutter(flow, flow, nobody, 0, depth, 0.0) is None
+    flows = FrameFlow.from_arrays(flow, flow, nobody, 0)
+    shutter = rolling_shutter(flows, depth, 0.03)
+    assert shutter is not None and rolling_shutter(flows, depth, 0.0) is None
     out = shutter.apply(image)
     cols = np.array([(np.arange(w) * row).sum() / row.sum() for row in out])
     delay = 0.03 * ((np.arange(h) + 0.5) / h - 0.5)
     np.testing.assert_allclose(cols, 80 + 200.0 * delay, atol=0.05)
     assert np.polyfit(np.arange(h), cols, 1)[0] == pytest.approx(200.0 * 0.03 / h, rel=1e-3)
+
+
+def _rotation_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _forward_camera(h: int, w: int, f: float = 700.0) -> tuple[np.ndarray, np.ndarray]:
+    """K and T_world_from_cam of a camera 1.4 m up, looking along world +x, pitched 3 deg down."""
+    K = np.array([[f, 0.0, w / 2], [0.0, f, h / 2], [0.0, 0.0, 1.0]])
+    base = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera (x right, y down, z fwd) -> world
+    pitch = np.deg2rad(3.0)
+    tilt = np.array([[np.cos(pitch), 0.0, np.sin(pitch)], [0.0, 1.0, 0.0], [-np.sin(pitch), 0.0, np.cos(pitch)]])
+    T = np.eye(4)
+    T[:3, :3] = tilt @ base
+    T[:3, 3] = [1.5, 0.3, 1.4]
+    return K, T
+
+
+def _ground_depth(K: np.ndarray, T: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Depth (h, w) along the optical axis of the ground plane z = 0 (0 above the horizon: the sky)."""
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+    down = -(rays @ T[:3, :3].T)[..., 2]
+    with np.errstate(divide="ignore"):
+        z = np.where(down > 1e-3, T[2, 3] / np.maximum(down, 1e-3), 0.0)
+    return np.where(z < 500.0, z, 0.0).astype(np.float32)
+
+
+def test_the_static_flow_is_the_derivative_of_each_point_s_projection():
+    """The closed form of the static world's flow against finite differences of projecting each pixel's point
+    (a random depth, the sky at infinity) from a camera that moves and turns with the ego about its own point."""
+    h, w = 48, 64
+    K, T = _forward_camera(h, w, f=60.0)
+    rng = np.random.default_rng(7)
+    depth = rng.uniform(3.0, 80.0, (h, w)).astype(np.float32)
+    depth[:10] = 0.0  # sky
+    ego, v, yaw_rate = np.array([0.2, -0.1, 0.0]), np.array([22.0, 3.0, 0.5]), 0.35
+    flow = pixel_flow(depth, np.zeros((h, w), np.int32), K, T, ego, v, yaw_rate, None)
+    u, vv = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    rays_c = np.stack([(u - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+    R, C = T[:3, :3], T[:3, 3]
+    points = C + (rays_c * depth[..., None]) @ R.T
+    far = depth == 0
+
+    def project(t: float) -> np.ndarray:
+        turn = _rotation_z(yaw_rate * t)
+        R_t, C_t = turn @ R, ego + v * t + turn @ (C - ego)
+        rel = np.where(far[..., None], rays_c @ R.T, points - C_t)  # the sky: a direction, no translation
+        cam = rel @ R_t
+        return (cam[..., :2] / cam[..., 2:]) * np.diag(K)[:2] + K[:2, 2]
+
+    dt = 1e-4
+    expected = (project(dt) - project(-dt)) / (2 * dt)
+    np.testing.assert_allclose(flow.static, expected, rtol=2e-3, atol=0.02)
+    assert np.abs(expected[far]).max() > 1.0 and np.abs(expected[~far]).max() > 10.0  # both parts move
+
+
+def test_the_shutter_maps_solve_their_fixed_point_where_the_road_moves_fastest():
+    """A fast forward camera over a road: the pixels near the bottom corners move thousands of px/s, so a row
+    read 15 ms late sees the road tens of pixels away; every pixel's map ``p`` still satisfies
+    ``p = q - f(p) d(q)`` (the row delay of ``q``) within a tenth of a pixel for 99 % of them (two plain
+    fixed-point steps at full size leave 7 px)."""
+    import cv2
+
+    h, w = 480, 640
+    K, T = _forward_camera(h, w, f=350.0)
+    depth = _ground_depth(K, T, h, w)
+    flow = pixel_flow(depth, np.zeros((h, w), np.int32), K, T, np.zeros(3), np.array([35.0, 0.0, 0.0]), 0.0, None)
+    readout = 0.03
+    shutter = rolling_shutter(flow, depth, readout)
+    mx, my = shutter.maps
+    fx, fy = np.ascontiguousarray(flow.static[..., 0]), np.ascontiguousarray(flow.static[..., 1])
+    delay = readout * ((np.arange(h) + 0.5) / h - 0.5)[:, None]
+    qx, qy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    at_x = cv2.remap(fx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    at_y = cv2.remap(fy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    residual = np.hypot(qx - at_x * delay - mx, qy - at_y * delay - my)
+    inside = (mx > 1) & (mx < w - 2) & (my > 1) & (my < h - 2)  # the replicated border is no solution
+    assert np.hypot(mx - qx, my - qy).max() > 30.0  # a hard case: the bottom rows move tens of pixels
+    assert np.percentile(residual[inside], 90) < 0.02 and np.percentile(residual[inside], 99) < 0.1
 
 
 def test_a_rolling_shutter_carries_a_moving_actor_and_its_labels_over_a_still_background():
@@ -101,7 +183,7 @@ def test_a_rolling_shutter_carries_a_moving_actor_and_its_labels_over_a_still_ba
     static = np.zeros((h, w, 2), np.float32)
     full = static.copy()
     full[slots == 1, 0] = 300.0
-    shutter = rolling_shutter(static, full, slots, 1, depth, 0.04)
+    shutter = rolling_shutter(FrameFlow.from_arrays(static, full, slots, 1), depth, 0.04)
     out, labels, far = shutter.apply(image), shutter.apply(slots, nearest=True), shutter.apply(depth, nearest=True)
     for y in range(20, 100):
         shift = int(np.rint(300.0 * 0.04 * ((y + 0.5) / h - 0.5)))
@@ -152,8 +234,9 @@ def test_the_image_flow_of_a_rendered_car_is_its_speed_over_its_depth(rig):
 
     movers = Movers(centre_w=np.array([[20.0, 0.0, 0.0]]), velocity_w=np.array([[0.0, SPEED, 0.0]]),
                     yaw_rate=np.zeros(1))
-    static, full = pixel_flow(frame.depth_m, slots, K, cam.T_ego_from_sensor_array, np.zeros(3), np.zeros(3), 0.0,
-                              movers)
+    flow = pixel_flow(frame.depth_m, slots, K, cam.T_ego_from_sensor_array, np.zeros(3), np.zeros(3), 0.0, movers)
+    static, full = flow.static, flow.full
+    assert np.array_equal(flow.actor, full[flow.rows, flow.cols]) and np.array_equal(flow.rows, np.nonzero(car)[0])
     assert np.abs(static).max() == 0.0  # the ego stands: the static world does not move in the image
     # World +y is the camera's -x; the car moves across the line of sight: du = -fx v / Z, dv ~ 0.
     expected = -K[0, 0] * SPEED / frame.depth_m[car]
