@@ -25,8 +25,8 @@ shaders live in the contexts). Medians; the ratios following / first and pooled 
 Per look (``--looks``, issue 29): frame sets per second with each ``[look] preset`` on the same states,
 the ratio to ``plain`` (aim: ``varied`` at most 1.5x the time of ``plain``), and where the extra time goes:
 the milliseconds per frame set spent in each of the look's steps (shadows, gains, JPEG, the image flow, motion
-blur, the rolling shutter's maps and warps; the rest of a
-frame is the plain renderer's work).
+blur, the rolling shutter's maps and warps, the lens's remaps; the rest of a frame is the plain renderer's work,
+on a lens's larger pinhole canvas where the look distorts).
 """
 
 from __future__ import annotations
@@ -121,7 +121,7 @@ _LOOK_STEPS = {"shadows": ("renderer", "_cast_shadows"), "metering": ("effects",
                "to-linear": ("effects", "linear"), "to-8bit": ("effects", "to_srgb8"),
                "lamplight": ("lighting", "lamp_light"), "glare": ("lighting", "veiling_glare"),
                "glows": ("lighting", "add_glows"), "flow": ("render", "pixel_flow"), "blur": ("render", "motion_blur"),
-               "rs-maps": ("render", "rolling_shutter"), "rs-warp": ("shutter", "apply")}
+               "rs-maps": ("render", "rolling_shutter"), "rs-warp": ("shutter", "apply"), "lens": ("lens", "apply")}
 
 
 #: Looks the benchmark knows beside the presets: the plain look at dusk and at night (lamps, auto-exposure).
@@ -167,7 +167,7 @@ def _time_looks(rig: Any, run: Any, settings: Any, seed: int, presets: list[str]
     from sensors.render.motion import RollingShutter
 
     owners = {"renderer": CameraRenderer, "effects": effects, "lighting": lighting, "render": renderer_module,
-              "shutter": RollingShutter}
+              "shutter": RollingShutter, "lens": renderer_module._Lens}
     originals = {step: getattr(owners[owner], name) for step, (owner, name) in _LOOK_STEPS.items()}
 
     def timed(step: str, fn: Any) -> Any:

@@ -392,7 +392,7 @@ class RollingShutter:
         for labels and depth) with the moving actors' old pixels filled from their surroundings, the moving
         actors' pixels written where their rows saw them."""
         base = array
-        if len(self.src):
+        if cv2.countNonZero(self.moving.view(np.uint8)):  # (an actor that left the image leaves a hole too)
             if array.dtype == np.int32:  # labels: the background behind a moving actor holds none
                 base = np.where(self.moving, 0, array).astype(np.int32)
             else:

@@ -316,3 +316,20 @@ def test_the_presets_draw_exposure_and_readout_within_their_ranges():
             assert lo <= look.rolling_shutter_ms <= hi
             assert "exposure_time_ms" in look.to_dict()
     assert draw_look(LookSettings(), np.random.default_rng(0)).exposure_time_ms == 0.0
+
+
+def test_an_actor_the_rolling_shutter_carries_out_of_the_image_leaves_no_ghost():
+    h, w = 60, 80
+    image = np.full((h, w), 0.3, np.float32)
+    slots = np.zeros((h, w), np.int32)
+    image[40:50, 74:78] = 1.0  # low in the image (read late) and near the right edge, moving right fast
+    slots[40:50, 74:78] = 1
+    depth = np.where(slots == 1, 8.0, 40.0).astype(np.float32)
+    static = np.zeros((h, w, 2), np.float32)
+    full = static.copy()
+    full[slots == 1, 0] = 2000.0
+    shutter = rolling_shutter(FrameFlow.from_arrays(static, full, slots, 1), depth, 0.04)
+    assert len(shutter.src) == 0 and shutter.moving.sum() == 40  # every pixel of it lands beyond the border
+    out, labels = shutter.apply(image), shutter.apply(slots, nearest=True)
+    assert not (labels == 1).any()
+    np.testing.assert_allclose(out[40:50, 74:78], 0.3, atol=1e-5)  # its old place shows the background
