@@ -23,6 +23,7 @@ B train the weights one process with batch B trains, up to float summation order
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 import uuid
@@ -120,10 +121,17 @@ def init_from_env(device_type: str) -> World:
 
 
 def finish(world: World) -> None:
-    """Leave the process group (after a barrier, so no rank leaves while another still writes)."""
+    """Leave the process group (after a barrier, so no rank leaves while another still writes).
+
+    The garbage is collected first: a DDP wrapper or a finished work object in a reference cycle still
+    holds the group's C++ side, and gloo's threads destroyed only at interpreter finalization abort the
+    process ("terminate called without an active exception", exit -6, after every output was written;
+    seen once in a CI run, PyTorch issues 179291 and 190489)."""
     if world.distributed and dist.is_initialized():
         dist.barrier()
+        gc.collect()
         dist.destroy_process_group()
+        gc.collect()
 
 
 def gather(world: World, obj: Any) -> list[Any]:

@@ -117,8 +117,10 @@ def world_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     finally:
         torch.set_num_threads(threads)
     for r, p in enumerate(ranks):
-        _, stderr = p.communicate(timeout=600)
-        assert p.returncode == 0, f"rank {r}: {stderr[-3000:]}"
+        stdout, stderr = p.communicate(timeout=600)
+        wrote = (out / f"rank{r}.json").is_file()  # written just before the rank leaves the group
+        assert p.returncode == 0, (f"rank {r} (its results {'written' if wrote else 'not written'}): "
+                                   f"{stderr[-3000:]} {stdout[-1000:]}")
     return {"dataset": dataset, "other": other, "out": out}
 
 
