@@ -240,10 +240,13 @@ def gather_blur(image: np.ndarray, displacement: np.ndarray) -> np.ndarray:
     return out
 
 
-def _splat_in_box(colours: np.ndarray, rows: np.ndarray, cols: np.ndarray, displacement: np.ndarray,
+def splat_streaks(colours: np.ndarray, rows: np.ndarray, cols: np.ndarray, displacement: np.ndarray,
                   h: int, w: int) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """:func:`splat_streaks` on the bounding box of the samples: colour (h', w', C), coverage (h', w') and the
-    box's top-left pixel (row, col)."""
+    """Spread the pixels (``rows``, ``cols``; ``colours`` (M, C) float32) each along its ``displacement``
+    (M, 2) px, in equal shares at the midpoints of ``[-1/2, 1/2] d`` (bilinear; ``ceil(|d|) + 1`` samples or
+    more, at most :data:`MAX_SPLAT_SAMPLES`), accumulated on the bounding box of the samples. Returns the
+    colour (h', w', C) and coverage (h', w') float32 there (a pixel wholly covered over the exposure has 1)
+    and the box's top-left pixel (row, col) in the (``h``, ``w``) image."""
     c = colours.shape[1]
     if not len(rows):
         return np.zeros((0, 0, c), np.float32), np.zeros((0, 0), np.float32), (0, 0)
@@ -278,20 +281,6 @@ def _splat_in_box(colours: np.ndarray, rows: np.ndarray, cols: np.ndarray, displ
     cov = np.bincount(idx, weight, minlength=bh * bw)
     acc = np.stack([np.bincount(idx, weight * colours[source, ch], minlength=bh * bw) for ch in range(c)], axis=-1)
     return (acc.reshape(bh, bw, c).astype(np.float32), cov.reshape(bh, bw).astype(np.float32), (by0, bx0))
-
-
-def splat_streaks(colours: np.ndarray, rows: np.ndarray, cols: np.ndarray, displacement: np.ndarray,
-                  h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    """Spread the pixels (``rows``, ``cols``; ``colours`` (M, C) float32) each along its ``displacement``
-    (M, 2) px, in equal shares at the midpoints of ``[-1/2, 1/2] d`` (bilinear; ``ceil(|d|) + 1`` samples or
-    more, at most :data:`MAX_SPLAT_SAMPLES`). Returns the accumulated
-    colour (H, W, C) and coverage (H, W) float32: a pixel wholly covered over the exposure has 1."""
-    acc, cov, (r0, c0) = _splat_in_box(colours, rows, cols, displacement, h, w)
-    full_acc = np.zeros((h, w, colours.shape[1]), np.float32)
-    full_cov = np.zeros((h, w), np.float32)
-    full_acc[r0:r0 + acc.shape[0], c0:c0 + acc.shape[1]] = acc
-    full_cov[r0:r0 + cov.shape[0], c0:c0 + cov.shape[1]] = cov
-    return full_acc, full_cov
 
 
 def fill_holes(image: np.ndarray, holes: np.ndarray, margin: int = 4) -> np.ndarray:
@@ -364,7 +353,7 @@ def motion_blur(linear: np.ndarray, flow: FrameFlow, exposure_s: float) -> np.nd
     out = gather_blur(background, flow.static * T)
     if not len(rows):
         return out
-    acc, cov, (r0, c0) = _splat_in_box(linear[rows, cols].astype(np.float32), rows, cols, actor * T, h, w)
+    acc, cov, (r0, c0) = splat_streaks(linear[rows, cols].astype(np.float32), rows, cols, actor * T, h, w)
     if not cov.size:
         return out
     box = (slice(r0, r0 + cov.shape[0]), slice(c0, c0 + cov.shape[1]))
