@@ -86,13 +86,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt:
             print("rvd: interrupted", file=sys.stderr)
             return 130
+        except BaseException:  # an import cut by the interrupt fails later as another error (ImportError)
+            if interrupts.received():
+                print("rvd: interrupted", file=sys.stderr)
+                return 130
+            raise
         if not getattr(args, "func", None):
             parser.print_help()
             for line in args._missing:
                 print(f"unavailable: {line}", file=sys.stderr)
             return 2
         code = _run(args)
-        if code != 130 and interrupts.received():  # one that a finaliser swallowed: the run went on to its end
+        try:
+            late = interrupts.pending()
+        except KeyboardInterrupt:
+            late = True
+        if code != 130 and late:  # one that a finaliser swallowed: the run went on to its end
             print(f"rvd {args.command}: interrupted", file=sys.stderr)
             return 130
         return code
@@ -115,5 +124,16 @@ def _run(args: argparse.Namespace) -> int:
         set_running_command(None)
 
 
+def entry() -> None:
+    """The ``rvd`` executable (and ``python -m rvd``): :func:`main`'s status, exactly (rvd.interrupts.exit_with)."""
+    try:
+        code = main()
+    except SystemExit as exc:  # argparse's --help, --version and usage errors
+        if exc.code is not None and not isinstance(exc.code, int):
+            print(exc.code, file=sys.stderr)
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    interrupts.exit_with(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
