@@ -29,7 +29,7 @@ from sensors.detector_emulation import DetectorSettings
 from sensors.egomotion import EgoMotionSettings
 from sensors.radar_config import RadarSettings
 from sensors.render.config import CameraSettings
-from sensors.render.look import LookSettings, check_lenses
+from sensors.render.look import LookSettings, check_lenses, distorts
 from sensors.rig import RigConfig, build_rig
 from sim.config import EgoConfig, TrafficConfig, WorldConfig
 from sim.openscenario import OpenScenario, OpenScenarioError, load_openscenario
@@ -96,7 +96,7 @@ class Scenario:
             raise FieldError("name", f"must be lower-case letters, digits, '-' or '_', got {self.name!r}")
         if self.world_horizon_s is None:
             object.__setattr__(self, "world_horizon_s", float(self.duration_s))
-        if self.look is not None and any(self.look.value("lens_distortion")):  # a lens must suit the rig's cameras
+        if self.look is not None and distorts(self.look):  # a lens must suit the rig's cameras
             check_lenses(build_rig(self.rig), self.look)
 
     @property

@@ -45,19 +45,21 @@ PRESET_VALUES: dict[str, dict[str, Any]] = {
         "exposure_ev": (0.0, 0.0), "auto_exposure": False, "white_balance_k": (NEUTRAL_WHITE_K, NEUTRAL_WHITE_K),
         "vignetting": (0.0, 0.0), "jpeg_quality": (0, 0), "paint": "fleet", "colours": "natural",
         "bodies": "classic", "exposure_time_ms": (0.0, 0.0), "rolling_shutter_ms": (0.0, 0.0),
-        "lens_distortion": (0.0, 0.0), "textures": "plain"},
+        "lens_distortion": (0.0, 0.0), "lens_k2": (0.0, 0.0), "lens_tangential": (0.0, 0.0), "textures": "plain"},
     "varied": {
         "solar_elevation_deg": (3.0, 65.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-0.7, 0.7), "auto_exposure": True, "white_balance_k": (4500.0, 8500.0),
         "vignetting": (0.5, 1.5), "jpeg_quality": (75, 95), "paint": "fleet", "colours": "natural",
         "bodies": "varied", "exposure_time_ms": (0.5, 2.0), "rolling_shutter_ms": (10.0, 30.0),
-        "lens_distortion": (-0.06, -0.02), "textures": "procedural"},
+        "lens_distortion": (-0.06, -0.02), "lens_k2": (0.0, 0.01), "lens_tangential": (-0.001, 0.001),
+        "textures": "procedural"},
     "randomised": {
         "solar_elevation_deg": (3.0, 90.0), "rain_mm_h": (0.0, 0.0), "lamps": True, "shadows": True,
         "exposure_ev": (-1.5, 1.0), "auto_exposure": True, "white_balance_k": (2500.0, 15000.0),
         "vignetting": (0.0, 3.0), "jpeg_quality": (40, 95), "paint": "random", "colours": "random",
         "bodies": "varied", "exposure_time_ms": (0.0, 8.0), "rolling_shutter_ms": (0.0, 40.0),
-        "lens_distortion": (-0.08, 0.03), "textures": "random"},
+        "lens_distortion": (-0.08, 0.03), "lens_k2": (0.0, 0.02), "lens_tangential": (-0.003, 0.003),
+        "textures": "random"},
 }
 
 #: Auto-exposure: the metered mean of the frame's linear luma is brought to this (a plain day's frames
@@ -73,7 +75,11 @@ NOISE_FREE_GAIN = 8.0
 
 #: The keys that are [lo, hi] ranges.
 _RANGES = ("solar_elevation_deg", "rain_mm_h", "exposure_ev", "white_balance_k", "vignetting", "jpeg_quality",
-           "exposure_time_ms", "rolling_shutter_ms", "lens_distortion")
+           "exposure_time_ms", "rolling_shutter_ms", "lens_distortion", "lens_k2", "lens_tangential")
+
+#: The keys of a lens (radial ``k1``, ``k2``; tangential ``p1``, ``p2``): a drive whose every range is [0, 0] has
+#: pinholes.
+LENS_KEYS = ("lens_distortion", "lens_k2", "lens_tangential")
 
 
 @dataclass(frozen=True)
@@ -117,7 +123,11 @@ class LookSettings:
     normalised image coordinates, ``r_d = r (1 + k1 r^2)``), [lo, hi] in [-0.5, 0.5], drawn for every camera of
     the rig on its own: negative barrel, positive pincushion, 0 a pinhole. The same ``k1`` bends a wide
     camera's image far more than a long one's (at the default rig's corners ``k1 r^2`` is 1.64 ``k1`` in A,
-    0.13 ``k1`` in B); it must leave the lens's radial map growing over the whole image (A: ``k1 >= -0.09``).
+    0.13 ``k1`` in B); it must leave the lens's radial map growing over the whole image (A: ``k1 >= -0.09``
+    with ``k2 = 0``). ``lens_k2``: the next radial term, ``r_d = r (1 + k1 r^2 + k2 r^4)``, [lo, hi] in
+    [-0.5, 0.5] (at A's corners ``k2 r^4`` is 2.69 ``k2``); every corner of the two ranges must leave A's map
+    growing. ``lens_tangential``: the decentring coefficients ``p1`` and ``p2`` (a lens tilted or off the
+    sensor's centre), each drawn from [lo, hi] in [-0.01, 0.01] (a real lens: a few 1e-4).
     Recorded in the drive's ``calibration.json`` (docs/calibration.md); the truth boxes follow the pixels
     (docs/cameras.md, "Lens distortion").
     ``textures``: the static world's surfaces (:mod:`sensors.render.textures`): ``"plain"`` (flat colours),
@@ -142,6 +152,8 @@ class LookSettings:
     exposure_time_ms: tuple[float, float] | None = bounded(None, ge=0.0, le=100.0)
     rolling_shutter_ms: tuple[float, float] | None = bounded(None, ge=0.0, le=100.0)
     lens_distortion: tuple[float, float] | None = bounded(None, ge=-0.5, le=0.5)
+    lens_k2: tuple[float, float] | None = bounded(None, ge=-0.5, le=0.5)
+    lens_tangential: tuple[float, float] | None = bounded(None, ge=-0.01, le=0.01)
     textures: Literal["plain", "procedural", "random"] | None = None
 
     def __post_init__(self) -> None:
@@ -169,7 +181,8 @@ class LookConditions:
     ``colour_matrix`` (3 x 3, applied to the static world's sRGB colours) or None; ``sky_zenith_rgb``,
     ``sky_horizon_rgb``, ``sun_rgb`` the random colours of ``colours = "random"``, else None;
     ``exposure_time_ms`` the day's exposure (motion blur), ``rolling_shutter_ms`` the readout time;
-    ``lens_k1`` the radial distortion ``k1`` of cameras A, B and the right stereo camera (all 0: pinholes);
+    ``lens_k1``, ``lens_k2``, ``lens_p1``, ``lens_p2`` the distortion coefficients of cameras A, B and the right
+    stereo camera (all 0: pinholes);
     ``textures`` the static world's textures (``"plain"``, ``"procedural"``, ``"random"``: drawn by
     :mod:`sensors.render.textures` when the scene is built).
     """
@@ -196,6 +209,20 @@ class LookConditions:
     rolling_shutter_ms: float = 0.0
     lens_k1: tuple[float, float, float] = (0.0, 0.0, 0.0)
     textures: str = "plain"
+    lens_k2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lens_p1: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lens_p2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def lenses(self) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
+        """Cameras A's, B's and the right camera's lens: ``{"k1", "k2", "p1", "p2"}`` each."""
+        return tuple({"k1": k1, "k2": k2, "p1": p1, "p2": p2}  # type: ignore[return-value]
+                     for k1, k2, p1, p2 in zip(self.lens_k1, self.lens_k2, self.lens_p1, self.lens_p2, strict=True))
+
+    @property
+    def distorts(self) -> bool:
+        """Whether any camera's lens distorts."""
+        return any(any(v) for v in (self.lens_k1, self.lens_k2, self.lens_p1, self.lens_p2))
 
     @property
     def is_plain(self) -> bool:
@@ -204,7 +231,7 @@ class LookConditions:
                 and self.exposure_ev == 0.0 and not self.auto_exposure and self.white_balance_k == NEUTRAL_WHITE_K
                 and self.vignetting == 0.0 and self.jpeg_quality == 0 and self.paint == "fleet"
                 and self.colours == "natural" and self.bodies == "classic" and self.exposure_time_ms == 0.0
-                and self.rolling_shutter_ms == 0.0 and not any(self.lens_k1) and self.textures == "plain")
+                and self.rolling_shutter_ms == 0.0 and not self.distorts and self.textures == "plain")
 
     @property
     def has_gains(self) -> bool:
@@ -213,10 +240,11 @@ class LookConditions:
                 or self.vignetting != 0.0)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data for the drive's meta (None entries dropped; ``lens_k1`` only when a lens distorts)."""
+        """Plain data for the drive's meta (None entries dropped; each ``lens_*`` only when it is not all 0)."""
         data = dataclasses.asdict(self)
-        if not any(self.lens_k1):
-            del data["lens_k1"]
+        for key in ("lens_k1", "lens_k2", "lens_p1", "lens_p2"):
+            if not any(data[key]):
+                del data[key]
         return {k: ([list(r) for r in v] if k == "colour_matrix" and v is not None
                     else list(v) if isinstance(v, tuple) else v) for k, v in data.items() if v is not None}
 
@@ -279,7 +307,10 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
     sun = rng.uniform(0.6, 1.0, 3)
     exposure_time = u(v("exposure_time_ms"))  # drawn after the draws above, which keep their values
     readout = u(v("rolling_shutter_ms"))
-    lens = (u(v("lens_distortion")), u(v("lens_distortion")), u(v("lens_distortion")))  # A, B, right: last
+    lens = (u(v("lens_distortion")), u(v("lens_distortion")), u(v("lens_distortion")))  # A, B, right
+    k2 = (u(v("lens_k2")), u(v("lens_k2")), u(v("lens_k2")))  # drawn after k1, which keeps its values: last
+    p1 = (u(v("lens_tangential")), u(v("lens_tangential")), u(v("lens_tangential")))
+    p2 = (u(v("lens_tangential")), u(v("lens_tangential")), u(v("lens_tangential")))
     random_colours = v("colours") == "random"
 
     def rgb(a: np.ndarray) -> tuple[float, float, float]:
@@ -295,7 +326,8 @@ def draw_look(settings: LookSettings, rng: np.random.Generator) -> LookCondition
         sky_zenith_rgb=rgb(zenith) if random_colours else None,
         sky_horizon_rgb=rgb(horizon) if random_colours else None,
         sun_rgb=rgb(sun / sun.max()) if random_colours else None, exposure_time_ms=exposure_time,
-        rolling_shutter_ms=readout, lens_k1=lens, textures=str(v("textures")))  # no draw: key 5 draws them
+        rolling_shutter_ms=readout, lens_k1=lens, textures=str(v("textures")),  # no draw: key 5 draws them
+        lens_k2=k2, lens_p1=p1, lens_p2=p2)
 
 
 def drive_look(settings: LookSettings | None, seed: int) -> LookConditions:
@@ -307,43 +339,53 @@ def drive_look(settings: LookSettings | None, seed: int) -> LookConditions:
 def lens_rig(rig: Rig, settings: LookSettings | None, seed: int) -> Rig:
     """The rig a drive of ``seed`` under ``settings`` records (its ``calibration.json``): :func:`with_lens` of
     the drive's look; ``rig`` itself without lens distortion."""
-    if settings is None or not any(settings.value("lens_distortion")):
+    if settings is None or not distorts(settings):
         return rig
     return with_lens(rig, drive_look(settings, seed))
 
 
+def distorts(settings: LookSettings) -> bool:
+    """Whether a drive under ``settings`` may have a distorting lens (a lens key's range is not [0, 0])."""
+    return any(any(settings.value(key)) for key in LENS_KEYS)
+
+
 def check_lenses(rig: Rig, settings: LookSettings) -> None:
-    """Refuse (a FieldError of ``look.lens_distortion``) a range whose ends fold one of ``rig``'s cameras' images."""
+    """Refuse (a FieldError of ``look.lens_distortion``) ranges whose corners fold one of ``rig``'s cameras' images
+    (the radial map's growth depends on ``k1`` and ``k2`` only)."""
     for k1 in settings.value("lens_distortion"):
-        try:
-            _with_k1(rig, (k1, k1, k1))
-        except FieldError as exc:
-            raise FieldError("look.lens_distortion", exc.reason) from None
+        for k2 in settings.value("lens_k2"):
+            lens = {"k1": k1, "k2": k2, "p1": 0.0, "p2": 0.0}
+            try:
+                _with_lenses(rig, (lens, lens, lens))
+            except FieldError as exc:
+                raise FieldError("look.lens_distortion", exc.reason) from None
 
 
 def with_lens(rig: Rig, look: LookConditions) -> Rig:
-    """``rig`` with the look's lenses: camera A, B and the right camera's ``k1`` the look's ``lens_k1`` (their
-    other coefficients as they are); ``rig`` itself when the look's lenses are pinholes. A ``k1`` that folds the
+    """``rig`` with the look's lenses: camera A's, B's and the right camera's ``k1``, ``k2``, ``p1`` and ``p2``
+    the look's (``k3`` as it is); ``rig`` itself when the look's lenses are pinholes. A lens that folds the
     image of a camera back on itself is a :class:`~rvd.typed_config.FieldError` of ``lens_distortion``."""
-    return _with_k1(rig, look.lens_k1)
-
-
-def _with_k1(rig: Rig, lens_k1: tuple[float, float, float]) -> Rig:
-    if not any(lens_k1):
+    if not look.distorts:
         return rig
+    return _with_lenses(rig, look.lenses)
+
+
+def _with_lenses(rig: Rig, lenses: tuple[dict[str, float], ...]) -> Rig:
     changes = {}
-    for key, k1 in zip(("camera_a", "camera_b", "camera_right"), lens_k1, strict=True):
+    for key, lens in zip(("camera_a", "camera_b", "camera_right"), lenses, strict=True):
         cam = getattr(rig, key)
         if cam is None:
             continue
         try:
-            changes[key] = dataclasses.replace(cam, intrinsics=dataclasses.replace(cam.intrinsics, k1=k1))
+            changes[key] = dataclasses.replace(cam, intrinsics=dataclasses.replace(cam.intrinsics, **lens))
         except ValueError as exc:
-            raise FieldError("lens_distortion", f"{k1:.4f} for {cam.name}: {exc}") from None
+            what = ", ".join(f"{k} {v:.4g}" for k, v in lens.items() if v)
+            raise FieldError("lens_distortion", f"{what} for {cam.name}: {exc}") from None
     return dataclasses.replace(rig, **changes)
 
 
-__all__ = ["AUTO_EXPOSURE_GAIN_RANGE", "AUTO_EXPOSURE_TARGET", "NEUTRAL_WHITE_K", "NOISE_FREE_GAIN", "PRESETS",
-           "PRESET_VALUES",
-           "LookConditions", "LookSettings", "blackbody_rgb", "check_lenses", "draw_look", "drive_look", "lens_rig",
+__all__ = ["AUTO_EXPOSURE_GAIN_RANGE", "AUTO_EXPOSURE_TARGET", "LENS_KEYS", "NEUTRAL_WHITE_K", "NOISE_FREE_GAIN",
+           "PRESETS", "PRESET_VALUES",
+           "LookConditions", "LookSettings", "blackbody_rgb", "check_lenses", "distorts", "draw_look", "drive_look",
+           "lens_rig",
            "random_colour_matrix", "white_balance_gains", "with_lens"]

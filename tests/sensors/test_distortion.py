@@ -106,10 +106,49 @@ def test_the_presets_draw_each_camera_its_own_lens_within_their_ranges(rig):
         assert len({look.lens_k1[0] for look in looks}) == 10 and looks[0].lens_k1[0] != looks[0].lens_k1[1]
         lensed = with_lens(rig, looks[0])
         assert (lensed.camera_a.intrinsics.k1, lensed.camera_b.intrinsics.k1) == looks[0].lens_k1[:2]
-    # The new draws come last: every earlier draw keeps its value.
-    old = dataclasses.replace(draw_look(LookSettings(preset="varied"), np.random.default_rng(4)),
-                              lens_k1=(0.0, 0.0, 0.0))
-    assert old == draw_look(LookSettings(preset="varied", lens_distortion=(0.0, 0.0)), np.random.default_rng(4))
+    # The lens's draws come last, k1 before k2, p1 and p2: every earlier draw keeps its value.
+    zero = (0.0, 0.0, 0.0)
+    drawn = draw_look(LookSettings(preset="varied"), np.random.default_rng(4))
+    assert dataclasses.replace(drawn, lens_k2=zero, lens_p1=zero, lens_p2=zero) == draw_look(
+        LookSettings(preset="varied", lens_k2=(0.0, 0.0), lens_tangential=(0.0, 0.0)), np.random.default_rng(4))
+    assert dataclasses.replace(drawn, lens_k1=zero, lens_k2=zero, lens_p1=zero, lens_p2=zero) == draw_look(
+        LookSettings(preset="varied", lens_distortion=(0.0, 0.0), lens_k2=(0.0, 0.0), lens_tangential=(0.0, 0.0)),
+        np.random.default_rng(4))
+
+
+def test_the_presets_draw_k2_and_the_tangential_terms_and_the_rig_records_them(rig, tmp_path):
+    for preset in ("varied", "randomised"):
+        settings = LookSettings(preset=preset)
+        (k2_lo, k2_hi), (p_lo, p_hi) = settings.value("lens_k2"), settings.value("lens_tangential")
+        assert k2_hi > k2_lo and p_hi > p_lo
+        looks = [draw_look(settings, np.random.default_rng(s)) for s in range(10)]
+        assert all(k2_lo <= k <= k2_hi for look in looks for k in look.lens_k2)
+        assert all(p_lo <= p <= p_hi for look in looks for p in (*look.lens_p1, *look.lens_p2))
+        assert len({look.lens_p1[0] for look in looks}) == 10 and looks[0].lens_p1[0] != looks[0].lens_p2[0]
+        lensed = with_lens(rig, looks[0])
+        for cam, lens in zip((lensed.camera_a, lensed.camera_b), looks[0].lenses, strict=False):
+            i = cam.intrinsics
+            assert (i.k1, i.k2, i.p1, i.p2, i.k3) == (lens["k1"], lens["k2"], lens["p1"], lens["p2"], 0.0)
+        meta = looks[0].to_dict()
+        assert meta["lens_k2"] == list(looks[0].lens_k2) and meta["lens_p2"] == list(looks[0].lens_p2)
+        # calibration.json carries all four, and reading it back gives the same lenses.
+        path = tmp_path / f"{preset}.json"
+        path.write_text(rig_to_json(lensed) + "\n")
+        assert rig_from_json(path.read_bytes(), source=str(path)) == lensed
+        cam = lensed.camera_a
+        image = _grid(cam)
+        assert np.abs(cam.distort_px(cam.undistort_px(image)) - image).max() < 1e-3
+    assert not any(k in draw_look(LookSettings(), np.random.default_rng(0)).to_dict()
+                   for k in ("lens_k1", "lens_k2", "lens_p1", "lens_p2"))
+
+
+def test_a_k2_that_folds_camera_a_with_k1_is_refused_at_the_scenario():
+    from harness.scenario import load_scenario
+
+    # k1 = -0.05 alone is a lens camera A can have; with k2 = -0.05 its radial map turns before A's corner.
+    load_scenario("ci-tiny", {"look.lens_distortion": [-0.05, -0.05]})
+    with pytest.raises(ConfigError, match=r"look\.lens_distortion: k1 -0\.05, k2 -0\.05 for camera_a: .*folds back"):
+        load_scenario("ci-tiny", {"look.lens_distortion": [-0.05, -0.05], "look.lens_k2": [-0.05, 0.0]})
 
 
 def _render_spy(rig, look, state, camera="camera_a"):

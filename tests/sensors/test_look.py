@@ -195,7 +195,8 @@ def test_no_look_moves_a_truth_box_and_each_box_lies_in_its_projected_3d_box(rig
     """Everything but the body shapes and the lens (surfaces, light, weather, camera effects) leaves every box
     where it was (a distorting lens moves the boxes with the pixels: tests/sensors/test_distortion.py)."""
     plain, _ = _render(rig, None)
-    frame, _ = _render(rig, LookSettings(preset=preset, bodies="classic", lens_distortion=(0.0, 0.0)))
+    frame, _ = _render(rig, LookSettings(preset=preset, bodies="classic", lens_distortion=(0.0, 0.0),
+                                        lens_k2=(0.0, 0.0), lens_tangential=(0.0, 0.0)))
     assert not np.array_equal(frame.rgb, plain.rgb)
     a, b = plain.truth, frame.truth
     assert np.array_equal(a.actor_ids, b.actor_ids) and len(a.actor_ids) >= 3
@@ -207,7 +208,8 @@ def test_no_look_moves_a_truth_box_and_each_box_lies_in_its_projected_3d_box(rig
         assert box[0] >= uv[:, 0].min() - 1 and box[2] <= uv[:, 0].max() + 1
         assert box[1] >= uv[:, 1].min() - 1 and box[3] <= uv[:, 1].max() + 1
     # The same look, seed and state: the same bytes.
-    again, _ = _render(rig, LookSettings(preset=preset, bodies="classic", lens_distortion=(0.0, 0.0)))
+    again, _ = _render(rig, LookSettings(preset=preset, bodies="classic", lens_distortion=(0.0, 0.0),
+                                        lens_k2=(0.0, 0.0), lens_tangential=(0.0, 0.0)))
     assert np.array_equal(again.rgb, frame.rgb)
 
 
