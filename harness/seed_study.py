@@ -154,8 +154,8 @@ def run_seed_study(scenario: Scenario, seeds: Sequence[int], out: str | Path, se
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    configs = {f: load_train_config(settings.train_config, fusion=f, iterations=settings.iterations)
-               for f in settings.variants}
+    configs = {f: load_train_config(settings.train_config, fusion=f, iterations=settings.iterations,
+                                     batch_size=settings.batch_size) for f in settings.variants}
     dirs = {s: out / f"seed-{s}" for s in seeds}
     scenarios = {s: scenario.with_overrides(seed=s) for s in seeds}
     seconds: dict[str, float] = {}

@@ -63,6 +63,8 @@ class StudySettings:
     train_config: str = "cpu"
     variants: tuple[str, ...] = FUSIONS
     iterations: int | None = None
+    #: The global batch instead of the config's (None: the config's).
+    batch_size: int | None = None
     split: str = "test"
     #: Bootstrap resamples and their seed for the paired differences (docs/evaluation.md).
     ci_resamples: int = DEFAULT_RESAMPLES
@@ -74,10 +76,17 @@ class StudySettings:
             raise FieldError("variants", f"each must be one of {', '.join(FUSIONS)}, got {list(self.variants)}")
         if self.iterations is not None and self.iterations < 1:
             raise FieldError("iterations", f"must be >= 1, got {self.iterations}")
+        if self.batch_size is not None and self.batch_size < 1:
+            raise FieldError("batch_size", f"must be >= 1, got {self.batch_size}")
         if self.ci_resamples < 1:
             raise FieldError("ci_resamples", f"must be >= 1, got {self.ci_resamples}")
         if self.ci_seed < 0:
             raise FieldError("ci_seed", f"must be >= 0, got {self.ci_seed}")
+
+    @property
+    def train_key(self) -> str:
+        """The training config's name in the speed record: a batch other than the config's is another speed."""
+        return self.train_config if self.batch_size is None else f"{self.train_config}@batch{self.batch_size}"
 
 
 @dataclass(frozen=True)
@@ -296,7 +305,7 @@ def _complete_before(out: Path) -> dict[str, bool]:
 def _say_estimate(scenario: Scenario, settings: StudySettings, train_configs: dict[str, TrainConfig], out: Path,
                   record: SpeedRecord, reused: dict[str, bool], say: Callable[[str], None]) -> None:
     """Print how long the run will take (:mod:`harness.study_estimate`)."""
-    estimate = estimate_study(scenario.name, scenario.duration_s, settings.train_config, train_configs, out, record,
+    estimate = estimate_study(scenario.name, scenario.duration_s, settings.train_key, train_configs, out, record,
                               drive_done=reused["simulate"], dataset_done=reused["label"], titles=VARIANT_TITLES)
     for line in estimate.lines():
         say(line)
@@ -312,7 +321,7 @@ def _record_speeds(record: SpeedRecord, scenario: Scenario, settings: StudySetti
             record.put(stage_key(stage, name), seconds[stage] / driven, "second of driving")
     for fusion, (train_s, eval_s) in found.seconds.items():
         if iterations_before.get(fusion, 0) == 0:
-            record.put(stage_key("train", config=settings.train_config, fusion=fusion),
+            record.put(stage_key("train", config=settings.train_key, fusion=fusion),
                        train_s / train_configs[fusion].iterations, "iteration")
         record.put(stage_key("evaluate", name), eval_s / driven, "second of driving")
     if "report" in seconds:
@@ -328,8 +337,8 @@ def run_study(scenario: Scenario, out: str | Path, settings: StudySettings | Non
     """
     settings = settings or StudySettings()
     # Every training config is read before anything runs, so a bad one fails in a second, not after simulating.
-    train_configs = {f: load_train_config(settings.train_config, fusion=f, iterations=settings.iterations)
-                     for f in settings.variants}
+    train_configs = {f: load_train_config(settings.train_config, fusion=f, iterations=settings.iterations,
+                                          batch_size=settings.batch_size) for f in settings.variants}
     out = Path(out)
     if force and out.exists():
         shutil.rmtree(out)

@@ -101,10 +101,11 @@ def shipped_config_path(name: str) -> Path:
 
 
 def load_train_config(path_or_name: str | Path | None = None, *, fusion: str | None = None,
-                      iterations: int | None = None) -> TrainConfig:
+                      iterations: int | None = None, batch_size: int | None = None) -> TrainConfig:
     """Load a training config: a TOML path, a shipped name ("paper", "cpu"), or None for "paper".
 
-    ``fusion`` and ``iterations`` override the file (the command line's --fusion, --iterations).
+    ``fusion`` and ``iterations`` override the file (the command line's --fusion, --iterations), and so does
+    ``batch_size`` (the global batch; CI's end-to-end study halves the cpu config's).
     """
     if path_or_name is None:
         path_or_name = "paper"
@@ -119,4 +120,6 @@ def load_train_config(path_or_name: str | Path | None = None, *, fusion: str | N
         config = replace(config, model=replace(config.model, fusion=fusion))
     if iterations is not None:
         config = replace(config, iterations=iterations)
+    if batch_size is not None:
+        config = replace(config, batch_size=batch_size)
     return config

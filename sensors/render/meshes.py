@@ -704,6 +704,19 @@ class RoadsideTiles:
         return _merge(parts)
 
 
+#: The terrain's sheet lies this far below the lowest road or sidewalk (no z-fighting with the paved surfaces,
+#: which are all at least this much above it: rain's wet-road test, :func:`sensors.render.weather.paved`).
+TERRAIN_BELOW_PAVED_M = 0.15
+
+
+def terrain_height_m(world: StaticWorld) -> float:
+    """The world z (m) of the flat terrain around the roads: :data:`TERRAIN_BELOW_PAVED_M` below the lowest
+    point of any road or sidewalk polygon (0 m less that without any)."""
+    zs = [float(np.asarray(p)[:, 2].min()) for p in [*world.road_polygons, *getattr(world, "sidewalk_polygons", [])]
+          if len(p)]
+    return (min(zs) if zs else 0.0) - TERRAIN_BELOW_PAVED_M
+
+
 def static_ground_parts(world: StaticWorld, rng: np.random.Generator, far_m: float = 2000.0
                         ) -> list[tuple[str, trimesh.Trimesh]]:
     """The parts of the ground, in the order :func:`static_world_meshes` merges them, each with its kind:
@@ -711,8 +724,7 @@ def static_ground_parts(world: StaticWorld, rng: np.random.Generator, far_m: flo
     ``"marking"`` (one a lane marking's quads). The colours come from ``rng``, in a fixed order."""
     polys = [np.asarray(p, dtype=np.float64) for p in world.road_polygons]
     sidewalks = [np.asarray(p, dtype=np.float64) for p in getattr(world, "sidewalk_polygons", [])]
-    zs = [p[:, 2].min() for p in polys + sidewalks if len(p)]
-    z_ground = (min(zs) if zs else 0.0) - 0.15
+    z_ground = terrain_height_m(world)
     bounds = world.bounds_m
     if bounds == (0.0, 0.0, 0.0, 0.0) and polys:
         allp = np.concatenate(polys)

@@ -97,7 +97,14 @@ from sensors.render.look import (
     draw_look,
     with_lens,
 )
-from sensors.render.meshes import RoadsideTiles, actor_mesh, body_style, static_ground_parts, static_world_meshes
+from sensors.render.meshes import (
+    RoadsideTiles,
+    actor_mesh,
+    body_style,
+    static_ground_parts,
+    static_world_meshes,
+    terrain_height_m,
+)
 from sensors.render.motion import FrameFlow, Movers, RollingShutter, motion_blur, pixel_flow, rolling_shutter, warp
 from sensors.render.textures import Skin, StaticTextures
 from sensors.render.truth import (
@@ -562,6 +569,7 @@ class CameraRenderer:
 
         self._scene = pyrender.Scene(bg_color=[*c.sky_horizon_rgb, 1.0], ambient_light=[c.ambient] * 3)
         baked = [self._ground_mesh(static_world)]
+        self._terrain_z_m = terrain_height_m(static_world)  # rain's wet road: what lies above it is paved
         self._ground_node = self._scene.add(baked[0], name="ground")
         self._tile_nodes: dict[int, pyrender.Node] = {}  # the roadside tiles in the scene (_show_tiles)
 
@@ -1155,7 +1163,7 @@ class CameraRenderer:
         ground = slots == n + 1
         wet_road = None
         if view.wet_fresnel is not None and view.sky_mirror is not None:
-            is_paved = weather.paved(colour)
+            is_paved = weather.paved(depth, cam.K, T_world_from_cam, self._terrain_z_m)
             wet_road = ground & is_paved
             weather.wet_ground(linear, ground, is_paved, view.wet_fresnel, view.sky_mirror)
         trans = cv2.exp(cv2.multiply(depth, view.ray_len, scale=-c.haze_extinction_per_m))

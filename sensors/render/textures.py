@@ -26,9 +26,8 @@ Procedural content (image sizes and periods are module constants below):
 
 The textures multiply the face colours (pyrender's unlit shader: texture x vertex colour), and the ground's face
 colours under a procedural texture are divided by the texture's mean, so terrain, road and sidewalks keep plain's
-mean colour (a facade is darker by its windows): the asphalt still reads as asphalt, and stays grey
-(saturation below 0.18: rain's wet-road test, :mod:`sensors.render.weather`). Random textures replace the face
-colours (white under the texture).
+mean colour (a facade is darker by its windows): the asphalt still reads as asphalt, and stays grey.
+Random textures replace the face colours (white under the texture).
 
 Textures change no geometry the instance render sees other than the markings' cut into pieces (the same
 quads, in the same plane), so the truth boxes are those of plain (tests/sensors/test_textures.py).

@@ -19,8 +19,9 @@ WET_TERRAIN_ALBEDO = 0.8
 WATER_R0 = 0.02
 #: A lamp's image in a wet road against the lamp (water's reflectance near grazing incidence, the film rough).
 LAMP_REFLECTANCE = 0.15
-#: A ground pixel is paved (asphalt, sidewalk, markings) when its raw colour's saturation is below this.
-PAVED_MAX_SATURATION = 0.18
+#: A ground pixel is paved (road, sidewalk, marking) when it lies more than this above the terrain's sheet: half
+#: the height the paved surfaces stand above it (:data:`sensors.render.meshes.TERRAIN_BELOW_PAVED_M`).
+PAVED_ABOVE_TERRAIN_M = 0.075
 
 
 def rain_extinction_per_m(rain_mm_h: float) -> float:
@@ -51,12 +52,21 @@ def wet_mirror(cam: CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
     return fresnel, t
 
 
-def paved(raw_rgb: np.ndarray) -> np.ndarray:
-    """(H, W) bool: pixels of low colour saturation (``(max - min) / max``) in the raw render: asphalt,
-    concrete, markings; the terrain's greens and browns are not."""
-    hi = raw_rgb.max(axis=2).astype(np.float32)
-    lo = raw_rgb.min(axis=2).astype(np.float32)
-    return (hi - lo) <= PAVED_MAX_SATURATION * np.maximum(hi, 1.0)
+def paved(depth_m: np.ndarray, K: np.ndarray, T_world_from_cam: np.ndarray, terrain_z_m: float) -> np.ndarray:
+    """(H, W) bool: the pixels whose surface point lies more than :data:`PAVED_ABOVE_TERRAIN_M` above the terrain
+    at world height ``terrain_z_m``: roads, sidewalks and markings, never the fields, whatever their colours or
+    textures (a look's random ones included). ``depth_m`` (H, W) float32 metres along the optical axis (0: sky),
+    ``K`` the camera's (3, 3) intrinsics, ``T_world_from_cam`` its (4, 4) pose (OpenCV camera frame).
+
+    A pixel's point is ``depth (x, y, 1)`` in the camera frame, ``(x, y)`` its centre's normalised coordinates,
+    so its world height is ``t_z + depth (R_zx x + R_zy y + R_zz)``: two planes and a product per frame."""
+    h, w = depth_m.shape
+    x = ((np.arange(w, dtype=np.float32) + 0.5 - K[0, 2]) / K[0, 0])[None, :]
+    y = ((np.arange(h, dtype=np.float32) + 0.5 - K[1, 2]) / K[1, 1])[:, None]
+    r = np.asarray(T_world_from_cam, dtype=np.float64)[2]
+    rise = (np.float32(r[0]) * x + np.float32(r[1]) * y) + np.float32(r[2])  # world z per metre of depth
+    above = cv2.multiply(depth_m, rise, dtype=cv2.CV_32F)
+    return (above > np.float32(terrain_z_m + PAVED_ABOVE_TERRAIN_M - r[3])) & (depth_m > 0)
 
 
 def wet_ground(linear: np.ndarray, ground: np.ndarray, is_paved: np.ndarray, fresnel: np.ndarray,
@@ -93,5 +103,5 @@ def rain_streaks(rng: np.random.Generator, height_px: int, width_px: int, rain_m
     return cv2.GaussianBlur(layer, (0, 0), 0.7)
 
 
-__all__ = ["LAMP_REFLECTANCE", "PAVED_MAX_SATURATION", "WATER_R0", "WET_PAVED_ALBEDO", "WET_TERRAIN_ALBEDO", "paved",
+__all__ = ["LAMP_REFLECTANCE", "PAVED_ABOVE_TERRAIN_M", "WATER_R0", "WET_PAVED_ALBEDO", "WET_TERRAIN_ALBEDO", "paved",
            "rain_extinction_per_m", "rain_overcast", "rain_streaks", "wet_ground", "wet_mirror"]

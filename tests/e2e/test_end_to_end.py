@@ -1,14 +1,14 @@
 """The whole study on the tiny CI scenario, on the real code path, checked against the truth.
 
 simulate (sim + sensors; the drive from the test run's drive cache, shared with the smoke suite's check)
--> label (rvd) -> train the RGB + radar (concatenation) detector for a hundred iterations -> evaluate
+-> label (rvd) -> train the RGB + radar (concatenation) detector for a hundred iterations at batch 8 -> evaluate
 against the automatic labels and the truth -> report.
-Nothing is mocked and nothing is skipped. It takes about five minutes on 2 cores.
+Nothing is mocked and nothing is skipped. It takes about two and a half minutes on 2 cores.
 
-The floors are documented in docs/end-to-end.md: measured with the CPU setting (ci-tiny, seed 8)
-the concatenation model scores AP 0.391 against the truth and 0.501 against the automatic labels
-after 100 iterations (0.395 and 0.588 after 200); the floors sit at about half and at 70 % of
-that, so the test fails when the pipeline breaks, not when a number moves a little.
+The floors are documented in docs/end-to-end.md: measured with the CPU setting (ci-tiny, seed 8) at batch 8,
+the concatenation model scores AP 0.371 against the truth and 0.567 against the automatic labels
+after 100 iterations (0.391 and 0.501 at the config's batch 16); the floors sit at about half and at 60-70 %
+of that, so the test fails when the pipeline breaks, not when a number moves a little.
 """
 
 from __future__ import annotations
@@ -23,6 +23,9 @@ from harness.scenario import load_scenario
 from harness.study import StudySettings, run_study
 
 ITERATIONS = 100
+#: The global batch: half the cpu config's 16, which halves the study's training time (docs/end-to-end.md).
+BATCH = 8
+SETTINGS = StudySettings(variants=("concat",), iterations=ITERATIONS, batch_size=BATCH)
 #: AP (vehicles, all sizes, IoU 0.5, test split) the trained RGB + radar model must reach.
 FLOOR_AP_AGAINST_TRUTH = 0.20
 FLOOR_AP_AGAINST_AUTO_LABELS = 0.35
@@ -37,8 +40,7 @@ def study(tmp_path_factory: pytest.TempPathFactory, rvd_drive) -> tuple[Path, ob
     # The drive from the suite's drive cache (the smoke suite's very drive: recorded once per test run); the
     # study finds it complete and of this scenario, and labels, trains and evaluates on it.
     shutil.copytree(rvd_drive("ci-tiny"), out / "drive")
-    result = run_study(scenario, out, StudySettings(variants=("concat",), iterations=ITERATIONS), progress=False,
-                       say=SAID.append)
+    result = run_study(scenario, out, SETTINGS, progress=False, say=SAID.append)
     return out, result
 
 
@@ -54,7 +56,7 @@ def test_the_study_says_its_expected_duration_first_and_keeps_its_speeds(study: 
     assert "train RGB + radar, concatenation" in SAID[3] and " s, " in SAID[3]
     assert next(i for i, m in enumerate(SAID) if m.startswith("[1/")) > 3  # before the stages
     speeds = SpeedRecord.load().speeds  # CACHE/speeds.json, shared by the suite: present, not compared
-    for key in ("label/ci-tiny", stage_key("train", config="cpu", fusion="concat"), "evaluate/ci-tiny",
+    for key in ("label/ci-tiny", stage_key("train", config=f"cpu@batch{BATCH}", fusion="concat"), "evaluate/ci-tiny",
                 "report/ci-tiny"):
         assert speeds.get(key, 0) > 0, key
 
@@ -113,8 +115,7 @@ def test_report_holds_the_tables_figures_and_settings(study: tuple[Path, object]
 def test_rerun_resumes_every_stage_and_gives_the_same_numbers(study: tuple[Path, object]) -> None:
     out, first = study
     messages: list[str] = []
-    again = run_study(load_scenario("ci-tiny"), out, StudySettings(variants=("concat",), iterations=ITERATIONS),
-                      progress=False, say=messages.append)
+    again = run_study(load_scenario("ci-tiny"), out, SETTINGS, progress=False, say=messages.append)
     assert sum("complete, reused" in m for m in messages) == 2  # the drive and the dataset
     assert again.table_i == first.table_i
     assert again.table_ii == first.table_ii

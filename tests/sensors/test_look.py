@@ -399,14 +399,72 @@ def test_rain_lowers_the_visibility_by_its_extinction_and_wets_the_road():
     assert 3.912 / weather.rain_extinction_per_m(10.0) == pytest.approx(3660.0, rel=0.01)
     assert 3.912 / weather.rain_extinction_per_m(50.0) == pytest.approx(1330.0, rel=0.02)
     assert weather.rain_overcast(1.0) < weather.rain_overcast(30.0) == 1.0
-    grey, green = np.array([[[60, 61, 62]]], np.uint8), np.array([[[40, 90, 30]]], np.uint8)
-    assert weather.paved(grey)[0, 0] and not weather.paved(green)[0, 0]
     # Wet asphalt: half the albedo, plus the sky by Fresnel's reflectance.
     linear = np.full((1, 2, 3), 0.04, np.float32)
     mask, is_paved = np.array([[True, True]]), np.array([[True, False]])
     weather.wet_ground(linear, mask, is_paved, np.full((1, 2), 0.2, np.float32), np.full((1, 2, 3), 0.5, np.float32))
     np.testing.assert_allclose(linear[0, 0], 0.8 * 0.5 * 0.04 + 0.2 * 0.5, rtol=1e-6)
     np.testing.assert_allclose(linear[0, 1], 0.8 * 0.04, rtol=1e-6)
+
+
+def test_paved_is_what_lies_above_the_terrain_seen_from_a_moving_tilted_camera():
+    """A camera 1.4 m up, pitched down 3 deg and turned 20 deg, over a road (z = 0 for |y| < 5.4 m) and the
+    terrain 0.15 m below it: each pixel's depth by ray casting; paved is exactly the pixels that hit the road."""
+    from sensors.render import weather
+
+    h, w = 96, 128
+    K = np.array([[100.0, 0, 64.0], [0, 100.0, 48.0], [0, 0, 1]])
+    yaw, pitch = np.deg2rad(20.0), np.deg2rad(3.0)
+    fwd = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), -np.sin(pitch)])
+    left = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    down = np.cross(fwd, left)  # camera +y (image down) = forward x left
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([-left, down, fwd])  # OpenCV: x right, y down, z forward
+    T[:3, 3] = [12.0, -1.0, 1.4]
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    rays = np.stack([(u - 64.0) / 100.0, (v - 48.0) / 100.0, np.ones_like(u)], -1) @ T[:3, :3].T
+    t_road = -1.4 / rays[..., 2]  # depth (the ray's camera z is 1) to the road's plane
+    y_road = -1.0 + t_road * rays[..., 1]
+    on_road = (rays[..., 2] < 0) & (np.abs(y_road) < 5.4)
+    t_terrain = -(1.4 + 0.15) / rays[..., 2]
+    depth = np.where(on_road, t_road, np.where(rays[..., 2] < 0, t_terrain, 0.0)).astype(np.float32)
+    assert on_road.sum() > 1000 and (~on_road & (depth > 0)).sum() > 1000  # both in view
+    assert np.array_equal(weather.paved(depth, K, T, -0.15), on_road)
+    assert not weather.paved(depth, K, T, -0.15)[depth == 0].any()  # the sky
+
+
+def test_in_rain_under_random_colours_and_textures_the_road_is_wet_and_the_fields_are_not(rig, monkeypatch):
+    """The wet road is found by its height, not its colour: under the randomised look's random colours and
+    textures every road pixel of the frame (the truth of the scene: its road polygon) mirrors the sky and no
+    field pixel does."""
+    from sensors.render import weather
+
+    seen = {}
+    wet = weather.wet_ground
+
+    def spy(linear, ground, is_paved, fresnel, sky_mirror):
+        seen.update(ground=ground.copy(), paved=is_paved.copy())
+        return wet(linear, ground, is_paved, fresnel, sky_mirror)
+
+    monkeypatch.setattr(weather, "wet_ground", spy)
+    look = LookSettings(preset="randomised", rain_mm_h=(20.0, 20.0), lens_distortion=(0.0, 0.0), lens_k2=(0.0, 0.0),
+                        lens_tangential=(0.0, 0.0), rolling_shutter_ms=(0.0, 0.0), exposure_time_ms=(0.0, 0.0))
+    frame, renderer = _render(rig, look, state=state_of([]))
+    assert renderer.look.colours == "random" and renderer.look.textures == "random"
+    ground, paved = seen["ground"], seen["paved"]
+    # Each ground pixel's world point from the frame's depth: on the road polygon (|y| < 5.4 m) or not.
+    cam = renderer.rig.camera("camera_a")
+    h, w = ground.shape
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    K = cam.K
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    T = cam.T_ego_from_sensor_array  # the ego at the world's origin, heading along x
+    world_x = T[0, 3] + frame.depth_m * (rays @ T[0, :3])
+    world_y = T[1, 3] + frame.depth_m * (rays @ T[1, :3])
+    road = ground & (np.abs(world_y) < 5.4 - 0.05) & (world_x < 400.0 - 1.0)  # the road ends 400 m ahead
+    fields = ground & ((np.abs(world_y) > 5.4 + 0.1) | (world_x > 400.0 + 1.0))  # the edge line: 7.5 cm out
+    assert road.sum() > 5000 and fields.sum() > 5000
+    assert paved[road].all() and not paved[fields].any()
 
 
 def test_the_wet_mirror_follows_fresnel_from_grazing_to_straight_down(rig):

@@ -13,7 +13,6 @@ import pytest
 from rvd import geometry
 from rvd.errors import ConfigError
 from rvd.typed_config import from_dict
-from sensors.render import weather
 from sensors.render.look import PRESET_VALUES, LookSettings, draw_look
 from sensors.render.meshes import RoadsideTiles, static_ground_parts
 from sensors.render.textures import (
@@ -188,14 +187,13 @@ def test_plain_textures_render_exactly_what_no_look_does(frames):
     assert np.array_equal(frames["none"].rgb, frames["plain"].rgb)
 
 
-def test_procedural_asphalt_has_grain_keeps_its_mean_and_stays_paved(rig, frames):
+def test_procedural_asphalt_has_grain_and_keeps_its_mean(rig, frames):
     plain = _pixels(rig, frames["plain"], _road_points()).astype(np.float64)
     tex = _pixels(rig, frames["procedural"], _road_points()).astype(np.float64)
     assert len(plain) > 2000 and len(tex) > 2000
     luma_p, luma_t = plain.mean(axis=1), tex.mean(axis=1)
     assert luma_t.std() > luma_p.std() + 2.0  # grain, repairs and wheel paths (plain: one flat colour)
     assert abs(luma_t.mean() / luma_p.mean() - 1.0) < ROAD_MEAN_BAND
-    assert weather.paved(tex.astype(np.uint8)[None]).mean() > 0.99  # rain's wet-road test still sees asphalt
 
 
 def test_a_procedural_facade_shows_dark_windows(rig, frames):
