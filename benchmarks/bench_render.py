@@ -121,11 +121,14 @@ _LOOK_STEPS = {"shadows": ("renderer", "_cast_shadows"), "metering": ("effects",
                "to-linear": ("effects", "linear"), "to-8bit": ("effects", "to_srgb8"),
                "lamplight": ("lighting", "lamp_light"), "glare": ("lighting", "veiling_glare"),
                "glows": ("lighting", "add_glows"), "flow": ("render", "pixel_flow"), "blur": ("render", "motion_blur"),
-               "rs-maps": ("render", "rolling_shutter"), "rs-warp": ("shutter", "apply"), "lens": ("lens", "apply")}
+               "rs-maps": ("render", "rolling_shutter"), "rs-warp": ("shutter", "apply"), "lens": ("lens", "apply"),
+               "paved": ("weather", "paved"), "wet": ("weather", "wet_ground")}
 
 
-#: Looks the benchmark knows beside the presets: the plain look at dusk and at night (lamps, auto-exposure).
-_CONDITIONS = {"dusk": {"solar_elevation_deg": (3.0, 3.0)}, "night": {"solar_elevation_deg": (-12.0, -12.0)}}
+#: Looks the benchmark knows beside the presets: the plain look at dusk, at night and in 20 mm/h of rain by day
+#: (lamps, auto-exposure).
+_CONDITIONS = {"dusk": {"solar_elevation_deg": (3.0, 3.0)}, "night": {"solar_elevation_deg": (-12.0, -12.0)},
+               "rain": {"solar_elevation_deg": (30.0, 30.0), "rain_mm_h": (20.0, 20.0)}}
 
 
 def _look(name: str) -> Any:
@@ -159,7 +162,7 @@ def _one_look(rig: Any, run: Any, settings: Any, seed: int, preset: str, times_n
 def _time_looks(rig: Any, run: Any, settings: Any, seed: int, presets: list[str], times_ns: list[int],
                 offsets_ns: dict[str, int]) -> None:
     """Frame sets per second with each look preset, its ratio to plain, and the time in each look step."""
-    from sensors.render import effects, lighting
+    from sensors.render import effects, lighting, weather
     from sensors.render import renderer as renderer_module
     from sensors.render.renderer import CameraRenderer
 
@@ -167,7 +170,7 @@ def _time_looks(rig: Any, run: Any, settings: Any, seed: int, presets: list[str]
     from sensors.render.motion import RollingShutter
 
     owners = {"renderer": CameraRenderer, "effects": effects, "lighting": lighting, "render": renderer_module,
-              "shutter": RollingShutter, "lens": renderer_module._Lens}
+              "shutter": RollingShutter, "lens": renderer_module._Lens, "weather": weather}
     originals = {step: getattr(owners[owner], name) for step, (owner, name) in _LOOK_STEPS.items()}
 
     def timed(step: str, fn: Any) -> Any:
@@ -185,6 +188,7 @@ def _time_looks(rig: Any, run: Any, settings: Any, seed: int, presets: list[str]
         for step, (owner, name) in _LOOK_STEPS.items():
             setattr(owners[owner], name, timed(step, originals[step]))
         assert renderer_module.effects is effects and renderer_module.lighting is lighting
+        assert renderer_module.weather is weather
         # Two rounds over the presets, in turn, so that a drift of the machine hits them alike; before them,
         # one uncounted pass of the first preset (the process's first look renderer pays for warming up).
         _one_look(rig, run, settings, seed, presets[0], times_ns, offsets_ns, spent)
