@@ -113,7 +113,9 @@ def render_threads(workers: int, address: str | None) -> int:
 
 
 def make_drive(scenario: Scenario, path: str, running_dir: str, force: bool, threads: int = 1) -> dict[str, Any]:
-    """Record one drive at ``path`` (a worker's unit of work); returns its figures.
+    """Record one drive at ``path`` (a worker's unit of work); returns its figures, ``render_contexts`` among
+    them: how many GL context sets the drive ``built`` and how many it ``reused`` from the worker's pool (a
+    worker's drives after its first build none).
 
     While it runs, ``running_dir/<name>.json`` names the worker (host, pid); it is removed at the end.
     ``threads``: Mesa llvmpipe's rasteriser threads (:func:`render_threads`), set before the worker's
@@ -126,15 +128,21 @@ def make_drive(scenario: Scenario, path: str, running_dir: str, force: bool, thr
     marker = Path(running_dir) / f"{out.name}.json"
     write_json_atomic(marker, {"drive": out.name, "host": socket.gethostname(), "pid": os.getpid(),
                                "started_unix_s": time.time()})
+    from sensors.render.contexts import render_cache_info  # the worker's pool of GL contexts (warm across drives)
+
     times = StageTimes()
+    pool_before = render_cache_info()
     try:
         record_drive(scenario, out, force=force, times=times)
     except TrafficError as exc:  # as `rvd simulate` says it
         raise UserError(f"{scenario.source or scenario.name}: traffic: {exc}") from None
     finally:
         marker.unlink(missing_ok=True)
+    pool_after = render_cache_info()
     return {"frame_sets": times.frame_sets, "radar_scans": times.radar_scans, "wall_s": times.total_s,
-            "stage_s": dict(times.seconds), "pid": os.getpid(), "host": socket.gethostname()}
+            "stage_s": dict(times.seconds), "pid": os.getpid(), "host": socket.gethostname(),
+            "render_contexts": {"built": pool_after.misses - pool_before.misses,
+                                "reused": pool_after.hits - pool_before.hits}}
 
 
 def _drive_frames(path: Path) -> int:

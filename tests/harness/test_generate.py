@@ -71,9 +71,27 @@ def _check_same(out: Path, reference: dict[int, bytes]) -> None:
 def generated(tmp_path_factory, ray_session) -> Path:
     """The three drives made by `rvd generate` on two workers (a folder the tests below copy)."""
     root = tmp_path_factory.mktemp("generated")
-    summary = generate(load_spec(_tiny_spec(root)), root / "gen", workers=2)
+    summary = generate(load_spec(_tiny_spec(root)), root / "gen", workers=2,
+                       on_outcome=lambda outcome, done, total: GENERATED_OUTCOMES.append(outcome))
     assert (summary.made, summary.failed, summary.reused) == (3, 0, 0)
     return root / "gen"
+
+
+#: The outcomes of the `generated` fixture's run.
+GENERATED_OUTCOMES: list = []
+
+
+def test_each_worker_builds_its_render_contexts_once_and_reuses_them_for_its_next_drives(generated):
+    """The warm pool (issue 28): a worker process keeps its GL contexts between drives. Whichever worker makes
+    which drive, the run builds at most one set per worker process and every other drive reuses one."""
+    values = [o.value for o in GENERATED_OUTCOMES]
+    assert len(values) == 3 and all(o.ok for o in GENERATED_OUTCOMES)
+    pids = {v["pid"] for v in values}
+    built = sum(v["render_contexts"]["built"] for v in values)
+    reused = sum(v["render_contexts"]["reused"] for v in values)
+    assert all(v["render_contexts"]["built"] + v["render_contexts"]["reused"] >= 1 for v in values)
+    assert built <= len(pids) and reused >= len(values) - len(pids)
+    assert len(pids) <= 2  # two workers
 
 
 @pytest.mark.parametrize(("workers", "seeds"), [(2, "[1, 2, 3]"), (1, "[3, 2, 1]")])
