@@ -26,7 +26,8 @@ Frames: world z up; ``R_cam_from_world`` (3, 3) to the OpenCV camera frame (x ri
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+import itertools
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -37,6 +38,8 @@ MAX_GATHER_PASSES = 4
 MAX_SPLAT_SAMPLES = 16
 #: Below this displacement (px) a pixel is not blurred.
 MIN_STREAK_PX = 0.25
+#: Bands of rows the gather works in, each on the columns its pixels need.
+GATHER_BANDS = 16
 
 
 @dataclass(frozen=True)
@@ -90,17 +93,6 @@ def _rays(K: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
-def _image_velocity(K: np.ndarray, P: tuple[np.ndarray, np.ndarray, np.ndarray],
-                    V: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-    """d(u, v)/dt (..., 2) of camera-frame points ``P`` moving at ``V`` (camera frame)."""
-    X, Y, Z = P
-    Vx, Vy, Vz = V
-    inv = 1.0 / np.maximum(Z, np.float32(1e-3))
-    du = np.float32(K[0, 0]) * (Vx - X * inv * Vz) * inv
-    dv = np.float32(K[1, 1]) * (Vy - Y * inv * Vz) * inv
-    return np.stack([du, dv], axis=-1).astype(np.float32)
-
-
 def _planes(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The two components (H, W) of a field ``v`` (H, W, 2), each contiguous (no copy for a planar field:
     :func:`pixel_flow` returns its flows as views of (2, H, W) planes)."""
@@ -148,35 +140,45 @@ def pixel_flow(depth: np.ndarray, slots: np.ndarray, K: np.ndarray, T_world_from
     o0, o1, o2 = (np.float32(c) for c in R_cw @ np.array([0.0, 0.0, w_ego]))
     v0, v1, v2 = (np.float32(c) for c in R_cw @ v_cam_w)
     depth = np.asarray(depth, dtype=np.float32)
-    inv = np.zeros((h, w), np.float32)  # 1 / Z; 0 for the sky (at infinity: no translational flow)
-    np.divide(np.float32(1.0), np.maximum(depth, np.float32(1e-3)), out=inv, where=depth > 0)
+    # 1 / Z; 0 for the sky (depth 0, infinite 1 / Z: at infinity, no translational flow) and for any depth under
+    # 1 mm (none: the near plane is at least 1 cm away).
+    inv = cv2.threshold(cv2.divide(1.0, depth), 1e3, 0.0, cv2.THRESH_TOZERO_INV)[1]
     planes = np.empty((2, h, w), np.float32)  # the flows are (H, W, 2) views of planes (for cv2, per component)
     du, dv = planes
-    np.multiply(inv, fx * (x * v2 - v0), out=du)
-    du += (fx * o0 * x) * y
-    du += fx * (-o1 * (1.0 + x * x))
-    du += fx * o2 * y
-    np.multiply(inv, fy * (y * v2 - v1), out=dv)
-    dv += (fy * -o1 * x) * y
-    dv += fy * (o0 * (1.0 + y * y))
-    dv += fy * -o2 * x
+    # The rotational parts, each the product of an (H, 2) and a (2, W) matrix:
+    # u: y (fx o0 x + fx o2) - fx o1 (1 + x^2);  v: x (-fy o1 y - fy o2) + fy o0 (1 + y^2).
+    ones_w, ones_h = np.ones_like(x), np.ones_like(y)
+    np.matmul(np.hstack([y, ones_h]), np.vstack([fx * o0 * x + fx * o2, fx * -o1 * (1.0 + x * x)]), out=du)
+    np.matmul(np.hstack([-fy * o1 * y - fy * o2, fy * o0 * (1.0 + y * y)]), np.vstack([x, ones_w]), out=dv)
+    # The translational parts: inverse depth times a row (u) or a column (v).
+    translation = np.multiply(inv, fx * (x * v2 - v0))
+    du += translation
+    np.multiply(inv, fy * (y * v2 - v1), out=translation)
+    dv += translation
     static = planes.transpose(1, 2, 0)
     n = 0 if movers is None else len(movers.yaw_rate)
     rows, cols = _actor_pixels(slots, n)
     actor = np.zeros((len(rows), 2), np.float32)
     if len(rows):
+        # A point P (camera frame, P = Z r, r = (x, y, 1)) of actor j turning at yaw rate w_j about its centre c_j
+        # moves against the camera at b_j + (w_j - w_ego) (a x P): a = R_cw e_z the world's up in the camera
+        # frame, b_j = R_cw (v_j + w_j e_z x (C - c_j)) - v_cam one vector per actor (the camera's own turn is
+        # w_ego a, about the same axis). Its image moves at f (V_x - x V_z) / Z (and likewise in v).
         j = slots[rows, cols] - 1
+        a = R_cw[:, 2]
+        om = np.asarray(movers.yaw_rate, dtype=np.float64)
+        arm = C_w[None, :] - np.asarray(movers.centre_w, dtype=np.float64)
+        v_w = np.asarray(movers.velocity_w, dtype=np.float64) + om[:, None] * np.stack(
+            [-arm[:, 1], arm[:, 0], np.zeros_like(om)], axis=1)
+        b = (v_w @ R_cw.T - np.array([v0, v1, v2], np.float64)).astype(np.float32)[j]  # (M, 3)
+        turn = (om - w_ego).astype(np.float32)[j]
         Z = np.maximum(depth[rows, cols], np.float32(1e-3))
-        P_c = np.stack([x[0, cols] * Z, y[rows, 0] * Z, Z], axis=1).astype(np.float64)
-        P_w = P_c @ R_wc.T + C_w
-        c = np.asarray(movers.centre_w, dtype=np.float64)[j]
-        om = np.asarray(movers.yaw_rate, dtype=np.float64)[j]
-        v_w = np.asarray(movers.velocity_w, dtype=np.float64)[j] + np.stack(
-            [-om * (P_w[:, 1] - c[:, 1]), om * (P_w[:, 0] - c[:, 0]), np.zeros_like(om)], axis=1)
-        # The point's velocity relative to the camera (camera frame): its own less the camera's motion.
-        rel = v_w @ R_cw.T - np.array([v0, v1, v2], np.float64) - np.cross([o0, o1, o2], P_c)
-        P = (P_c[:, 0].astype(np.float32), P_c[:, 1].astype(np.float32), P_c[:, 2].astype(np.float32))
-        actor = _image_velocity(K, P, tuple(rel[:, k].astype(np.float32) for k in range(3)))
+        xs, ys = x[0, cols], y[rows, 0]
+        a0, a1, a2 = (np.float32(c) for c in a)
+        # turn (a x r) Z, whose division by Z cancels: the rotation's image motion does not depend on depth.
+        rx, ry, rz = turn * (a1 - a2 * ys), turn * (a2 * xs - a0), turn * (a0 * ys - a1 * xs)
+        actor[:, 0] = fx * ((b[:, 0] - xs * b[:, 2]) / Z + (rx - xs * rz))
+        actor[:, 1] = fy * ((b[:, 1] - ys * b[:, 2]) / Z + (ry - ys * rz))
     own = _length(actor - np.stack([du[rows, cols], dv[rows, cols]], axis=1))
     return FrameFlow(static=static, rows=rows, cols=cols, actor=actor, own=own)
 
@@ -211,32 +213,47 @@ def gather_blur(image: np.ndarray, displacement: np.ndarray) -> np.ndarray:
     filter. Each pixel gets the passes its own displacement needs (``p = max(1, ceil(log2 |d|))``: taps at most
     a pixel apart, each bilinear, which is the box filter of the streak over the pixel's own footprint; at most
     :data:`MAX_GATHER_PASSES`; none up to :data:`MIN_STREAK_PX`): pass ``i`` reaches the pixels longer than
-    :data:`MIN_STREAK_PX` (i = 1) or ``2^(i - 1)`` px, computed on their bounding box."""
+    :data:`MIN_STREAK_PX` (i = 1) or ``2^(i - 1)`` px, computed in :data:`GATHER_BANDS` bands of rows, each on
+    the span of columns its pixels need (a camera's fast pixels fill the bottom rows and the sides, not a
+    rectangle), every band of a pass reading the pass before."""
     if not displacement.size:
         return image
     mag = _length(displacement)
-    row_max, col_max = mag.max(axis=1), mag.max(axis=0)
-    if float(row_max.max()) < MIN_STREAK_PX:
-        return image
     h, w = image.shape[:2]
+    edges = np.linspace(0, h, min(GATHER_BANDS, h) + 1).astype(np.int64)
+    # Per band of rows: each column's longest displacement (bands x W), and each band's longest.
+    band_cols = np.stack([mag[r0:r1].max(axis=0) for r0, r1 in itertools.pairwise(edges)])
+    if float(band_cols.max()) < MIN_STREAK_PX:
+        return image
     gx, gy = _grid(h, w)
     dx, dy = _planes(displacement)
-    out = image.copy()
+    out = image
     for i in range(1, MAX_GATHER_PASSES + 1):
         threshold = MIN_STREAK_PX if i == 1 else 2.0 ** (i - 1)
-        rows, cols = _span(row_max > threshold), _span(col_max > threshold)
-        if rows is None or cols is None:
+        boxes = []
+        for b in range(len(edges) - 1):
+            cols = _span(band_cols[b] > threshold)
+            if cols is None:
+                continue
+            rows = _span(mag[edges[b]:edges[b + 1], cols[0]:cols[1]].max(axis=1) > threshold)
+            if rows is not None:
+                boxes.append((slice(edges[b] + rows[0], edges[b] + rows[1]), slice(*cols)))
+        if not boxes:
             break
-        box = (slice(*rows), slice(*cols))
-        # The pass's half step, zero where a pixel needs no more passes: its two taps then both fall on the
-        # pixel itself, which the average keeps exactly (no mask to copy through).
-        todo = cv2.threshold(mag[box], threshold, 2.0 ** -(i + 1), cv2.THRESH_BINARY)[1]
-        sx, sy = cv2.multiply(dx[box], todo), cv2.multiply(dy[box], todo)
-        bx, by = gx[box], gy[box]
-        a = cv2.remap(out, cv2.add(bx, sx), cv2.add(by, sy), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        b = cv2.remap(out, cv2.subtract(bx, sx), cv2.subtract(by, sy), cv2.INTER_LINEAR,
-                      borderMode=cv2.BORDER_REPLICATE)
-        out[box] = cv2.addWeighted(a, 0.5, b, 0.5, 0.0).reshape(out[box].shape)
+        done = []  # every band of the pass reads the pass before: written once all are computed
+        for box in boxes:
+            # The pass's half step, zero where a pixel needs no more passes: its two taps then both fall on the
+            # pixel itself, which the average keeps exactly (no mask to copy through).
+            todo = cv2.threshold(mag[box], threshold, 2.0 ** -(i + 1), cv2.THRESH_BINARY)[1]
+            sx, sy = cv2.multiply(dx[box], todo), cv2.multiply(dy[box], todo)
+            bx, by = gx[box], gy[box]
+            a = cv2.remap(out, cv2.add(bx, sx), cv2.add(by, sy), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            b_ = cv2.remap(out, cv2.subtract(bx, sx), cv2.subtract(by, sy), cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+            done.append((box, cv2.addWeighted(a, 0.5, b_, 0.5, 0.0)))
+        out = image.copy() if out is image else out
+        for box, values in done:
+            out[box] = values.reshape(out[box].shape)
     return out
 
 
@@ -254,64 +271,102 @@ def splat_streaks(colours: np.ndarray, rows: np.ndarray, cols: np.ndarray, displ
     # pixels fall into a few groups of one sample count each.
     need = np.clip(np.ceil(_length(displacement)) + 1, 1, MAX_SPLAT_SAMPLES)
     counts = np.minimum(2 ** np.ceil(np.log2(need)).astype(np.int64), MAX_SPLAT_SAMPLES)
-    xs, ys, shares, sources = [], [], [], []
-    for k in np.unique(counts):
-        group = np.flatnonzero(counts == k)
+    total = int(counts.sum())
+    x, y, share = (np.empty(total, np.float32) for _ in range(3))
+    sample_colours = np.empty((c, total), np.float32)  # each sample's colour, one plane per channel
+    planes = np.ascontiguousarray(np.asarray(colours, dtype=np.float32).T)
+    at = 0
+    for count in np.unique(counts):
+        group = np.flatnonzero(counts == count)
+        n, k = len(group), int(count)
         s = (np.arange(k, dtype=np.float32) + 0.5) / k - 0.5
-        xs.append((cols[group][None, :].astype(np.float32) + s[:, None] * displacement[group, 0][None, :]).ravel())
-        ys.append((rows[group][None, :].astype(np.float32) + s[:, None] * displacement[group, 1][None, :]).ravel())
-        shares.append(np.full(k * len(group), 1.0 / k, np.float32))
-        sources.append(np.tile(group, int(k)))
-    x, y, share, sample_source = (np.concatenate(a) for a in (xs, ys, shares, sources))
+        x[at:at + k * n].reshape(k, n)[:] = cols[group][None, :].astype(np.float32) + s[:, None] * displacement[
+            group, 0][None, :]
+        y[at:at + k * n].reshape(k, n)[:] = rows[group][None, :].astype(np.float32) + s[:, None] * displacement[
+            group, 1][None, :]
+        share[at:at + k * n] = 1.0 / k
+        sample_colours[:, at:at + k * n].reshape(c, k, n)[:] = planes[:, None, group]
+        at += k * n
     x0, y0 = np.floor(x), np.floor(y)
     fx, fy = x - x0, y - y0
     x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
-    bx0, by0 = max(int(x0.min()), 0), max(int(y0.min()), 0)
-    bx1, by1 = min(int(x0.max()) + 2, w), min(int(y0.max()) + 2, h)
+    # Accumulated on the samples' box grown by the bilinear corners (no corner falls outside it), then cut to
+    # the image.
+    ax0, ay0 = int(x0.min()), int(y0.min())
+    aw, ah = int(x0.max()) + 2 - ax0, int(y0.max()) + 2 - ay0
+    bx0, by0 = max(ax0, 0), max(ay0, 0)
+    bx1, by1 = min(ax0 + aw, w), min(ay0 + ah, h)
     if bx1 <= bx0 or by1 <= by0:
         return np.zeros((0, 0, c), np.float32), np.zeros((0, 0), np.float32), (0, 0)
-    bw, bh = bx1 - bx0, by1 - by0
-    xi = np.concatenate([x0, x0 + 1, x0, x0 + 1])
-    yi = np.concatenate([y0, y0, y0 + 1, y0 + 1])
-    weight = np.concatenate([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]) * np.tile(share, 4)
-    ok = (xi >= bx0) & (xi < bx1) & (yi >= by0) & (yi < by1)
-    idx = ((yi - by0) * bw + (xi - bx0))[ok]
-    weight = weight[ok]
-    source = np.tile(sample_source, 4)[ok]  # each sample's pixel
-    cov = np.bincount(idx, weight, minlength=bh * bw)
-    acc = np.stack([np.bincount(idx, weight * colours[source, ch], minlength=bh * bw) for ch in range(c)], axis=-1)
-    return (acc.reshape(bh, bw, c).astype(np.float32), cov.reshape(bh, bw).astype(np.float32), (by0, bx0))
+    idx = np.empty((4, total), np.int64)  # the four bilinear corners of every sample, and their weights
+    np.multiply(y0 - ay0, aw, out=idx[0])
+    idx[0] += x0 - ax0
+    np.add(idx[0], 1, out=idx[1])
+    np.add(idx[0], aw, out=idx[2])
+    np.add(idx[0], aw + 1, out=idx[3])
+    right = fx * share  # each sample's share to the column right of it, and to its own
+    left = share - right
+    weight = np.empty((4, total), np.float32)
+    np.multiply(left, fy, out=weight[2])
+    np.subtract(left, weight[2], out=weight[0])
+    np.multiply(right, fy, out=weight[3])
+    np.subtract(right, weight[3], out=weight[1])
+    idx, weight = idx.reshape(-1), weight.reshape(4, total)
+    cut = (slice(by0 - ay0, by1 - ay0), slice(bx0 - ax0, bx1 - ax0))
+    cov = np.bincount(idx, weight.reshape(-1), minlength=ah * aw).reshape(ah, aw)[cut].astype(np.float32)
+    acc = np.empty((by1 - by0, bx1 - bx0, c), np.float32)
+    for ch in range(c):
+        acc[..., ch] = np.bincount(idx, (weight * sample_colours[ch][None, :]).reshape(-1),
+                                   minlength=ah * aw).reshape(ah, aw)[cut]
+    return acc, cov, (by0, bx0)
 
 
 def fill_holes(image: np.ndarray, holes: np.ndarray, margin: int = 4) -> np.ndarray:
     """``image`` (H, W, C) float32 or uint8 with the pixels of ``holes`` (H, W) bool filled from their surroundings: the
     background an actor hides, for the parts of its streak where it does not cover it all the exposure.
 
-    Push-pull on the holes' bounding box with ``margin``: the known pixels are averaged down an image pyramid
-    (each level the weighted mean of the one below), and every hole takes the value of the finest level that
-    knows its place, the coarser levels blended up bilinearly. A hole's value is a weighted mean of the known
-    pixels around it (within their range: no overshoot), smooth across the hole; a few ms where inpainting
-    (OpenCV's Navier-Stokes) took tens."""
+    Push-pull on each cluster of holes (:func:`_hole_boxes`: the holes' bounding box, split where a run of
+    columns with no hole is wider than two margins) with ``margin``: the known pixels are averaged down an
+    image pyramid (each level the weighted mean of the one below), and every hole takes the value of the
+    finest level that knows its place, the coarser levels blended up bilinearly. A hole's value is a weighted
+    mean of the known pixels around it (within their range: no overshoot), smooth across the hole; a few ms
+    where inpainting (OpenCV's Navier-Stokes) took tens."""
+    boxes = _hole_boxes(holes, margin)
+    if not boxes:
+        return image
+    out = image.copy()
+    for y0, y1, x0, x1 in boxes:
+        inside = holes[y0:y1, x0:x1]
+        known = (~inside).astype(np.float32)
+        crop = np.ascontiguousarray(image[y0:y1, x0:x1], dtype=np.float32).reshape(y1 - y0, x1 - x0, -1)
+        hh, ww = known.shape
+        size = ((ww + 1) // 2, (hh + 1) // 2)  # the known pixels stay; the holes take the coarser levels' mean
+        coarse = _push_pull(cv2.resize(crop * known[..., None], size, interpolation=cv2.INTER_AREA).reshape(
+            size[1], size[0], -1), cv2.resize(known, size, interpolation=cv2.INTER_AREA))
+        up = cv2.resize(coarse, (ww, hh), interpolation=cv2.INTER_LINEAR).reshape(hh, ww, -1)
+        hole_rows, hole_cols = np.nonzero(inside)
+        values = up[hole_rows, hole_cols]
+        region = out[y0:y1, x0:x1].reshape(hh, ww, -1)
+        region[hole_rows, hole_cols] = np.clip(np.rint(values), 0, 255) if image.dtype == np.uint8 else values
+    return out
+
+
+def _hole_boxes(holes: np.ndarray, margin: int) -> list[tuple[int, int, int, int]]:
+    """Boxes ``(y0, y1, x0, x1)`` that hold every hole of ``holes`` (H, W) bool with ``margin`` px around it, none
+    holding another's holes: the holes' columns in runs apart by more than ``2 margin``, each run's rows."""
     x, y, bw, bh = cv2.boundingRect(np.ascontiguousarray(holes).view(np.uint8))
     if not bw:
-        return image
+        return []
     h, w = holes.shape
-    y0, y1 = max(y - margin, 0), min(y + bh + margin, h)
-    x0, x1 = max(x - margin, 0), min(x + bw + margin, w)
-    inside = holes[y0:y1, x0:x1]
-    known = (~inside).astype(np.float32)
-    crop = np.ascontiguousarray(image[y0:y1, x0:x1], dtype=np.float32).reshape(y1 - y0, x1 - x0, -1)
-    hh, ww = known.shape
-    size = ((ww + 1) // 2, (hh + 1) // 2)  # the known pixels stay; the holes take the coarser levels' mean
-    coarse = _push_pull(cv2.resize(crop * known[..., None], size, interpolation=cv2.INTER_AREA).reshape(
-        size[1], size[0], -1), cv2.resize(known, size, interpolation=cv2.INTER_AREA))
-    up = cv2.resize(coarse, (ww, hh), interpolation=cv2.INTER_LINEAR).reshape(hh, ww, -1)
-    hole_rows, hole_cols = np.nonzero(inside)
-    values = up[hole_rows, hole_cols]
-    out = image.copy()
-    region = out[y0:y1, x0:x1].reshape(hh, ww, -1)
-    region[hole_rows, hole_cols] = np.clip(np.rint(values), 0, 255) if image.dtype == np.uint8 else values
-    return out
+    crop = holes[y:y + bh, x:x + bw]
+    cols = np.flatnonzero(crop.any(axis=0))
+    breaks = np.flatnonzero(np.diff(cols) > 2 * margin + 1)
+    boxes = []
+    for c0, c1 in zip(cols[np.r_[0, breaks + 1]], cols[np.r_[breaks, len(cols) - 1]], strict=True):
+        rows = np.flatnonzero(crop[:, c0:c1 + 1].any(axis=1))
+        boxes.append((max(y + int(rows[0]) - margin, 0), min(y + int(rows[-1]) + 1 + margin, h),
+                      max(x + int(c0) - margin, 0), min(x + int(c1) + 1 + margin, w)))
+    return boxes
 
 
 def _push_pull(weighted: np.ndarray, weight: np.ndarray) -> np.ndarray:
@@ -375,6 +430,10 @@ class RollingShutter:
     src: np.ndarray
     dst: np.ndarray
     moving: np.ndarray
+    remap: Remap = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "remap", Remap(self.maps))  # the maps in fixed point, for every array of the frame
 
     def apply(self, array: np.ndarray, nearest: bool = False) -> np.ndarray:
         """``array`` (H, W[, C]) as the rolling shutter exposes it: the background warped (bilinear, or nearest
@@ -386,7 +445,7 @@ class RollingShutter:
                 base = np.where(self.moving, 0, array).astype(np.int32)
             else:
                 base = fill_holes(array, self.moving)
-        out = warp(base, self.maps, nearest)
+        out = warp(base, self.remap, nearest)
         if len(self.src):
             h, w = array.shape[:2]
             flat_out = out.reshape(h * w, -1)
@@ -432,11 +491,15 @@ def _static_shutter_maps(fx: np.ndarray, fy: np.ndarray, readout_s: float) -> tu
         dy = cv2.remap(cfy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) * dc
     gx, gy = _grid(h, w)
     delay = _row_delays(h, readout_s)
-    mx = gx - cv2.resize(dx, (k * wc, k * hc), interpolation=cv2.INTER_LINEAR)[:h, :w] * np.float32(k)
-    my = gy - cv2.resize(dy, (k * wc, k * hc), interpolation=cv2.INTER_LINEAR)[:h, :w] * np.float32(k)
+    # Scaled to full-size px before the (bilinear, so linear) upsampling: exact, k being a power of two.
+    mx = cv2.subtract(gx, cv2.resize(dx * np.float32(k), (k * wc, k * hc), interpolation=cv2.INTER_LINEAR)[:h, :w])
+    my = cv2.subtract(gy, cv2.resize(dy * np.float32(k), (k * wc, k * hc), interpolation=cv2.INTER_LINEAR)[:h, :w])
     ax = cv2.remap(fx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     ay = cv2.remap(fy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return gx - ax * delay, gy - ay * delay
+    # The maps in place of the samples (no new arrays: a frame's allocations cost page faults).
+    np.multiply(ax, delay, out=ax)
+    np.multiply(ay, delay, out=ay)
+    return cv2.subtract(gx, ax, dst=ax), cv2.subtract(gy, ay, dst=ay)
 
 
 def rolling_shutter(flow: FrameFlow, depth: np.ndarray, readout_s: float) -> RollingShutter | None:
@@ -466,15 +529,40 @@ def rolling_shutter(flow: FrameFlow, depth: np.ndarray, readout_s: float) -> Rol
     return RollingShutter(maps=(mx, my), src=src[order], dst=(y * w + x)[order], moving=moving)
 
 
-def warp(array: np.ndarray, maps: tuple[np.ndarray, np.ndarray], nearest: bool = False) -> np.ndarray:
-    """``array`` (H, W[, C]) resampled through ``maps`` (bilinear, or nearest for labels and depth)."""
-    if array.dtype == np.int32:  # slots (< 2^24): exact through float32
-        return warp(array.astype(np.float32), maps, nearest).astype(np.int32)
-    return cv2.remap(array, maps[0], maps[1], cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
+class Remap:
+    """Maps (two (H, W) float32, source column and row of each output pixel) prepared once for every array
+    that goes through them: ``cv2.remap`` turns float maps into its fixed-point form (1/32 px) on every call,
+    so the same maps given already in that form (``cv2.convertMaps``, for bilinear and for nearest, each made
+    on first use) give the same pixels for less."""
+
+    def __init__(self, maps: tuple[np.ndarray, np.ndarray]) -> None:
+        self.maps = maps
+        self._fixed: dict[bool, tuple[np.ndarray, np.ndarray | None]] = {}
+
+    def fixed(self, nearest: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The fixed-point maps for nearest or bilinear sampling (made once)."""
+        if nearest not in self._fixed:
+            m1, m2 = cv2.convertMaps(self.maps[0], self.maps[1], cv2.CV_16SC2, nninterpolation=nearest)
+            self._fixed[nearest] = (m1, None if nearest else m2)
+        return self._fixed[nearest]
+
+
+def warp(array: np.ndarray, maps: tuple[np.ndarray, np.ndarray] | Remap, nearest: bool = False) -> np.ndarray:
+    """``array`` (H, W[, C]) resampled through ``maps`` (bilinear, or nearest for labels and depth): float maps,
+    or a :class:`Remap` (the same result)."""
+    if array.dtype == np.int32:  # slots
+        if nearest:  # nearest sampling copies each value whole: its 32 bits go through as a float32's
+            return warp(np.ascontiguousarray(array).view(np.float32), maps, True).view(np.int32)
+        return warp(array.astype(np.float32), maps, nearest).astype(np.int32)  # (< 2^24: exact through float32)
+    interpolation = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    if isinstance(maps, Remap):
+        m1, m2 = maps.fixed(nearest)
+        return cv2.remap(array, m1, m2, interpolation, borderMode=cv2.BORDER_REPLICATE)
+    return cv2.remap(array, maps[0], maps[1], interpolation, borderMode=cv2.BORDER_REPLICATE)
 
 
 __all__ = [
+    "GATHER_BANDS",
     "MAX_GATHER_PASSES",
     "MAX_SPLAT_SAMPLES",
     "MIN_STREAK_PX",
@@ -482,6 +570,7 @@ __all__ = [
     "SHUTTER_COARSE_STEPS",
     "FrameFlow",
     "Movers",
+    "Remap",
     "RollingShutter",
     "fill_holes",
     "gather_blur",

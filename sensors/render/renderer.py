@@ -105,7 +105,16 @@ from sensors.render.meshes import (
     static_world_meshes,
     terrain_height_m,
 )
-from sensors.render.motion import FrameFlow, Movers, RollingShutter, motion_blur, pixel_flow, rolling_shutter, warp
+from sensors.render.motion import (
+    FrameFlow,
+    Movers,
+    Remap,
+    RollingShutter,
+    motion_blur,
+    pixel_flow,
+    rolling_shutter,
+    warp,
+)
 from sensors.render.textures import Skin, StaticTextures
 from sensors.render.truth import (
     CameraTruth,
@@ -272,6 +281,46 @@ def _install_colour_only_readback(renderer: pyrender.OffscreenRenderer) -> None:
     inner._read_main_framebuffer = read
 
 
+#: Framebuffers of other sizes a context keeps (the rig's cameras differ in size when a lens grows their canvases).
+_PARKED_FRAMEBUFFERS = 4
+_FRAMEBUFFER_FIELDS = ("_main_fb", "_main_cb", "_main_db", "_main_fb_ms", "_main_cb_ms", "_main_db_ms")
+
+
+def _install_framebuffer_per_size(renderer: pyrender.OffscreenRenderer) -> None:
+    """Keep one set of framebuffers per viewport size instead of one: pyrender (< 0.2) deletes its main
+    framebuffers and makes new ones whenever the viewport's size changes, which a rig whose cameras differ in
+    size (a distorting lens's canvas) did twice per frame set, at about 7 ms each on llvmpipe. The others stay
+    bound to the context (at most :data:`_PARKED_FRAMEBUFFERS`, the oldest deleted) and come back when their
+    size does; what a render draws and reads is the same."""
+    from OpenGL import GL
+
+    inner = renderer._renderer
+    original = inner._configure_main_framebuffer
+    parked: dict[tuple[int, int], tuple[int, ...]] = {}
+
+    def configure() -> None:
+        size = (inner.viewport_width, inner.viewport_height)
+        if inner._main_fb is not None and tuple(inner._main_fb_dims) == size:
+            return
+        if inner._main_fb is not None:
+            parked[tuple(inner._main_fb_dims)] = tuple(getattr(inner, f) for f in _FRAMEBUFFER_FIELDS)
+        for f in _FRAMEBUFFER_FIELDS:
+            setattr(inner, f, None)
+        inner._main_fb_dims = (None, None)
+        if size in parked:
+            for f, v in zip(_FRAMEBUFFER_FIELDS, parked.pop(size), strict=True):
+                setattr(inner, f, v)
+            inner._main_fb_dims = size
+        else:
+            original()
+        while len(parked) > _PARKED_FRAMEBUFFERS:
+            fb, cb, db, fb_ms, cb_ms, db_ms = parked.pop(next(iter(parked)))
+            GL.glDeleteFramebuffers(2, [fb, fb_ms])
+            GL.glDeleteRenderbuffers(4, [cb, cb_ms, db, db_ms])
+
+    inner._configure_main_framebuffer = configure
+
+
 def _install_stable_draw_order(renderer: pyrender.OffscreenRenderer) -> None:
     """Draw the scene's mesh nodes in an order fixed by the scene alone: pyrender's own (opaque, then
     transparent, each far to near by node position), with ties broken by node name.
@@ -338,11 +387,15 @@ class _Lens:
     maps: tuple[np.ndarray, np.ndarray]
     footprint: np.ndarray
     shown: np.ndarray
+    remap: Remap = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "remap", Remap(self.maps))  # fixed-point maps, made once per calibration
 
     def apply(self, array: np.ndarray, nearest: bool = False) -> np.ndarray:
         """A canvas-sized ``array`` (Hc, Wc[, C]) as the image shows it (H, W[, C]): bilinear, or nearest for
         the segmentation and the depth."""
-        return warp(array, self.maps, nearest)
+        return warp(array, self.remap, nearest)
 
     def truncation(self, rects: np.ndarray) -> np.ndarray:
         """Share (N,) of each projected rectangle (N, 4, canvas pixels) the image does not show: of the
@@ -422,6 +475,7 @@ class _RenderContexts:
         self.main = pyrender.OffscreenRenderer(first.width_px, first.height_px)
         _install_baked_shading(self.main)
         _install_colour_only_readback(self.main)
+        _install_framebuffer_per_size(self.main)
         n_solo = settings.solo_viewport_px
         self.solo = pyrender.OffscreenRenderer(n_solo, n_solo)
         for r in (self.main, self.solo):

@@ -271,3 +271,26 @@ def test_kitti_calib_carries_the_coefficients_only_when_the_lens_distorts(rig):
     assert "D2" not in plain and plain.count("\n") == 7
     text = calib_text(types.SimpleNamespace(rig=_lensed(rig)), 2.0, 56.0)
     assert text.startswith(plain) and text.splitlines()[-1] == f"D2: {BARREL!r} 0.0 0.0 0.0 0.0"
+
+
+def test_cameras_of_different_canvas_sizes_keep_their_own_framebuffers_and_pixels(rig):
+    """A lens grows each camera's canvas by its own margins, so A and B draw at different sizes in one context:
+    each size keeps its framebuffers (pyrender alone made new ones at every change of size), and a camera's
+    frame is the same whether the other camera drew in between or not."""
+    from sensors.render.renderer import CameraRenderer
+
+    lensed = _lensed(rig, k1_a=BARREL, k1_b=-0.02)
+    state = state_of([(1, CLASS_INDEX["car"], (12.0, 0.5, 0.2), CAR_SIZE)])
+    with CameraRenderer(lensed, road_world(with_objects=False), CLEAN, seed=3) as r:
+        alone = r.render("camera_a", state).rgb
+    with CameraRenderer(lensed, road_world(with_objects=False), CLEAN, seed=3) as r:
+        inner = r._renderer._renderer
+        sizes, framebuffers = set(), {}
+        for camera in ("camera_a", "camera_b", "camera_a", "camera_b"):
+            frame = r.render(camera, state)
+            size = tuple(inner._main_fb_dims)
+            sizes.add(size)
+            assert framebuffers.setdefault(size, inner._main_fb) == inner._main_fb  # the same framebuffer again
+            if camera == "camera_a":
+                np.testing.assert_array_equal(frame.rgb, alone)
+    assert len(sizes) == 2

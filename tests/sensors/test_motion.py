@@ -10,9 +10,20 @@ import dataclasses
 import numpy as np
 import pytest
 
+from sensors.render import motion
 from sensors.render.config import CameraSettings
 from sensors.render.look import LookSettings, draw_look
-from sensors.render.motion import FrameFlow, fill_holes, gather_blur, motion_blur, pixel_flow, rolling_shutter
+from sensors.render.motion import (
+    FrameFlow,
+    Movers,
+    Remap,
+    fill_holes,
+    gather_blur,
+    motion_blur,
+    pixel_flow,
+    rolling_shutter,
+    warp,
+)
 from sensors.rig import RigConfig, build_rig
 from tests.sensors.test_render import CAR, CAR_SIZE, road_world, state_of
 
@@ -144,6 +155,116 @@ def test_the_static_flow_is_the_derivative_of_each_point_s_projection():
     expected = (project(dt) - project(-dt)) / (2 * dt)
     np.testing.assert_allclose(flow.static, expected, rtol=2e-3, atol=0.02)
     assert np.abs(expected[far]).max() > 1.0 and np.abs(expected[~far]).max() > 10.0  # both parts move
+
+
+def test_an_actor_s_flow_is_the_derivative_of_its_points_projection():
+    """The closed form of a drawn actor's flow (its own velocity and yaw rate about its centre, seen from a
+    camera that moves and turns with the ego) against finite differences of projecting its points."""
+    h, w = 48, 64
+    K, T = _forward_camera(h, w, f=60.0)
+    rng = np.random.default_rng(11)
+    depth = rng.uniform(4.0, 60.0, (h, w)).astype(np.float32)
+    slots = np.zeros((h, w), np.int32)
+    slots[10:30, 5:30], slots[20:45, 35:60] = 1, 2
+    movers = Movers(centre_w=np.array([[20.0, 2.0, 0.0], [35.0, -4.0, 0.5]]),
+                    velocity_w=np.array([[15.0, -2.0, 0.0], [-8.0, 6.0, 0.3]]), yaw_rate=np.array([0.4, -0.7]))
+    ego, v, yaw_rate = np.array([0.2, -0.1, 0.0]), np.array([22.0, 3.0, 0.0]), 0.35
+    flow = pixel_flow(depth, slots, K, T, ego, v, yaw_rate, movers)
+    u, vv = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    rays_c = np.stack([(u - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+    R, C = T[:3, :3], T[:3, 3]
+    rows, cols = flow.rows, flow.cols
+    j = slots[rows, cols] - 1
+    points = C + (rays_c[rows, cols] * depth[rows, cols, None]) @ R.T
+
+    def project(t: float) -> np.ndarray:
+        turn = _rotation_z(yaw_rate * t)
+        R_t, C_t = turn @ R, ego + v * t + turn @ (C - ego)
+        own = np.stack([_rotation_z(a) for a in movers.yaw_rate[j] * t])  # each point turns about its centre
+        c = movers.centre_w[j]
+        moved = c + movers.velocity_w[j] * t + np.einsum("nij,nj->ni", own, points - c)
+        cam = (moved - C_t) @ R_t
+        return (cam[:, :2] / cam[:, 2:]) * np.diag(K)[:2] + K[:2, 2]
+
+    dt = 1e-4
+    expected = (project(dt) - project(-dt)) / (2 * dt)
+    assert len(rows) == 25 * 20 + 25 * 25
+    np.testing.assert_allclose(flow.actor, expected, rtol=2e-3, atol=0.05)
+    np.testing.assert_allclose(flow.own, np.hypot(*(expected - flow.static[rows, cols]).T), rtol=2e-3, atol=0.05)
+
+
+def test_a_remap_made_once_gives_the_float_maps_pixels_and_copies_labels_bit_for_bit():
+    """:class:`Remap` (the maps in OpenCV's fixed point, made once per frame or lens) gives exactly what the float
+    maps give, bilinear and nearest; int32 labels go through nearest whole, whatever their bits."""
+    rng = np.random.default_rng(5)
+    h, w = 90, 120
+    mx = rng.uniform(-4.0, w + 4.0, (h, w)).astype(np.float32)
+    my = rng.uniform(-4.0, h + 4.0, (h, w)).astype(np.float32)
+    image = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    depth = rng.uniform(0.0, 90.0, (h, w)).astype(np.float32)
+    remap = Remap((mx, my))
+    for array in (image, depth):
+        for nearest in (False, True):
+            np.testing.assert_array_equal(warp(array, remap, nearest), warp(array, (mx, my), nearest))
+    labels = rng.integers(-2**31, 2**31 - 1, (h, w), dtype=np.int64).astype(np.int32)
+    labels[:5] = np.arange(5 * w).reshape(5, w)  # small values: float32 denormals as bits
+    ix = np.clip(np.floor(mx + 0.5).astype(int), 0, w - 1)
+    iy = np.clip(np.floor(my + 0.5).astype(int), 0, h - 1)
+    for maps in (remap, (mx, my)):
+        out = warp(labels, maps, nearest=True)
+        assert out.dtype == np.int32
+        near_half = (np.abs(mx - np.floor(mx) - 0.5) < 1e-3) | (np.abs(my - np.floor(my) - 0.5) < 1e-3)
+        np.testing.assert_array_equal(out[~near_half], labels[iy, ix][~near_half])
+
+
+def _gather_everywhere(image: np.ndarray, displacement: np.ndarray) -> np.ndarray:
+    """The gather's definition, every pass on the whole image: pass ``i`` moves the taps of the pixels longer
+    than its threshold by ``d / 2^(i + 1)`` each way and leaves the others' taps on themselves."""
+    import cv2
+
+    h, w = image.shape[:2]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    mag = np.hypot(displacement[..., 0], displacement[..., 1])
+    out = image.copy()
+    for i in range(1, motion.MAX_GATHER_PASSES + 1):
+        threshold = motion.MIN_STREAK_PX if i == 1 else 2.0 ** (i - 1)
+        step = np.where(mag > threshold, np.float32(2.0 ** -(i + 1)), np.float32(0.0))
+        sx, sy = (np.ascontiguousarray(displacement[..., k] * step) for k in (0, 1))
+        a = cv2.remap(out, gx + sx, gy + sy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        b = cv2.remap(out, gx - sx, gy - sy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out = cv2.addWeighted(a, 0.5, b, 0.5, 0.0)
+    return out
+
+
+def test_the_gather_in_bands_is_the_gather_everywhere():
+    """The blur's gather, done in bands of rows each on the columns it needs, gives the pixels of every pass
+    done on the whole image: a camera's flow, fast at the bottom and the sides."""
+    h, w = 240, 320
+    K, T = _forward_camera(h, w, f=175.0)
+    depth = _ground_depth(K, T, h, w)
+    flow = pixel_flow(depth, np.zeros((h, w), np.int32), K, T, np.zeros(3), np.array([30.0, 0.0, 0.0]), 0.2, None)
+    image = np.random.default_rng(2).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    displacement = flow.static * np.float32(0.004)
+    mag = np.hypot(*displacement.reshape(-1, 2).T)
+    assert mag.max() > 8.0 and (mag < motion.MIN_STREAK_PX).mean() > 0.1  # every pass has pixels, some have none
+    banded = gather_blur(image, displacement)
+    np.testing.assert_array_equal(banded, _gather_everywhere(image, displacement))
+    assert np.abs(banded.astype(int) - image).max() > 20
+
+
+def test_holes_far_apart_are_filled_as_each_alone():
+    """Each cluster of holes is filled from its own surroundings: a hole far from another gets the values it
+    gets alone, and those lie in the range of the pixels around it."""
+    rng = np.random.default_rng(9)
+    image = rng.uniform(0.0, 1.0, (60, 200, 3)).astype(np.float32)
+    image[:, 100:] += 5.0
+    a, b = np.zeros((60, 200), bool), np.zeros((60, 200), bool)
+    a[20:30, 10:25] = True
+    b[15:40, 150:180] = True
+    both = fill_holes(image, a | b)
+    np.testing.assert_array_equal(both[a], fill_holes(image, a)[a])
+    np.testing.assert_array_equal(both[b], fill_holes(image, b)[b])
+    assert both[a].min() >= 0.0 and both[a].max() <= 1.0 and both[b].min() >= 5.0 and both[b].max() <= 6.0
 
 
 def test_the_shutter_maps_solve_their_fixed_point_where_the_road_moves_fastest():
