@@ -6,9 +6,9 @@ static world nor its seed (its two EGL offscreen contexts, with their framebuffe
 shader programs and the renderer's hooks, and each camera's per-pixel ray geometry) is built
 once per *key* and lent to one renderer at a time; the renderer rebuilds only its per-drive
 state (scene, meshes, lights, conditions, noise) and, on ``close()``, hands the contexts back
-wiped of everything it uploaded. The key (built by the renderer) is the rig's camera
-calibrations (intrinsics, mounting, image sizes) and the ``[cameras]`` settings that shape the
-contexts (``solo_viewport_px``).
+wiped of everything it uploaded. The key (built by the renderer) is the ``[cameras]`` setting that
+shapes the contexts (``solo_viewport_px``): a context keeps a set of framebuffers per image size, so
+drives of any rig, and of a look that draws each drive its own lens, share it.
 
 Public API
 ----------
@@ -35,9 +35,9 @@ from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from typing import Protocol
 
-#: Idle entries kept at most, over all keys (each holds two EGL contexts and a framebuffer of
-#: 4x-multisampled colour and depth for its largest camera, some 50 MB at 1280x960 by estimate); the
-#: least recently returned is destroyed first.
+#: Idle entries kept at most, over all keys (each holds two EGL contexts and up to three framebuffer sets
+#: of 4x-multisampled colour and depth, some 50 MB each at 1280x960 by estimate); the least recently
+#: returned is destroyed first.
 MAX_IDLE_ENTRIES = 4
 
 

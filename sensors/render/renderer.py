@@ -281,8 +281,9 @@ def _install_colour_only_readback(renderer: pyrender.OffscreenRenderer) -> None:
     inner._read_main_framebuffer = read
 
 
-#: Framebuffers of other sizes a context keeps (the rig's cameras differ in size when a lens grows their canvases).
-_PARKED_FRAMEBUFFERS = 4
+#: Framebuffer sets of other sizes a context keeps besides its current one (a rig's cameras differ in size
+#: when a lens grows their canvases; a stereo rig has three cameras).
+_PARKED_FRAMEBUFFERS = 2
 _FRAMEBUFFER_FIELDS = ("_main_fb", "_main_cb", "_main_db", "_main_fb_ms", "_main_cb_ms", "_main_db_ms")
 
 
@@ -351,8 +352,10 @@ def _slot_colours(slots: np.ndarray) -> np.ndarray:
     return np.stack([s & 255, (s >> 8) & 255, (s >> 16) & 255], axis=1)
 
 
+@functools.lru_cache(maxsize=8)
 def _camera_rays(cam: CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
-    """Per-pixel ray geometry of one camera, from its calibration alone: the ray-length factor
+    """Per-pixel ray geometry of one camera (computed once per calibration and process; read-only), from its
+    calibration alone: the ray-length factor
     (H, W) float32 (range / depth of each pixel) and the sky gradient's position (H, W, 1)
     float32 in [0, 1] (0 at the horizon, 1 from 35 degrees elevation up).
 
@@ -454,9 +457,11 @@ def _canvas(cam: CameraCalibration) -> CameraCalibration:
 
 
 def _contexts_key(rig: Rig, settings: CameraSettings) -> tuple[object, ...]:
-    """What the pooled contexts depend on: every camera's calibration (intrinsics, mounting,
-    image size; frozen, hashable) and the solo viewport's side."""
-    return (tuple(rig.cameras), settings.solo_viewport_px)
+    """What the pooled contexts depend on: the solo viewport's side alone. The main context keeps a set of
+    framebuffers per image size (:func:`_install_framebuffer_per_size`) and the cameras' ray geometry is kept
+    per calibration (:func:`_camera_rays`), so drives of other rigs, and of a look that draws each drive its own
+    lens (other canvas sizes), draw on the same contexts."""
+    return (settings.solo_viewport_px,)
 
 
 class _RenderContexts:
@@ -465,9 +470,8 @@ class _RenderContexts:
 
     ``main``: the offscreen renderer (EGL context, framebuffers, compiled shaders) of the colour
     and instance renders, with the baked-shading and colour-only hooks installed; ``solo``: the
-    small one of the solo renders (``solo_viewport_px`` square); ``rays``: per camera name the
-    :func:`_camera_rays` arrays (read-only). A drive's state goes in through the scenes it
-    renders and :meth:`bake`; :meth:`clear` takes it out again."""
+    small one of the solo renders (``solo_viewport_px`` square). A drive's state goes in through the
+    scenes it renders and :meth:`bake`; :meth:`clear` takes it out again."""
 
     def __init__(self, rig: Rig, settings: CameraSettings) -> None:
         self.key = _contexts_key(rig, settings)
@@ -480,7 +484,6 @@ class _RenderContexts:
         self.solo = pyrender.OffscreenRenderer(n_solo, n_solo)
         for r in (self.main, self.solo):
             _install_stable_draw_order(r)
-        self.rays = {cam.name: _camera_rays(_canvas(cam)) for cam in rig.cameras}
 
     def bake(self, meshes: list[pyrender.Mesh]) -> None:
         """Draw ``meshes`` (parts of this drive's static world) with the unlit shader in colour renders."""
@@ -641,7 +644,7 @@ class CameraRenderer:
             _contexts_key(rig, s), lambda: _RenderContexts(rig, s))) if self._pooled else _RenderContexts(rig, s)
         self._views: dict[str, _CameraView] = {}
         for i, cam in enumerate(rig.cameras):
-            self._views[cam.name] = self._view(i, cam, self._contexts)
+            self._views[cam.name] = self._view(i, cam)
         self._contexts.bake(baked)
         self._renderer = self._contexts.main
 
@@ -687,7 +690,7 @@ class CameraRenderer:
         self._tiles = RoadsideTiles.of(static_world, self.seed)
         return _skinned_mesh(ground, skins, self._gl_textures, c, sun_rgb=self._sun_rgb, recolour=self._recolour)
 
-    def _view(self, i: int, calib: CameraCalibration, contexts: _RenderContexts) -> _CameraView:
+    def _view(self, i: int, calib: CameraCalibration) -> _CameraView:
         """Camera ``i``'s node in the scene and what its frames need; through a distorting lens everything
         before the lens is drawn on its pinhole canvas (:class:`_Lens`)."""
         s = self.settings
@@ -696,7 +699,7 @@ class CameraRenderer:
         k = cam.intrinsics
         node = self._scene.add(pyrender.IntrinsicsCamera(k.fx_px, k.fy_px, k.cx_px, k.cy_px, znear=s.znear_m,
                                                          zfar=s.zfar_m), name=cam.name)
-        ray_len, sky_t = contexts.rays[cam.name]
+        ray_len, sky_t = _camera_rays(cam)
         h, w = calib.image_size.height_px, calib.image_size.width_px  # the noise is the sensor's, after the lens
         gains = self._gains(cam)
         return _CameraView(

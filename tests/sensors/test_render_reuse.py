@@ -115,7 +115,8 @@ def test_a_drive_renders_the_same_after_other_drives_in_the_process(rig: Any) ->
     y_after_x = record(default_cameras, rig, RUN_Y)
     record(default_cameras, build_rig(RigConfig(scale=0.125, stereo=True)), RUN_Y)  # another rig in between
     x_after = record(default_cameras, rig, RUN_X)
-    assert render_cache_info().hits - hits0 == 2  # Y and the second X drew on X's contexts
+    # Y, the other rig's drive (its sizes on framebuffers of their own) and the second X drew on X's contexts.
+    assert render_cache_info().hits - hits0 == 3
     assert_same_drive(x_after, x_fresh)
     release_cached_renderers()
     assert_same_drive(y_after_x, record(default_cameras, rig, RUN_Y))
@@ -126,7 +127,7 @@ def test_a_drive_renders_the_same_after_other_drives_in_the_process(rig: Any) ->
     assert sorted(x_fresh[0][0]["camera_a"].truth["actor_id"].tolist()) == [-4, 1, 2, 3]  # the parked van: -1 - 3
 
 
-def test_the_pool_is_hit_by_the_same_rig_and_missed_by_another(rig: Any) -> None:
+def test_the_pool_is_hit_by_any_rig_and_missed_by_another_solo_viewport(rig: Any) -> None:
     from sensors.render.renderer import CameraRenderer
 
     release_cached_renderers()
@@ -149,16 +150,18 @@ def test_the_pool_is_hit_by_the_same_rig_and_missed_by_another(rig: Any) -> None
         # A second renderer alive at the same time never shares them: it gets an entry of its own.
         with CameraRenderer(rig, WORLD_X, seed=3, reuse_contexts=True) as r3:
             assert r3._contexts is not contexts
-    # Another image size, another rig, another solo viewport: new entries.
-    others = [(build_rig(RigConfig(scale=0.125)), CameraSettings()),
-              (build_rig(RigConfig(scale=0.25, stereo=True)), CameraSettings()),
-              (rig, CameraSettings(solo_viewport_px=64))]
-    for other_rig, settings in others:
-        with CameraRenderer(other_rig, WORLD_X, settings, seed=1, reuse_contexts=True) as r:
-            assert r._contexts is not contexts
-            assert r._solo_renderer.viewport_width == settings.solo_viewport_px
+    # Another image size, another rig (a stereo one): the same entry (framebuffers per size, rays per
+    # calibration), each frame the size of its camera; another solo viewport: a new entry.
+    for other_rig in (build_rig(RigConfig(scale=0.125)), build_rig(RigConfig(scale=0.25, stereo=True))):
+        with CameraRenderer(other_rig, WORLD_X, seed=1, reuse_contexts=True) as r:
+            assert r._contexts is contexts
+            for cam in other_rig.cameras:
+                size = cam.image_size
+                assert r.render(cam.name, RUN_X.state_at(0)).rgb.shape == (size.height_px, size.width_px, 3)
+    with CameraRenderer(rig, WORLD_X, CameraSettings(solo_viewport_px=64), seed=1, reuse_contexts=True) as r:
+        assert r._contexts is not contexts and r._solo_renderer.viewport_width == 64
     info = render_cache_info()
-    assert (info.misses - info0.misses, info.hits - info0.hits) == (1 + 1 + 3, 1)
+    assert (info.misses - info0.misses, info.hits - info0.hits) == (1 + 1 + 1, 1 + 2)
     # A renderer of its own does not touch the pool.
     with CameraRenderer(rig, WORLD_X, seed=1) as own:
         assert own._contexts is not contexts
@@ -261,3 +264,22 @@ def test_guard_rail_segments_are_built_once_per_size_and_bit_for_bit_as_from_the
         got.apply_translation([1.0, 0.0, 0.0])  # a caller moving its copy does not move the shape built once
     assert _guard_rail_shape.cache_info().hits - hits0 >= 1  # the repeated size
     assert np.asarray(roadside_mesh(kind, np.array([8.0, 0.3, 0.75]), rng).vertices).min(axis=0)[0] == -4.0
+
+
+def test_drives_of_a_look_that_draws_each_its_own_lens_share_the_pooled_contexts(rig: Any) -> None:
+    """The varied look draws each drive's lens (so each drive's canvases have their own sizes): a worker's
+    following drives still draw on the contexts its first built."""
+    from sensors.render.look import LookSettings
+    from sensors.render.renderer import CameraRenderer
+
+    release_cached_renderers()
+    info0 = render_cache_info()
+    sizes = set()
+    for seed in (1, 2, 3):
+        with CameraRenderer(rig, WORLD_X, seed=seed, reuse_contexts=True, look=LookSettings(preset="varied")) as r:
+            r.render("camera_a", RUN_X.state_at(0))
+            sizes.add(tuple(r._renderer._renderer._main_fb_dims))
+    info = render_cache_info()
+    assert len(sizes) >= 2  # lenses of their own: canvases of other sizes
+    assert (info.misses - info0.misses, info.hits - info0.hits) == (1, 2)
+    release_cached_renderers()
