@@ -344,10 +344,9 @@ def fill_holes(image: np.ndarray, holes: np.ndarray, margin: int = 4) -> np.ndar
         coarse = _push_pull(cv2.resize(crop * known[..., None], size, interpolation=cv2.INTER_AREA).reshape(
             size[1], size[0], -1), cv2.resize(known, size, interpolation=cv2.INTER_AREA))
         up = cv2.resize(coarse, (ww, hh), interpolation=cv2.INTER_LINEAR).reshape(hh, ww, -1)
-        hole_rows, hole_cols = np.nonzero(inside)
-        values = up[hole_rows, hole_cols]
-        region = out[y0:y1, x0:x1].reshape(hh, ww, -1)
-        region[hole_rows, hole_cols] = np.clip(np.rint(values), 0, 255) if image.dtype == np.uint8 else values
+        if image.dtype == np.uint8:
+            up = np.clip(np.rint(up), 0, 255).astype(np.uint8)
+        np.copyto(out[y0:y1, x0:x1].reshape(hh, ww, -1), up, where=inside[..., None])
     return out
 
 
@@ -494,8 +493,8 @@ def _static_shutter_maps(fx: np.ndarray, fy: np.ndarray, readout_s: float) -> tu
     # Scaled to full-size px before the (bilinear, so linear) upsampling: exact, k being a power of two.
     mx = cv2.subtract(gx, cv2.resize(dx * np.float32(k), (k * wc, k * hc), interpolation=cv2.INTER_LINEAR)[:h, :w])
     my = cv2.subtract(gy, cv2.resize(dy * np.float32(k), (k * wc, k * hc), interpolation=cv2.INTER_LINEAR)[:h, :w])
-    ax = cv2.remap(fx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    ay = cv2.remap(fy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    at = Remap((mx, my))  # both components through the same maps: converted to fixed point once
+    ax, ay = warp(fx, at), warp(fy, at)
     # The maps in place of the samples (no new arrays: a frame's allocations cost page faults).
     np.multiply(ax, delay, out=ax)
     np.multiply(ay, delay, out=ay)
