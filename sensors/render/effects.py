@@ -144,7 +144,11 @@ def shadow_mask(outlines_world: list[np.ndarray], T_cam_from_world: np.ndarray, 
                 width_px: int, height_px: int, znear_m: float) -> np.ndarray:
     """(H, W) bool, True where a pixel's centre lies inside some shadow outline's image (each outline
     cut at the near plane, then projected: a convex polygon, tested against the pixel centres of its
-    bounding rectangle, edges included)."""
+    bounding rectangle, edges included).
+
+    A convex polygon meets each row of pixel centres in one span: every edge bounds the span's left or right
+    end (or, level, keeps or drops the whole row), so each row's span is the tightest of those bounds, and
+    a pixel is inside when its centre lies within its row's span."""
     mask = np.zeros((height_px, width_px), bool)
     for outline in outlines_world:
         cam = _clip_near(geometry.transform_points(T_cam_from_world, outline), znear_m)
@@ -155,15 +159,24 @@ def shadow_mask(outlines_world: list[np.ndarray], T_cam_from_world: np.ndarray, 
         x1, y1 = int(np.ceil(min(uv[:, 0].max(), width_px))), int(np.ceil(min(uv[:, 1].max(), height_px)))
         if x0 >= x1 or y0 >= y1:
             continue
-        px = np.arange(x0, x1) + 0.5
-        py = np.arange(y0, y1)[:, None] + 0.5
+        py = np.arange(y0, y1) + 0.5
         edges = np.roll(uv, -1, axis=0) - uv
         area = float(np.sum(uv[:, 0] * np.roll(uv[:, 1], -1) - np.roll(uv[:, 0], -1) * uv[:, 1]))
         sign = 1.0 if area >= 0 else -1.0
-        inside = np.ones((y1 - y0, x1 - x0), bool)
+        # Inside an edge (a, e): sign (ex (py - ay) - ey (px - ax)) >= 0, that is c px <= c ax + sign ex (py - ay)
+        # with c = sign ey: a right bound where c > 0, a left one where c < 0, the whole row or none where 0.
+        lo, hi = np.full(len(py), -np.inf), np.full(len(py), np.inf)
         for (ax, ay), (ex, ey) in zip(uv, edges, strict=True):
-            inside &= sign * (ex * (py - ay) - ey * (px - ax)) >= 0
-        mask[y0:y1, x0:x1] |= inside
+            c = sign * ey
+            run = sign * ex * (py - ay)
+            if c > 0:
+                np.minimum(hi, ax + run / c, out=hi)
+            elif c < 0:
+                np.maximum(lo, ax + run / c, out=lo)
+            else:
+                hi[run < 0] = -np.inf
+        px = np.arange(x0, x1) + 0.5
+        mask[y0:y1, x0:x1] |= (px >= lo[:, None]) & (px <= hi[:, None])
     return mask
 
 
@@ -171,8 +184,12 @@ def darken(rgb: np.ndarray, where: np.ndarray, factor: np.ndarray) -> np.ndarray
     """``rgb`` (H, W, 3) uint8 with the pixels of ``where`` (H, W) bool multiplied by ``factor`` (3,), rounded."""
     out = rgb.copy()
     f = np.asarray(factor, dtype=np.float64).reshape(3)
-    cv2.copyTo(cv2.multiply(rgb, (float(f[0]), float(f[1]), float(f[2]), 0.0)), np.ascontiguousarray(where).view(
-        np.uint8), out)
+    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(where).view(np.uint8))  # only where the shadows are
+    if w:
+        box = (slice(y, y + h), slice(x, x + w))
+        region = out[box]  # a view: cv2.copyTo writes into it
+        cv2.copyTo(cv2.multiply(rgb[box], (float(f[0]), float(f[1]), float(f[2]), 0.0)),
+                   np.ascontiguousarray(where[box]).view(np.uint8), region)
     return out
 
 
