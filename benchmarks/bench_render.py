@@ -26,7 +26,9 @@ Per look (``--looks``, issue 29): frame sets per second with each ``[look] prese
 the ratio to ``plain`` (aim: ``varied`` at most 1.5x the time of ``plain``), and where the extra time goes:
 the milliseconds per frame set spent in each of the look's steps (shadows, gains, JPEG, the image flow, motion
 blur, the rolling shutter's maps and warps, the lens's remaps; the rest of a frame is the plain renderer's work,
-on a lens's larger pinhole canvas where the look distorts).
+on a lens's larger pinhole canvas where the look distorts). Each step's time leaves out the steps it calls
+(``blur`` is the exposure, ``sensors.render.motion.expose``, less the shutter's warp of the image, which
+``rs-warp`` counts with those of the segmentation and the depth and their fills).
 """
 
 from __future__ import annotations
@@ -116,13 +118,14 @@ def _print_table(names: list[str], per_camera: dict[str, list[float]], bare: dic
           f"(median of {len(set_times)})")
 
 
+#: Each step: the owner and the names of the functions whose time (less their timed calls') it counts.
 _LOOK_STEPS = {"shadows": ("renderer", "_cast_shadows"), "metering": ("effects", "metered_luma"),
                "gains": ("effects", "apply_gains"), "jpeg": ("effects", "jpeg_round_trip"),
                "to-linear": ("effects", "linear"), "to-8bit": ("effects", "to_srgb8"),
                "lamplight": ("lighting", "lamp_light"), "glare": ("lighting", "veiling_glare"),
-               "glows": ("lighting", "add_glows"), "flow": ("render", "pixel_flow"), "blur": ("render", "motion_blur"),
-               "rs-maps": ("render", "rolling_shutter"), "rs-warp": ("shutter", "apply"), "lens": ("lens", "apply"),
-               "paved": ("weather", "paved"), "wet": ("weather", "wet_ground")}
+               "glows": ("lighting", "add_glows"), "flow": ("render", "pixel_flow"), "blur": ("render", "expose"),
+               "rs-maps": ("render", "rolling_shutter"), "rs-warp": ("shutter", "apply", "place"),
+               "lens": ("lens", "apply"), "paved": ("weather", "paved"), "wet": ("weather", "wet_ground")}
 
 
 #: Looks the benchmark knows beside the presets: the plain look at dusk, at night and in 20 mm/h of rain by day
@@ -171,22 +174,29 @@ def _time_looks(rig: Any, run: Any, settings: Any, seed: int, presets: list[str]
 
     owners = {"renderer": CameraRenderer, "effects": effects, "lighting": lighting, "render": renderer_module,
               "shutter": RollingShutter, "lens": renderer_module._Lens, "weather": weather}
-    originals = {step: getattr(owners[owner], name) for step, (owner, name) in _LOOK_STEPS.items()}
+    hooks = [(step, owner, name) for step, (owner, *names) in _LOOK_STEPS.items() for name in names]
+    originals = {(owner, name): getattr(owners[owner], name) for _, owner, name in hooks}
+
+    inside: list[float] = []  # per timed call now running: the seconds its own timed calls took
 
     def timed(step: str, fn: Any) -> Any:
-        def wrapper(*args: Any, **kwargs: Any) -> Any:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:  # a step's time less its timed steps' (no double count)
             t0 = time.perf_counter()
+            inside.append(0.0)
             try:
                 return fn(*args, **kwargs)
             finally:
-                spent[step] += time.perf_counter() - t0
+                elapsed, nested = time.perf_counter() - t0, inside.pop()
+                spent[step] += elapsed - nested
+                if inside:
+                    inside[-1] += elapsed
         return wrapper
 
     set_times: dict[str, list[float]] = {p: [] for p in presets}
     step_s: dict[str, dict[str, float]] = {p: dict.fromkeys(_LOOK_STEPS, 0.0) for p in presets}
     try:
-        for step, (owner, name) in _LOOK_STEPS.items():
-            setattr(owners[owner], name, timed(step, originals[step]))
+        for step, owner, name in hooks:
+            setattr(owners[owner], name, timed(step, originals[owner, name]))
         assert renderer_module.effects is effects and renderer_module.lighting is lighting
         assert renderer_module.weather is weather
         # Two rounds over the presets, in turn, so that a drift of the machine hits them alike; before them,
@@ -198,8 +208,8 @@ def _time_looks(rig: Any, run: Any, settings: Any, seed: int, presets: list[str]
                 for k, v in spent.items():
                     step_s[preset][k] += v / (2 * len(times_ns))
     finally:
-        for step, (owner, name) in _LOOK_STEPS.items():
-            setattr(owners[owner], name, originals[step])
+        for _, owner, name in hooks:
+            setattr(owners[owner], name, originals[owner, name])
     rows = [(p, float(np.median(set_times[p])), step_s[p]) for p in presets]
     base = next((r[1] for r in rows if r[0] == "plain"), rows[0][1])
     print(f"per look ({2 * len(times_ns)} frame sets each over two rounds, medians; ms per frame set in each look "

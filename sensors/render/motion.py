@@ -407,15 +407,63 @@ def motion_blur(linear: np.ndarray, flow: FrameFlow, exposure_s: float) -> np.nd
     out = gather_blur(background, flow.static * T)
     if not len(rows):
         return out
-    acc, cov, (r0, c0) = splat_streaks(linear[rows, cols].astype(np.float32), rows, cols, actor * T, h, w)
-    if not cov.size:
+    streaks = _streaks_over(linear, out, rows, cols, actor * T)
+    if streaks is None:
         return out
+    box, mixed = streaks
+    out = out.copy() if out is linear else out
+    out[box] = mixed
+    return out
+
+
+def _streaks_over(image: np.ndarray, background: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                  displacement: np.ndarray) -> tuple[tuple[slice, slice], np.ndarray] | None:
+    """The pixels (``rows``, ``cols``) of ``image`` splatted along ``displacement`` (M, 2) px over
+    ``background`` (H, W, C) by their coverage: the box they cover and its pixels (``background``'s type), or
+    None where they cover nothing."""
+    h, w = image.shape[:2]
+    acc, cov, (r0, c0) = splat_streaks(image[rows, cols].astype(np.float32), rows, cols, displacement, h, w)
+    if not cov.size:
+        return None
     box = (slice(r0, r0 + cov.shape[0]), slice(c0, c0 + cov.shape[1]))
     c = cov[..., None]
-    mixed = acc / np.maximum(c, np.float32(1.0)) + (1.0 - np.minimum(c, np.float32(1.0))) * out[box]
-    out = out.copy() if out is linear else out
-    out[box] = np.clip(np.rint(mixed), 0, 255) if out.dtype == np.uint8 else mixed
-    return out
+    mixed = acc / np.maximum(c, np.float32(1.0)) + (1.0 - np.minimum(c, np.float32(1.0))) * background[box]
+    return box, (np.clip(np.rint(mixed), 0, 255).astype(np.uint8) if background.dtype == np.uint8 else mixed)
+
+
+def expose(image: np.ndarray, flow: FrameFlow, exposure_s: float, shutter: RollingShutter | None) -> np.ndarray:
+    """``image`` (H, W, 3) float32 or uint8 through the exposure: :func:`motion_blur` over ``exposure_s``, then
+    the rolling ``shutter`` (None: a global shutter), as the camera integrates and reads it out.
+
+    With both, the background behind the actors the shutter moves is filled once and serves both: it is
+    gathered along the static flow; each such actor pixel whose own streak over the exposure reaches
+    :data:`MIN_STREAK_PX` is splatted along it over that background, the others keep their pixel; and the
+    shutter warps the gathered background, the actors' old places taken from it, before it writes the actor
+    pixels where their rows saw them."""
+    if shutter is None:
+        return motion_blur(image, flow, exposure_s)
+    if exposure_s <= 0 or not cv2.countNonZero(shutter.moving.view(np.uint8)):
+        return shutter.apply(motion_blur(image, flow, exposure_s))
+    T = np.float32(exposure_s)
+    h, w = image.shape[:2]
+    rows, cols, actor = flow.moving(shutter.readout_s)
+    base = gather_blur(fill_holes(image, shutter.moving), flow.static * T)  # (a new array: fill_holes copies)
+    streak = _length(actor * T) >= MIN_STREAK_PX
+    streaks = _streaks_over(image, base, rows[streak], cols[streak], actor[streak] * T)
+    # The actor pixels the shutter carries: their own pixel, or their streak's where it reaches the exposure.
+    carried = image.reshape(h * w, -1)[shutter.src]
+    if streaks is not None:
+        box, mixed = streaks
+        r0, c0 = box[0].start, box[1].start
+        streaking = np.zeros((h, w), bool)
+        streaking[rows[streak], cols[streak]] = True
+        sr, sc = np.divmod(shutter.src, w)
+        on = streaking[sr, sc]
+        carried[on] = mixed[sr[on] - r0, sc[on] - c0].reshape(int(on.sum()), -1)
+        # The streaks beyond the actors' old places lie over the background; their old places keep it.
+        region = base[box]  # a view: cv2.copyTo writes into it
+        cv2.copyTo(mixed, np.ascontiguousarray(~shutter.moving[box]).view(np.uint8), region)
+    return shutter.place(base, carried)
 
 
 @dataclass(frozen=True)
@@ -429,6 +477,7 @@ class RollingShutter:
     src: np.ndarray
     dst: np.ndarray
     moving: np.ndarray
+    readout_s: float = 0.0
     remap: Remap = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -444,11 +493,16 @@ class RollingShutter:
                 base = np.where(self.moving, 0, array).astype(np.int32)
             else:
                 base = fill_holes(array, self.moving)
-        out = warp(base, self.remap, nearest)
-        if len(self.src):
-            h, w = array.shape[:2]
-            flat_out = out.reshape(h * w, -1)
-            flat_out[self.dst] = array.reshape(h * w, -1)[self.src]  # later (nearer) writes win
+        h, w = array.shape[:2]
+        return self.place(base, array.reshape(h * w, -1)[self.src], nearest)
+
+    def place(self, background: np.ndarray, carried: np.ndarray, nearest: bool = False) -> np.ndarray:
+        """``background`` (H, W[, C]: the actors' old places filled) warped, and the moving actors' pixels
+        ``carried`` (M, C), in the order of ``src``, written at ``dst``."""
+        out = warp(background, self.remap, nearest)
+        if len(self.dst):
+            h, w = background.shape[:2]
+            out.reshape(h * w, -1)[self.dst] = carried  # later (nearer) writes win
         return out
 
 
@@ -525,7 +579,8 @@ def rolling_shutter(flow: FrameFlow, depth: np.ndarray, readout_s: float) -> Rol
     inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
     src, x, y = src[inside], x[inside], y[inside]
     order = np.argsort(-depth.reshape(-1)[src], kind="stable")  # farthest first: the nearest written last
-    return RollingShutter(maps=(mx, my), src=src[order], dst=(y * w + x)[order], moving=moving)
+    return RollingShutter(maps=(mx, my), src=src[order], dst=(y * w + x)[order], moving=moving,
+                          readout_s=float(readout_s))
 
 
 class Remap:
@@ -571,6 +626,7 @@ __all__ = [
     "Movers",
     "Remap",
     "RollingShutter",
+    "expose",
     "fill_holes",
     "gather_blur",
     "motion_blur",

@@ -110,7 +110,7 @@ from sensors.render.motion import (
     Movers,
     Remap,
     RollingShutter,
-    motion_blur,
+    expose,
     pixel_flow,
     rolling_shutter,
     warp,
@@ -1140,10 +1140,8 @@ class CameraRenderer:
         """Motion blur over the frame's exposure, then the rolling shutter, on an 8-bit or a linear image."""
         if motion is None:
             return image
-        exposure = self._exposure_s(gain)
-        if exposure > 0:  # in linear light on the lit path; on the day's 8-bit values on the other
-            image = motion_blur(image, motion.flow, exposure)
-        return image if motion.shutter is None else motion.shutter.apply(image)
+        # In linear light on the lit path; on the day's 8-bit values on the other.
+        return expose(image, motion.flow, self._exposure_s(gain), motion.shutter)
 
     def _finish(self, view: _CameraView, colour: np.ndarray, depth: np.ndarray, t_ns: int,
                 T_world_from_cam: np.ndarray | None = None, T_cam_from_world: np.ndarray | None = None,

@@ -17,6 +17,7 @@ from sensors.render.motion import (
     FrameFlow,
     Movers,
     Remap,
+    expose,
     fill_holes,
     gather_blur,
     motion_blur,
@@ -314,6 +315,42 @@ def test_a_rolling_shutter_carries_a_moving_actor_and_its_labels_over_a_still_ba
     assert np.all(labels[:20] == 0) and np.all(labels[100:] == 0)
     assert abs(float(out[25, 68]) - 0.2) < 0.05 and float(far[25, 68]) == pytest.approx(50.0, abs=0.5)  # bar at 57..66
     assert np.array_equal(out[:, 110:], image[:, 110:])
+
+
+def test_an_exposure_with_a_rolling_shutter_streaks_the_fast_actor_carries_both_and_leaves_no_ghost():
+    """Blur and shutter together (:func:`expose`): a bar moving right at 3000 px/s streaks over 3 px in a 1 ms
+    exposure and is carried by its rows' delay; a bar at 100 px/s (a 0.1 px streak) keeps its pixels and is
+    carried too; where either was and no longer is, the background shows; the still background is untouched."""
+    h, w = 120, 200
+    image = np.full((h, w, 3), 0.2, np.float32)
+    image[:, 150:] = 0.6
+    slots = np.zeros((h, w), np.int32)
+    image[20:100, 40:50], slots[20:100, 40:50] = 1.0, 1  # fast
+    image[20:100, 100:110], slots[20:100, 100:110] = 0.9, 2  # slow
+    depth = np.full((h, w), 50.0, np.float32)
+    depth[slots > 0] = 10.0
+    static = np.zeros((h, w, 2), np.float32)
+    full = static.copy()
+    full[slots == 1, 0], full[slots == 2, 0] = 3000.0, 100.0
+    flow = FrameFlow.from_arrays(static, full, slots, 2)
+    readout, exposure = 0.02, 0.001
+    shutter = rolling_shutter(flow, depth, readout)
+    out = expose(image, flow, exposure, shutter)
+    labels = shutter.apply(slots, nearest=True)
+    for y in range(22, 98):
+        delay = readout * ((y + 0.5) / h - 0.5)
+        fast, slow = int(np.rint(3000.0 * delay)), int(np.rint(100.0 * delay))
+        assert np.array_equal(np.flatnonzero(labels[y] == 1), np.arange(40 + fast, 50 + fast)), y
+        assert np.array_equal(np.flatnonzero(labels[y] == 2), np.arange(100 + slow, 110 + slow)), y
+        assert np.all(out[y, 100 + slow:110 + slow] == 0.9)  # the slow bar's own pixels
+        row = out[y, :, 0]
+        # The fast bar's middle is its own light; its ends ramp over its 3 px streak (part bar, part background).
+        assert np.all(np.abs(row[43 + fast:47 + fast] - 1.0) < 1e-5)
+        assert 0.25 < row[40 + fast] < 0.95 and 0.25 < row[49 + fast] < 0.95
+    # Where the fast bar was at the frame's time and no longer is (row 25 is read 8 ms early: 24 px to the left),
+    # the background shows again.
+    assert abs(float(out[25, 45, 0]) - 0.2) < 0.05 and labels[25, 45] == 0
+    assert np.array_equal(out[:, 170:], image[:, 170:])
 
 
 # --------------------------------------------------------------------------- the renderer
