@@ -127,6 +127,8 @@ def shadow_outlines_world(points_body: list[np.ndarray], poses: np.ndarray,
 
 def _clip_near(points_cam: np.ndarray, znear: float) -> np.ndarray:
     """Sutherland-Hodgman: the convex polygon (M, 3) cut to ``z >= znear``."""
+    if points_cam[:, 2].min() >= znear:  # wholly in front (most outlines): as it is
+        return points_cam
     out = []
     n = len(points_cam)
     for i in range(n):
@@ -160,21 +162,19 @@ def shadow_mask(outlines_world: list[np.ndarray], T_cam_from_world: np.ndarray, 
         if x0 >= x1 or y0 >= y1:
             continue
         py = np.arange(y0, y1) + 0.5
-        edges = np.roll(uv, -1, axis=0) - uv
-        area = float(np.sum(uv[:, 0] * np.roll(uv[:, 1], -1) - np.roll(uv[:, 0], -1) * uv[:, 1]))
+        nxt = np.roll(uv, -1, axis=0)
+        edges = nxt - uv
+        area = float(np.sum(uv[:, 0] * nxt[:, 1] - nxt[:, 0] * uv[:, 1]))
         sign = 1.0 if area >= 0 else -1.0
         # Inside an edge (a, e): sign (ex (py - ay) - ey (px - ax)) >= 0, that is c px <= c ax + sign ex (py - ay)
         # with c = sign ey: a right bound where c > 0, a left one where c < 0, the whole row or none where 0.
-        lo, hi = np.full(len(py), -np.inf), np.full(len(py), np.inf)
-        for (ax, ay), (ex, ey) in zip(uv, edges, strict=True):
-            c = sign * ey
-            run = sign * ex * (py - ay)
-            if c > 0:
-                np.minimum(hi, ax + run / c, out=hi)
-            elif c < 0:
-                np.maximum(lo, ax + run / c, out=lo)
-            else:
-                hi[run < 0] = -np.inf
+        c = sign * edges[:, 1]
+        run = sign * edges[:, 0, None] * (py[None, :] - uv[:, 1, None])  # (edges, rows)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = uv[:, 0, None] + run / c[:, None]
+        hi = np.min(np.where(c[:, None] > 0, bound, np.inf), axis=0, initial=np.inf)
+        lo = np.max(np.where(c[:, None] < 0, bound, -np.inf), axis=0, initial=-np.inf)
+        hi[np.any((c[:, None] == 0) & (run < 0), axis=0)] = -np.inf  # a level edge with the row outside it
         px = np.arange(x0, x1) + 0.5
         mask[y0:y1, x0:x1] |= (px >= lo[:, None]) & (px <= hi[:, None])
     return mask
