@@ -471,13 +471,14 @@ class RollingShutter:
     """One frame's rolling shutter: the static world's backward ``maps`` (two (H, W) float32 for
     ``cv2.remap``), and the moving actors' pixels forward-mapped: source ``src`` and destination ``dst`` flat
     indices (M,), in drawing order (farthest first, so the nearest is written last), with ``moving`` (H, W)
-    bool the moving actors' pixels at the frame's time (the holes their motion opens in the background)."""
+    bool the moving actors' pixels at the frame's time (the holes their motion opens in the background): those
+    that move against the static world by at least :data:`MIN_STREAK_PX` over the readout ``readout_s`` (s)."""
 
     maps: tuple[np.ndarray, np.ndarray]
     src: np.ndarray
     dst: np.ndarray
     moving: np.ndarray
-    readout_s: float = 0.0
+    readout_s: float
     remap: Remap = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
