@@ -68,6 +68,7 @@ import contextlib
 import dataclasses
 import functools
 import os
+import sys
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
@@ -268,6 +269,10 @@ def _install_colour_only_readback(renderer: pyrender.OffscreenRenderer) -> None:
 
     def read(scene: pyrender.Scene, flags: int) -> object:
         if not inner.colour_only or flags & (pyrender.RenderFlags.DEPTH_ONLY | pyrender.RenderFlags.SEG):
+            if (flags & pyrender.RenderFlags.SEG and not flags & (pyrender.RenderFlags.DEPTH_ONLY
+                                                                  | pyrender.RenderFlags.RGBA)
+                    and scene.main_camera_node.camera.zfar is not None and sys.platform != "darwin"):
+                return _read_seg_and_depth(inner, scene)
             return original(scene, flags)
         width, height = inner._main_fb_dims[0], inner._main_fb_dims[1]
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb_ms)
@@ -322,6 +327,32 @@ def _install_framebuffer_per_size(renderer: pyrender.OffscreenRenderer) -> None:
     inner._configure_main_framebuffer = configure
 
 
+def _read_seg_and_depth(inner: object, scene: pyrender.Scene) -> tuple[np.ndarray, np.ndarray]:
+    """pyrender's (< 0.2) read of an instance render, (colour (H, W, 3) uint8, depth (H, W) float32 m, 0 where
+    nothing was drawn), the same bytes, with the depth buffer linearised over the whole image in place instead
+    of through boolean gathers and scatters (half the time of a frame's largest numpy step)."""
+    from OpenGL import GL
+
+    width, height = inner._main_fb_dims[0], inner._main_fb_dims[1]
+    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb_ms)
+    GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, inner._main_fb)
+    GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
+    GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST)
+    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb)
+    buf = GL.glReadPixels(0, 0, width, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
+    window = np.flip(np.frombuffer(buf, dtype=np.float32).reshape((height, width)), axis=0)
+    z_near, z_far = scene.main_camera_node.camera.znear, scene.main_camera_node.camera.zfar
+    # pyrender's arithmetic, step for step in float32: 2 n f / (f + n - (2 w - 1) (f - n)); the far plane 0.
+    depth = 2.0 * window - 1.0
+    depth *= z_far - z_near
+    np.subtract(z_far + z_near, depth, out=depth)
+    np.divide(2.0 * z_near * z_far, depth, out=depth)
+    depth[window == 1.0] = 0.0
+    colour_buf = GL.glReadPixels(0, 0, width, height, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
+    colour = np.flip(np.frombuffer(colour_buf, dtype=np.uint8).reshape((height, width, 3)), axis=0)
+    return colour, depth
+
+
 def _install_stable_draw_order(renderer: pyrender.OffscreenRenderer) -> None:
     """Draw the scene's mesh nodes in an order fixed by the scene alone: pyrender's own (opaque, then
     transparent, each far to near by node position), with ties broken by node name.
@@ -344,6 +375,16 @@ def _install_stable_draw_order(renderer: pyrender.OffscreenRenderer) -> None:
                                      -float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam)), n.name or ""))
 
     inner._sorted_mesh_nodes = sorted_mesh_nodes
+
+
+def _slots_of(seg: np.ndarray) -> np.ndarray:
+    """The slot numbers (H, W) int32 of an instance render's colours ``seg`` (H, W, 3) uint8, R + 256 G + 65536 B:
+    the three bytes and a fourth (OpenCV's alpha, then cleared) read as one little-endian int32 each (3 ms a
+    frame at 1280x960; shifts and ors on int32 copies took 10-17)."""
+    h, w = seg.shape[:2]
+    packed = cv2.cvtColor(seg, cv2.COLOR_RGB2RGBA).view("<i4").reshape(h, w)
+    packed &= 0xFFFFFF
+    return packed.astype(np.int32, copy=False)
 
 
 def _slot_colours(slots: np.ndarray) -> np.ndarray:
@@ -992,8 +1033,7 @@ class CameraRenderer:
 
         drawn = self._show_actors(sel, ids, classes, sizes, poses, state)
         colour, seg, depth = self._render_passes(view, T_world_from_cam, drawn)
-        slots = seg[..., 0].astype(np.int32) | (seg[..., 1].astype(np.int32) << 8) | (
-            seg[..., 2].astype(np.int32) << 16)
+        slots = _slots_of(seg)
         if self.look.shadows:
             colour = self._cast_shadows(view, colour, slots, T_cam_from_world, ids[sel], poses[sel])
         lamps = None

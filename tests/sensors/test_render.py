@@ -477,3 +477,35 @@ def test_object_contrast_takes_the_background_beside_the_box_by_kind():
     slots[19:26, :] = 1
     contrast, bg = object_contrast(rgb, slots, np.array([1]), full, n, blur_sigma_px=0.0, noise_sigma=0.0)
     assert np.isnan(contrast[0]) and np.isnan(bg[0])
+
+
+def test_the_instance_render_s_read_gives_pyrender_s_bytes(renderer):
+    """The renderer reads its instance render (colours and the depth buffer, linearised to metres along the
+    optical axis; 0 where nothing was drawn) with its own, faster linearisation: the same bytes as pyrender's
+    read of the same framebuffer, sky pixels included."""
+    import pyrender
+
+    from sensors.render.renderer import _read_seg_and_depth
+
+    state = state_of([(1, CAR, (15.0, 0.0, 0.0), CAR_SIZE), (2, CAR, (60.0, 3.5, 0.1), CAR_SIZE)])
+    renderer.render("camera_a", state)
+    main = renderer._renderer
+    main._platform.make_current()
+    inner = main._renderer
+    seg_a, depth_a = _read_seg_and_depth(inner, renderer._scene)
+    seg_b, depth_b = pyrender.renderer.Renderer._read_main_framebuffer(inner, renderer._scene, pyrender.RenderFlags.SEG)
+    assert np.array_equal(seg_a, seg_b)
+    assert depth_a.dtype == depth_b.dtype == np.float32
+    assert np.array_equal(depth_a.view(np.uint32), depth_b.view(np.uint32))
+    assert (depth_a == 0).any() and (depth_a > 10.0).any()  # sky and a drawn scene, both compared
+
+
+def test_slots_are_the_instance_colours_bytes_as_one_number():
+    """R + 256 G + 65536 B of every pixel, from pyrender's (bottom-up, so flipped) colour array."""
+    from sensors.render.renderer import _slot_colours, _slots_of
+
+    rng = np.random.default_rng(3)
+    slots = rng.integers(0, 1 << 24, (37, 53))
+    seg = np.flip(np.flip(_slot_colours(slots.ravel()).reshape(37, 53, 3).astype(np.uint8), axis=0).copy(), axis=0)
+    out = _slots_of(seg)
+    assert out.dtype == np.int32 and np.array_equal(out, slots)
