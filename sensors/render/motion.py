@@ -446,7 +446,7 @@ def expose(image: np.ndarray, flow: FrameFlow, exposure_s: float, shutter: Rolli
         return shutter.apply(motion_blur(image, flow, exposure_s))
     T = np.float32(exposure_s)
     h, w = image.shape[:2]
-    rows, cols, actor = flow.moving(shutter.readout_s)
+    rows, cols, actor = shutter.movers
     base = gather_blur(fill_holes(image, shutter.moving), flow.static * T)  # (a new array: fill_holes copies)
     streak = _length(actor * T) >= MIN_STREAK_PX
     streaks = _streaks_over(image, base, rows[streak], cols[streak], actor[streak] * T)
@@ -472,13 +472,14 @@ class RollingShutter:
     ``cv2.remap``), and the moving actors' pixels forward-mapped: source ``src`` and destination ``dst`` flat
     indices (M,), in drawing order (farthest first, so the nearest is written last), with ``moving`` (H, W)
     bool the moving actors' pixels at the frame's time (the holes their motion opens in the background): those
-    that move against the static world by at least :data:`MIN_STREAK_PX` over the readout ``readout_s`` (s)."""
+    that move against the static world by at least :data:`MIN_STREAK_PX` over the readout, ``movers`` their
+    rows, columns (K,) and flow (K, 2) px/s."""
 
     maps: tuple[np.ndarray, np.ndarray]
     src: np.ndarray
     dst: np.ndarray
     moving: np.ndarray
-    readout_s: float
+    movers: tuple[np.ndarray, np.ndarray, np.ndarray]
     remap: Remap = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -580,8 +581,7 @@ def rolling_shutter(flow: FrameFlow, depth: np.ndarray, readout_s: float) -> Rol
     inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
     src, x, y = src[inside], x[inside], y[inside]
     order = np.argsort(-depth.reshape(-1)[src], kind="stable")  # farthest first: the nearest written last
-    return RollingShutter(maps=(mx, my), src=src[order], dst=(y * w + x)[order], moving=moving,
-                          readout_s=float(readout_s))
+    return RollingShutter(maps=(mx, my), src=src[order], dst=(y * w + x)[order], moving=moving, movers=(rows, cols, f))
 
 
 class Remap:

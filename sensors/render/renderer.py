@@ -259,10 +259,9 @@ def _install_baked_shading(renderer: pyrender.OffscreenRenderer) -> None:
 def _install_colour_only_readback(renderer: pyrender.OffscreenRenderer) -> None:
     """Let colour renders skip pyrender's depth readback (and its per-pixel linearisation in
     numpy) while ``renderer._renderer.colour_only`` is set: the frame's depth comes from the
-    instance render instead. Same blit and colour read as pyrender's own (pyrender < 0.2)."""
-    # PyOpenGL loads with pyrender, only where a renderer exists (a heavy import).
-    from OpenGL import GL
-
+    instance render instead. Same blit and colour read as pyrender's own (pyrender < 0.2); instance renders
+    through :func:`_read_seg_and_depth`. (PyOpenGL, a heavy import, loads with pyrender, only where a renderer
+    exists: the helpers import it where they run.)"""
     inner = renderer._renderer
     original = inner._read_main_framebuffer
     inner.colour_only = False
@@ -274,14 +273,8 @@ def _install_colour_only_readback(renderer: pyrender.OffscreenRenderer) -> None:
                     and scene.main_camera_node.camera.zfar is not None and sys.platform != "darwin"):
                 return _read_seg_and_depth(inner, scene)
             return original(scene, flags)
-        width, height = inner._main_fb_dims[0], inner._main_fb_dims[1]
-        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb_ms)
-        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, inner._main_fb)
-        GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
-        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb)
-        buf = GL.glReadPixels(0, 0, width, height, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
-        colour = np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((height, width, 3)), axis=0)
-        return colour, None
+        _resolve_main_framebuffer(inner, depth=False)
+        return _read_main_colour(inner), None
 
     inner._read_main_framebuffer = read
 
@@ -333,12 +326,7 @@ def _read_seg_and_depth(inner: object, scene: pyrender.Scene) -> tuple[np.ndarra
     of through boolean gathers and scatters (half the time of a frame's largest numpy step)."""
     from OpenGL import GL
 
-    width, height = inner._main_fb_dims[0], inner._main_fb_dims[1]
-    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb_ms)
-    GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, inner._main_fb)
-    GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
-    GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST)
-    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb)
+    width, height = _resolve_main_framebuffer(inner, depth=True)
     buf = GL.glReadPixels(0, 0, width, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
     window = np.flip(np.frombuffer(buf, dtype=np.float32).reshape((height, width)), axis=0)
     z_near, z_far = scene.main_camera_node.camera.znear, scene.main_camera_node.camera.zfar
@@ -348,9 +336,31 @@ def _read_seg_and_depth(inner: object, scene: pyrender.Scene) -> tuple[np.ndarra
     np.subtract(z_far + z_near, depth, out=depth)
     np.divide(2.0 * z_near * z_far, depth, out=depth)
     depth[window == 1.0] = 0.0
-    colour_buf = GL.glReadPixels(0, 0, width, height, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
-    colour = np.flip(np.frombuffer(colour_buf, dtype=np.uint8).reshape((height, width, 3)), axis=0)
-    return colour, depth
+    return _read_main_colour(inner), depth
+
+
+def _resolve_main_framebuffer(inner: object, depth: bool) -> tuple[int, int]:
+    """Blit pyrender's (< 0.2) multisampled main framebuffer into its plain one (colour, and the depth too when
+    ``depth``) and bind that for reading, as pyrender's own read does; returns its (width, height)."""
+    from OpenGL import GL
+
+    width, height = inner._main_fb_dims[0], inner._main_fb_dims[1]
+    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb_ms)
+    GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, inner._main_fb)
+    GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
+    if depth:
+        GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST)
+    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb)
+    return width, height
+
+
+def _read_main_colour(inner: object) -> np.ndarray:
+    """The resolved main framebuffer's colour (H, W, 3) uint8, top row first (a read-only view)."""
+    from OpenGL import GL
+
+    width, height = inner._main_fb_dims[0], inner._main_fb_dims[1]
+    buf = GL.glReadPixels(0, 0, width, height, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
+    return np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((height, width, 3)), axis=0)
 
 
 def _install_stable_draw_order(renderer: pyrender.OffscreenRenderer) -> None:
