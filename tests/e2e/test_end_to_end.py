@@ -1,14 +1,15 @@
 """The whole study on the tiny CI scenario, on the real code path, checked against the truth.
 
 simulate (sim + sensors; the drive from the test run's drive cache, shared with the smoke suite's check)
--> label (rvd) -> train the RGB + radar (concatenation) detector for a hundred iterations at batch 8 -> evaluate
+-> label (rvd) -> train the RGB + radar (concatenation) detector for a hundred iterations at batch 4 -> evaluate
 against the automatic labels and the truth -> report.
-Nothing is mocked and nothing is skipped. It takes about two and a half minutes on 2 cores.
+Nothing is mocked and nothing is skipped. It takes about a minute and a half on one of 2 cores.
 
-The floors are documented in docs/end-to-end.md: measured with the CPU setting (ci-tiny, seed 8) at batch 8,
-the concatenation model scores AP 0.371 against the truth and 0.567 against the automatic labels
-after 100 iterations (0.391 and 0.501 at the config's batch 16); the floors sit at about half and at 60-70 %
-of that, so the test fails when the pipeline breaks, not when a number moves a little.
+The floors are documented in docs/end-to-end.md: measured with the CPU setting (ci-tiny, seed 8) at batch 4,
+the concatenation model scores AP 0.308 against the truth and 0.446 against the automatic labels
+after 100 iterations (0.292 and 0.339 after 60 at batch 8; 0.391 and 0.501 after 100 at the config's batch 16);
+the floors sit at about two thirds of that, so the test fails when the pipeline breaks, not when a number moves
+a little.
 """
 
 from __future__ import annotations
@@ -23,12 +24,12 @@ from harness.scenario import load_scenario
 from harness.study import StudySettings, run_study
 
 ITERATIONS = 100
-#: The global batch: half the cpu config's 16, which halves the study's training time (docs/end-to-end.md).
-BATCH = 8
+#: The global batch: a quarter of the cpu config's 16, which quarters the study's training time (docs/end-to-end.md).
+BATCH = 4
 SETTINGS = StudySettings(variants=("concat",), iterations=ITERATIONS, batch_size=BATCH)
 #: AP (vehicles, all sizes, IoU 0.5, test split) the trained RGB + radar model must reach.
 FLOOR_AP_AGAINST_TRUTH = 0.20
-FLOOR_AP_AGAINST_AUTO_LABELS = 0.35
+FLOOR_AP_AGAINST_AUTO_LABELS = 0.30
 
 pytestmark = pytest.mark.slow
 
