@@ -15,4 +15,4 @@ export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 # One drive cache for the whole suite (harness/check/cache.py, docs/ci.md): a drive the regression gate, the
 # pytest plugin's fixtures and the end-to-end study need is recorded once, by whichever worker asks first.
 export RVD_CACHE_DIR=${RVD_CACHE_DIR:-$PWD/.rvd-cache}
-exec .venv/bin/python -m pytest -n "${RVD_TEST_WORKERS:-2}" --dist loadfile "$@"
+exec .venv/bin/python -m pytest -n "${RVD_TEST_WORKERS:-2}" --dist loadfile --no-loadscope-reorder "$@"
