@@ -31,13 +31,12 @@ fi
 # constraints.txt pins every package to the version the suite last passed with (bash scripts/lock.sh
 # refreshes it), so a fresh machine installs what was tested. uv installs them (about 30 s from a
 # cold cache, bytecode included, where pip took 105 s); without uv, pip does.
-if [ ! -x .venv/bin/uv ]; then
-    pip_install -c constraints.txt uv || true
+if [ ! -x .venv/bin/uv ]; then  # (not pip_install: a failure here falls back to pip below)
+    .venv/bin/pip install --quiet --disable-pip-version-check -c constraints.txt uv >/dev/null 2>&1 || true
 fi
-if [ -x .venv/bin/uv ] && .venv/bin/uv pip install --quiet --compile-bytecode --python .venv/bin/python \
-        -c constraints.txt -e '.[test]'; then
-    :
-else
+if ! { [ -x .venv/bin/uv ] && .venv/bin/uv pip install --quiet --compile-bytecode --python .venv/bin/python \
+        -c constraints.txt -e '.[test]'; }; then
+    [ -x .venv/bin/uv ] && echo "setup: uv could not install the packages; pip installs them" >&2
     pip_install -c constraints.txt -e '.[test]'
 fi
 # Bytecode for torch (installed without) and for the project's own packages: where the environment
