@@ -15,20 +15,20 @@ settings.register_profile("dev", deadline=None)
 settings.load_profile("ci" if os.environ.get("CI") else "dev")
 
 #: The test files that take longest (seconds on the 2-core CI machine, pytest's ``--durations`` of a fresh-clone
-#: ``.ci/run``, 2026-12-24), run first: pytest-xdist hands each worker whole files in the order collected
+#: ``.ci/run``, two runs of 2026-12-24), run first: pytest-xdist hands each worker whole files in the order collected
 #: (scripts/test.sh turns off its reordering by test count, which put these few-test files last and left one
 #: worker alone on them for minutes at the end). The rest keep their order. tests/test_suite_order.py checks
 #: that each still exists.
 LONGEST_FIRST = (
-    "e2e/test_end_to_end.py",  # the study: 131 s
-    "sim/test_motion_physics.py",  # 48 + 42 s
-    "harness/test_stress.py",  # 75 + 28 s and more
-    "harness/test_seed_study.py",  # 63 s
-    "e2e/test_cross_look_study.py",  # 58 s
-    "harness/test_generate.py",  # 33 + 28 s and more
-    "rvd/test_train.py",  # 45 s and more
-    "sim/test_sumo_backend.py",  # 41 s and more
-    "rvd/test_ddp.py",  # 38 s and more
+    "e2e/test_end_to_end.py",  # the study: 131-135 s
+    "sim/test_motion_physics.py",  # 43-48 + 35-42 s
+    "harness/test_stress.py",  # 75-79 + 28-35 s and more
+    "harness/test_seed_study.py",  # 58-63 s
+    "e2e/test_cross_look_study.py",  # 58-82 s
+    "harness/test_generate.py",  # 33-45 + 28-30 s and more
+    "rvd/test_train.py",  # 45-46 s and more
+    "sim/test_sumo_backend.py",  # 41-43 s and more
+    "rvd/test_ddp.py",  # 33-38 s and more
     "harness/test_check.py",
     "harness/test_drive_truth.py",
     "harness/test_pytest_plugin.py",

@@ -24,7 +24,7 @@ from harness.scenario import load_scenario
 from harness.study import StudySettings, run_study
 
 ITERATIONS = 100
-#: The global batch: a quarter of the cpu config's 16, which quarters the study's training time (docs/end-to-end.md).
+#: The global batch: a quarter of the cpu config's 16, for a study of about 2 minutes in CI (docs/end-to-end.md).
 BATCH = 4
 SETTINGS = StudySettings(variants=("concat",), iterations=ITERATIONS, batch_size=BATCH)
 #: AP (vehicles, all sizes, IoU 0.5, test split) the trained RGB + radar model must reach.
