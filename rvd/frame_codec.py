@@ -20,6 +20,7 @@ codec releases the GIL while it works, so the drive's read-ahead threads decode 
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,8 @@ from rvd.errors import DataError
 
 #: The suffix of a frame file.
 FRAME_SUFFIX = ".npy.zst"
+#: The shape field of a .npy header: ``'shape': (H, W, C)``.
+_SHAPE_FIELD = re.compile(rb"'shape': \(([^()]*)\)")
 #: Zstandard level of the frame files: 1 is the fastest of the levels that compress well (docs/labelling.md).
 FRAME_ZSTD_LEVEL = 1
 #: The .npy magic and version this module writes (format 1.0).
@@ -114,14 +117,19 @@ def frame_rgb(data: bytes | bytearray | memoryview, *, source: str | Path = "<fr
 
 
 def _header_shape(text: bytes, bad) -> tuple[int, int, int]:
-    """The (H, W, 3) shape a .npy header names; ``bad(why)`` is the error to raise otherwise."""
-    import ast
+    """The (H, W, 3) shape a .npy header names; ``bad(why)`` is the error to raise otherwise.
 
+    Read by pattern, not by ``ast.literal_eval``: CPython 3.11's AST constructor is not safe on several
+    threads at once (python/cpython#106905: "SystemError: AST constructor recursion depth mismatch", seen
+    in CI when a drive's read-ahead threads decoded frames side by side). The caller checks the whole header
+    against the one this shape gives, byte for byte, so nothing the pattern lets through goes unchecked."""
+    found = _SHAPE_FIELD.search(text)
     try:
-        info = ast.literal_eval(text.decode("latin1"))
-        shape = tuple(int(n) for n in info["shape"])
-    except (ValueError, SyntaxError, KeyError, TypeError, UnicodeDecodeError):
-        raise bad("unreadable .npy header") from None
+        shape = tuple(int(n) for n in found.group(1).split(b",") if n.strip()) if found else None
+    except ValueError:
+        shape = None
+    if shape is None:
+        raise bad("unreadable .npy header")
     if len(shape) != 3 or shape[2] != 3 or min(shape) <= 0:
         raise bad(f"shape {shape}, expected (H, W, 3)")
     return shape  # type: ignore[return-value]

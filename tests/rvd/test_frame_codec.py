@@ -63,6 +63,13 @@ def _npy_zst(array: np.ndarray) -> bytes:
     return zstandard.ZstdCompressor(level=1).compress(buf.getvalue())
 
 
+def _edited_header(old: bytes, new: bytes) -> bytes:
+    """A (12, 16, 3) frame whose .npy header has ``old`` replaced by ``new`` (the same length)."""
+    raw = zstandard.ZstdDecompressor().decompress(frame_bytes(_image((12, 16, 3))))
+    assert old in raw and len(old) == len(new)
+    return zstandard.ZstdCompressor(level=1).compress(raw.replace(old, new, 1))
+
+
 def _refusals() -> dict[str, tuple[bytes, str]]:
     good = frame_bytes(_image((12, 16, 3)))
     return {
@@ -77,6 +84,9 @@ def _refusals() -> dict[str, tuple[bytes, str]]:
         "grey": (_npy_zst(np.zeros((12, 16), np.uint8)), "expected (H, W, 3)"),
         "rgba": (_npy_zst(np.zeros((12, 16, 4), np.uint8)), "expected (H, W, 3)"),
         "another size": (frame_bytes(np.zeros((16, 12, 3), np.uint8)), "16x12 pixels, the camera's images are 12x16"),
+        "no shape field": (_edited_header(b"'shape'", b"'shope'"), "unreadable .npy header"),
+        "a shape not of numbers": (_edited_header(b"(12, 16, 3)", b"(12, 1x, 3)"), "unreadable .npy header"),
+        "a header changed beside its shape": (_edited_header(b"False", b"Fals3"), "C-ordered |u1"),
     }
 
 
@@ -88,6 +98,25 @@ def test_what_is_not_a_frame_of_the_camera_is_one_line_naming_the_file(case: str
     message = str(err.value)
     assert message.startswith("DRIVE/cameras/camera_a/frames/000001.npy.zst: not a valid frame file (")
     assert why in message and "\n" not in message
+
+
+def test_frames_decode_on_many_threads_without_the_ast_module(monkeypatch) -> None:
+    """The header is read without ``ast.literal_eval``, which CPython 3.11 does not make safe on several threads
+    at once (python/cpython#106905: a SystemError in CI when a drive's read-ahead threads decoded side by
+    side): with it broken, eight threads still decode every frame exactly."""
+    import ast
+    from concurrent.futures import ThreadPoolExecutor
+
+    def refuse(*_args, **_kwargs):
+        raise AssertionError("the frame codec called ast.literal_eval")
+
+    monkeypatch.setattr(ast, "literal_eval", refuse)
+    frames = [_image((37, 53, 3), seed=k) for k in range(64)]
+    files = [frame_bytes(f) for f in frames]
+    with ThreadPoolExecutor(8) as pool:
+        decoded = list(pool.map(lambda b: frame_rgb(b, shape=(37, 53)), files))
+    for got, want in zip(decoded, frames, strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 def test_the_encoder_refuses_what_is_not_rgb8() -> None:
