@@ -96,10 +96,9 @@ def frame_rgb(data: bytes | bytearray | memoryview, *, source: str | Path = "<fr
             text = reader.read(n)
             if len(text) != n:
                 raise bad("truncated .npy header")
-            want = _npy_header(_header_shape(text, bad))
-            if head + text != want:
-                raise bad("expected a C-ordered |u1 array")
             h, w, c = _header_shape(text, bad)
+            if head + text != _npy_header((h, w, c)):
+                raise bad("expected a C-ordered |u1 array")
             if shape is not None and (h, w) != tuple(shape):
                 raise bad(f"{h}x{w} pixels, the camera's images are {shape[0]}x{shape[1]}")
             img = np.empty((h, w, c), dtype=np.uint8)
