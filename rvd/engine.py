@@ -101,6 +101,23 @@ def _single_machine_ray() -> Iterator[None]:
         ray_constants.ENABLE_RAY_CLUSTER = before
 
 
+def _stop_autoscaler_monitor() -> None:
+    """Kill the local instance's autoscaler monitor (SIGKILL) before ``ray.shutdown``.
+
+    A local instance has nothing to autoscale, and its monitor holds no state; but it ignores the SIGTERM
+    that ``ray.shutdown`` sends, and the shutdown waits a full second for it before it kills it (of a
+    shutdown's 1.4 s; docs/generation.md, "Measured"). Private Ray API: where it is not there (another Ray),
+    the shutdown does what it did."""
+    try:
+        from ray._private import worker
+
+        node = worker._global_node
+        if node is not None:
+            node.kill_monitor(check_alive=False)
+    except (AttributeError, ImportError, OSError):
+        pass
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     if isinstance(exc, UserError):
@@ -173,6 +190,8 @@ class Engine:
         A Ctrl-C meanwhile waits for the shutdown to finish, then goes on."""
         if self._owned and self._ray is not None:
             with interrupts.deferred() as interrupted:
+                if self.address is None:
+                    _stop_autoscaler_monitor()
                 self._ray.shutdown()
             self._owned = False
             if interrupted():
