@@ -10,15 +10,20 @@ A SPEC of ``--drives`` small drives (``--scenario``, ``--seconds`` each, seeds 1
   2-core machine: >= 1.7x).
 
 Each run writes into a fresh temporary folder; the figures are wall-clock and include everything a
-user waits for. Other jobs on the machine change them: run it on an idle machine.
+user waits for. Other jobs on the machine change them: run it on an idle machine. With ``--repeats N``
+the three are made N times, interleaved (loop, 1 worker, N workers, loop, ...), so that a slow spell of
+the machine falls on all three alike; the table gives each one's median and range, and the ratios are
+those of the medians.
 
     python benchmarks/bench_generate.py                        # 6 drives of ci-tiny, 4 s each
     python benchmarks/bench_generate.py --drives 8 --seconds 6 --workers 2
+    python benchmarks/bench_generate.py --drives 8 --seconds 10 --repeats 3   # issue 28's figure
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -40,33 +45,44 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=4.0, help="seconds of driving per drive (default 4)")
     parser.add_argument("--drives", type=int, default=6, help="drives in the SPEC (default 6)")
     parser.add_argument("--workers", type=int, default=2, help="workers of the parallel run (default 2)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="interleaved rounds of the three runs; medians are reported (default 1)")
     args = parser.parse_args(argv)
 
-    rows: list[tuple[str, float]] = []
+    if args.repeats < 1:
+        parser.error("--repeats: must be at least 1")
+    names = ["baseline: sequential record_drive loop", "rvd generate, 1 worker(s)",
+             f"rvd generate, {args.workers} worker(s)"]
+    walls: dict[str, list[float]] = {name: [] for name in names}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         plan = load_spec(_spec(root, args.scenario, args.seconds, args.drives))
         simulated = sum(u.scenario.duration_s for u in plan.units)
-
-        t0 = time.perf_counter()
-        for unit in plan.units:
-            record_drive(unit.scenario, root / "loop" / unit.name)
-        rows.append(("baseline: sequential record_drive loop", time.perf_counter() - t0))
-
-        for workers in (1, args.workers):
+        for r in range(args.repeats):
             t0 = time.perf_counter()
-            summary = generate(plan, root / f"gen{workers}", workers=workers)
-            if summary.failed:
-                raise SystemExit(f"generate with {workers} worker(s): {summary.failed} drives failed")
-            rows.append((f"rvd generate, {workers} worker(s)", time.perf_counter() - t0))
+            for unit in plan.units:
+                record_drive(unit.scenario, root / f"loop{r}" / unit.name)
+            walls[names[0]].append(time.perf_counter() - t0)
+            for name, workers in zip(names[1:], (1, args.workers), strict=True):
+                t0 = time.perf_counter()
+                summary = generate(plan, root / f"gen{workers}-{r}", workers=workers)
+                if summary.failed:
+                    raise SystemExit(f"generate with {workers} worker(s): {summary.failed} drives failed")
+                walls[name].append(time.perf_counter() - t0)
+            if args.repeats > 1:
+                print(f"round {r + 1}/{args.repeats}: " + ", ".join(f"{walls[n][-1]:.1f} s" for n in names)
+                      + f" (2 workers over 1: {walls[names[1]][-1] / walls[names[2]][-1]:.2f}x)", flush=True)
 
-    base = rows[0][1]
-    print(f"{args.drives} drives of {args.scenario}, {args.seconds:g} s each ({simulated:g} simulated s)")
-    print(f"{'run':<42}{'wall s':>9}{'drives/h':>10}{'sim s/s':>9}{'vs baseline':>13}")
-    for name, wall in rows:
-        print(f"{name:<42}{wall:>9.1f}{3600 * args.drives / wall:>10.0f}{simulated / wall:>9.2f}"
+    median = {name: statistics.median(values) for name, values in walls.items()}
+    base = median[names[0]]
+    print(f"{args.drives} drives of {args.scenario}, {args.seconds:g} s each ({simulated:g} simulated s)"
+          + (f", median of {args.repeats} interleaved rounds" if args.repeats > 1 else ""))
+    print(f"{'run':<42}{'wall s':>9}{'range s':>14}{'drives/h':>10}{'sim s/s':>9}{'vs baseline':>13}")
+    for name in names:
+        wall, spread = median[name], f"{min(walls[name]):.1f}-{max(walls[name]):.1f}"
+        print(f"{name:<42}{wall:>9.1f}{spread:>14}{3600 * args.drives / wall:>10.0f}{simulated / wall:>9.2f}"
               f"{wall / base:>12.2f}x")
-    one, many = rows[1][1], rows[2][1]
+    one, many = median[names[1]], median[names[2]]
     print(f"Ray overhead at 1 worker: {100 * (one / base - 1):+.1f} % of the loop's wall time (aim <= 10 %)")
     print(f"speed-up, {args.workers} workers over 1: {one / many:.2f}x (aim >= 1.7x on 2 cores)")
     return 0

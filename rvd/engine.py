@@ -7,7 +7,8 @@ renderer holds EGL contexts), and Ray, not this module, starts, places and resta
 
 * No address (the embedded default): a local Ray instance is started with ``workers`` CPUs (default:
   the machine's cores), every listening socket of it (GCS, raylet, object manager, workers, the runtime-env
-  agent, the driver) on 127.0.0.1, no dashboard, and shut down when the engine closes. ``ray.init``
+  agent, the driver) on 127.0.0.1, no dashboard, and shut down when the engine closes (its autoscaler monitor
+  killed first: :func:`_stop_autoscaler_monitor`). ``ray.init``
   rewrites a loopback ``_node_ip_address`` to the machine's own address, and its servers then listen on
   every interface; Ray's single-machine switch (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``, meant for
   laptops, honoured on Linux too), turned off while the instance starts, keeps the node's address on
