@@ -16,7 +16,8 @@ A drive already complete, verified (every file hashed against its manifest) and 
 same scenario is skipped; a partial one is made again; a complete one from another scenario is
 refused unless ``force``. Each drive is one unit of :class:`rvd.engine.Engine` work in a worker
 process; a worker that dies has its drive retried by Ray (the SPEC's ``retries``), a drive that
-fails by itself is recorded in ``failures.json`` and the others go on.
+fails by itself is recorded in ``failures.json`` and the others go on. The engine gets the drives longest
+first (:func:`longest_first`), so that a long one does not run alone at the end.
 """
 
 from __future__ import annotations
@@ -110,6 +111,25 @@ def render_threads(workers: int, address: str | None) -> int:
     if address is not None:
         return 1
     return max(1, (os.cpu_count() or 1) // max(workers, 1))
+
+
+def expected_work(scenario: Scenario) -> float:
+    """A drive's work, relative: seconds of driving times the pixels a frame set renders (the rig's cameras at
+    its scale), a quarter of it where only the frames selection keeps are rendered (about 2 of a camera's
+    frames a second, besides the traffic and the radar, which every drive pays). Only its order matters:
+    :func:`longest_first`."""
+    rig = scenario.rig
+    pixels = (3 if rig.stereo else 2) * rig.scale ** 2
+    return scenario.duration_s * pixels * (1.0 if scenario.recording.render_frames == "all" else 0.25)
+
+
+def longest_first(units: list[DriveUnit]) -> list[DriveUnit]:
+    """``units`` in the order the engine is given them: the most :func:`expected_work` first, ties in SPEC order.
+
+    With one worker per core and units of unequal length, a long drive submitted last runs alone at the end
+    while the other workers idle; longest first (the LPT rule) leaves the short ones to fill the tail. Each
+    drive is made from its own seed, so the order changes no drive, only when each is done."""
+    return sorted(units, key=lambda u: -expected_work(u.scenario))  # (sorted is stable: ties keep SPEC order)
 
 
 def make_drive(scenario: Scenario, path: str, running_dir: str, force: bool, threads: int = 1) -> dict[str, Any]:
@@ -211,7 +231,8 @@ def generate(plan: GenerationPlan, out: str | Path, *, workers: int | None = Non
                 engine.start()
                 summary.workers = engine.workers
                 threads = render_threads(engine.workers, address)
-                units = [(u.name, (u.scenario, str(drives_dir / u.name), str(running), True, threads)) for u in todo]
+                units = [(u.name, (u.scenario, str(drives_dir / u.name), str(running), True, threads))
+                         for u in longest_first(todo)]
             outcomes = engine.map_unordered(make_drive, units) if engine is not None else iter(())
             for done, outcome in enumerate(outcomes, start=1):
                 unit = by_name[outcome.key]
