@@ -105,10 +105,10 @@ def _single_machine_ray() -> Iterator[None]:
 def _stop_autoscaler_monitor() -> None:
     """Kill the local instance's autoscaler monitor (SIGKILL) before ``ray.shutdown``.
 
-    A local instance has nothing to autoscale, and its monitor holds no state; but it ignores the SIGTERM
-    that ``ray.shutdown`` sends, and the shutdown waits a full second for it before it kills it (of a
-    shutdown's 1.4 s; docs/generation.md, "Measured"). Private Ray API: where it is not there (another Ray),
-    the shutdown does what it did."""
+    A local instance has nothing to autoscale, and its monitor holds no state; but it does not exit within
+    the second that ``ray.shutdown`` gives it after a SIGTERM, so the shutdown waited that second and then
+    killed it anyway (1.0 of a shutdown's 1.4 s; docs/generation.md, "Measured"). Private Ray API: where it
+    is not there (another Ray), the shutdown does what it did."""
     try:
         from ray._private import worker
 

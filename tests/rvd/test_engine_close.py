@@ -1,5 +1,5 @@
-"""Closing rvd's own Ray instance: the autoscaler monitor is killed before the shutdown, which would wait a
-second for it to obey a SIGTERM it ignores (rvd.engine._stop_autoscaler_monitor), and nothing is left running."""
+"""Closing rvd's own Ray instance: the autoscaler monitor is killed before the shutdown, which would give it a
+second to exit after a SIGTERM, in vain (rvd.engine._stop_autoscaler_monitor), and nothing is left running."""
 
 from __future__ import annotations
 
