@@ -18,7 +18,7 @@ those of the medians.
     python benchmarks/bench_generate.py                        # 6 drives of ci-tiny, 4 s each
     python benchmarks/bench_generate.py --drives 8 --seconds 6 --workers 2
     python benchmarks/bench_generate.py --drives 8 --seconds 10 --repeats 3   # issue 28's figure
-    python benchmarks/bench_generate.py --drives 6 --seconds 4 --long-drives 2 --long-seconds 16
+    python benchmarks/bench_generate.py --drives 6 --seconds 4 --long-drives 1 --long-seconds 24 --repeats 2
 
 ``--long-drives K --long-seconds S`` puts K longer drives (seeds N+1..N+K) after the short ones in the SPEC, and
 adds a fourth run: the N workers given the drives in SPEC order instead of longest first
